@@ -1,0 +1,1 @@
+"""Benchmarks (``frepd bench ...``): they print numbers and write JSON; tests never time."""

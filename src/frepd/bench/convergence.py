@@ -1,0 +1,181 @@
+"""``frepd bench convergence``: the standard convergence test of DESIGN §5.
+
+The object is centred on its bounding box and scaled so its longest side is 1 m; its x
+coordinates are multiplied by 1.3 and it is twisted about the y axis by an angle growing
+linearly from 0 (lowest y) to 0.8 rad (highest y); zero velocity, no gravity, no contact,
+h = 1/30 s, density 1000 kg/m³, strain constraints of weight s·V only, one step. The reference
+ε* is the float64 direct solver run to convergence."""
+
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from frepd.io.meshes import SURFACE_SUFFIXES, load_solid
+from frepd.physics.builder import ModelBuilder
+from frepd.physics.materials import Material
+from frepd.solvers.pd import PDSolver
+
+TOLERANCES = ("1e-2", "1e-3", "1e-4")
+DT = 1.0 / 30.0
+SWEEP_EXPONENTS = np.arange(0.0, 3.75, 0.25)
+
+
+def normalize(vertices: np.ndarray) -> np.ndarray:
+    """Centre of the bounding box at the origin, longest side 1 m."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    return (vertices - 0.5 * (lo + hi)) / (hi - lo).max()
+
+
+def stretch_and_twist(rest: np.ndarray, stretch: float = 1.3, twist: float = 0.8) -> np.ndarray:
+    """x multiplied by ``stretch``, then rotated about y by 0 … ``twist`` rad from lowest to highest y."""
+    q = rest.copy()
+    q[:, 0] *= stretch
+    y = q[:, 1]
+    angle = twist * (y - y.min()) / (y.max() - y.min())
+    c, s = np.cos(angle), np.sin(angle)
+    x, z = q[:, 0].copy(), q[:, 2].copy()
+    q[:, 0] = c * x + s * z
+    q[:, 2] = -s * x + c * z
+    return q
+
+
+def build_model(rest: np.ndarray, tets: np.ndarray, stiffness: float, device: str, precision: str):
+    builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    builder.add_solid(rest, tets, Material(stiffness=stiffness, density=1000.0))
+    return builder.finalize(device=device, precision=precision)
+
+
+def reference_energy(rest, tets, deformed, stiffness: float, device: str,
+                     iterations: int = 3000) -> tuple[float, float]:
+    """ε* of the implicit-Euler step (float64 direct solver, ``iterations`` local/global
+    iterations) and the relative change of ε over its last 100 iterations (convergence check)."""
+    model = build_model(rest, tets, stiffness, device, "float64")
+    stats = PDSolver(model, "direct", iterations=iterations).step(
+        model.state(deformed), model.state(), None, DT)
+    energy = np.asarray(stats.energy)
+    e_star = float(energy.min())
+    return e_star, float((energy[-101] - energy[-1]) / (energy[0] - e_star))
+
+
+def iterations_to(energy: np.ndarray, e_star: float) -> dict[str, int | None]:
+    gap = (energy - e_star) / (energy[0] - e_star)
+    out = {}
+    for tol in TOLERANCES:
+        hit = np.flatnonzero(gap < float(tol))
+        out[tol] = int(hit[0]) if hit.size else None
+    return out
+
+
+def measure(model, name: str, deformed, e_star: float, iterations: int, **options) -> dict:
+    """One solver on the standard case: a warm-up step (compilation, tuning, factorisation),
+    then the measured step (deterministic, so it repeats the warm-up exactly)."""
+    solver = PDSolver(model, name.split("[")[0], iterations=iterations, **options)
+    t0 = time.perf_counter()
+    solver.step(model.state(deformed), model.state(), None, DT)
+    setup_ms = 1e3 * (time.perf_counter() - t0)
+    stats = solver.step(model.state(deformed), model.state(), None, DT)
+    energy = np.asarray(stats.energy)
+    ms_per_iteration = stats.total_ms / iterations
+    its = iterations_to(energy, e_star)
+    grad = np.asarray(stats.gradient_norm)
+    return {
+        "iterations_to": its,
+        "ms_to": {k: (None if v is None else v * ms_per_iteration) for k, v in its.items()},
+        "ms_per_iteration": ms_per_iteration,
+        "us_per_tet_iteration": 1e3 * ms_per_iteration / len(model.tets),
+        "local_ms": stats.local_ms,
+        "global_ms": stats.global_ms,
+        "first_step_ms": setup_ms,
+        "final_energy_gap": float((energy[-1] - e_star) / (energy[0] - e_star)),
+        "final_gradient_ratio": float(grad[-1] / grad[0]),
+        "rho": stats.rho if "chebyshev" in name else None,
+        "gamma": stats.gamma,
+        "restarts": stats.restarts,
+        "energy": energy.tolist(),
+    }
+
+
+def run_convergence(mesh: str | Path, stiffnesses=(1e4, 1e5, 1e6),
+                    solvers=("jacobi", "chebyshev", "direct", "direct+chebyshev", "cg"),
+                    iterations: int = 400, device: str = "cpu", precision: str = "float32",
+                    sweep: bool = False, quality: bool = False, mesher: str = "tetgen",
+                    progress=None) -> dict:
+    """Run the standard case for each stiffness (Pa) and solver; returns the JSON document.
+
+    ``sweep`` adds Chebyshev runs with hand-picked ρ = 1 - 2^j (1 - ρ_lin) as
+    ``chebyshev[rho=...]`` entries and a ``best_hand_picked`` summary."""
+    import warp as wp
+
+    wp.init()
+    vertices, tets = load_solid(mesh, quality=quality, mesher=mesher)
+    rest = normalize(vertices)
+    deformed = stretch_and_twist(rest)
+    result = {
+        "mesh": str(mesh), "vertices": int(len(rest)), "tets": int(len(tets)),
+        "device": str(wp.get_device(device)), "precision": precision, "dt": DT,
+        "iterations": iterations, "mesher": mesher if Path(mesh).suffix.lower() in SURFACE_SUFFIXES else None,
+        "machine": f"{platform.node()} {platform.processor() or platform.machine()}",
+        "cases": [],
+    }
+    for stiffness in stiffnesses:
+        e_star, tail_change = reference_energy(rest, tets, deformed, stiffness, device)
+        model = build_model(rest, tets, stiffness, device, precision)
+        tuner = PDSolver(model, "chebyshev", iterations=iterations)
+        t0 = time.perf_counter()
+        rho, gamma = tuner.parameters(DT)
+        case = {"stiffness": stiffness, "rho": rho, "gamma": gamma, "spectrum": list(tuner.spectrum(DT)),
+                "tuning_ms": 1e3 * (time.perf_counter() - t0), "reference_energy": e_star,
+                "reference_last100_change": tail_change, "solvers": {}}
+        runs = [(name, {}) for name in solvers]
+        if sweep:
+            mu_min, mu_max = case["spectrum"]
+            rho_lin = (mu_max - mu_min) / (mu_max + mu_min)
+            runs += [(f"chebyshev[rho={1 - 2**j * (1 - rho_lin):.6g}]", {"rho": 1 - 2**j * (1 - rho_lin)})
+                     for j in SWEEP_EXPONENTS]
+        for name, options in runs:
+            if progress:
+                progress(f"s={stiffness:g} {name}")
+            case["solvers"][name] = measure(model, name, deformed, e_star, iterations, **options)
+        if sweep:
+            picked = {k: v for k, v in case["solvers"].items() if k.startswith("chebyshev[")}
+            case["best_hand_picked"] = {
+                tol: min((v["iterations_to"][tol] for v in picked.values() if v["iterations_to"][tol] is not None),
+                         default=None) for tol in TOLERANCES}
+        result["cases"].append(case)
+    return result
+
+
+def plot_convergence(result: dict, path: str | Path) -> None:
+    """Relative energy gap against iterations and against milliseconds, one row per stiffness."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = result["cases"]
+    fig, axes = plt.subplots(len(cases), 2, figsize=(11, 3.6 * len(cases)), squeeze=False)
+    for row, case in zip(axes, cases, strict=True):
+        e_star = case["reference_energy"]
+        for name, run in case["solvers"].items():
+            if name.startswith("chebyshev["):
+                continue
+            e = np.asarray(run["energy"])
+            gap = np.maximum((e - e_star) / (e[0] - e_star), 1e-12)
+            k = np.arange(len(e))
+            row[0].semilogy(k, gap, label=name)
+            row[1].semilogy(k * run["ms_per_iteration"], gap, label=name)
+        for ax, xlabel in zip(row, ("iteration", "time (ms)"), strict=True):
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("relative energy gap")
+            ax.set_title(f"s = {case['stiffness']:g} Pa")
+            ax.grid(True, which="both", alpha=0.3)
+            ax.set_ylim(1e-6, 2)
+        row[0].legend(fontsize=8)
+    fig.suptitle(f"{Path(result['mesh']).name}: {result['tets']} tets, {result['device']}, {result['precision']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,108 @@
+"""The ``frepd`` command line: a thin layer over the library API."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from frepd.errors import FrepdInputError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="Projective Dynamics of free-form objects.")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: print numbers and write JSON.")
+app.add_typer(bench_app, name="bench")
+console = Console(width=None if Console().is_terminal else 140)
+err_console = Console(stderr=True)
+
+
+def resolve_device(device: str) -> str:
+    """'auto' → 'cuda' when a CUDA device is present, else 'cpu'; other names are checked."""
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    if device == "auto":
+        return "cuda" if wp.is_cuda_available() else "cpu"
+    try:
+        wp.get_device(device)
+    except Exception:
+        raise FrepdInputError(f"device '{device}' is not available here; use cpu, cuda or auto") from None
+    return device
+
+
+def fail(message: str) -> None:
+    err_console.print(f"[bold red]error:[/] {message}", soft_wrap=True, highlight=False)
+    raise typer.Exit(code=2)
+
+
+def _floats(values: list[float], extra: list[str], option: str) -> list[float]:
+    out = list(values)
+    for token in extra:
+        try:
+            out.append(float(token))
+        except ValueError:
+            fail(f"unexpected argument '{token}' (after {option} give numbers only)")
+    return out
+
+
+@bench_app.command(
+    "convergence",
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": False},
+)
+def bench_convergence(
+    ctx: typer.Context,
+    mesh: Path = typer.Option(..., help="Closed surface (tetrahedralized) or tet-mesh file, used as is."),
+    stiffness: list[float] = typer.Option([1e4, 1e5, 1e6], help="Stiffness s in Pa (several values allowed)."),
+    solvers: str = typer.Option("jacobi,chebyshev,direct,direct+chebyshev,cg", help="Comma-separated global steps."),
+    iterations: int = typer.Option(400, min=2, help="Iterations of the one step."),
+    device: str = typer.Option("cpu", help="cpu, cuda or auto."),
+    precision: str = typer.Option("float32", help="float32 or float64."),
+    sweep: bool = typer.Option(False, help="Also run Chebyshev with hand-picked ρ (best_hand_picked)."),
+    quality: bool = typer.Option(False, help="TetGen quality refinement when tetrahedralizing a surface."),
+    mesher: str = typer.Option("tetgen", help="tetgen (keeps boundary faces) or ftetwild (repairs, remeshes)."),
+    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
+    plot: Path | None = typer.Option(None, help="Where to write a convergence plot (PNG)."),
+) -> None:
+    """The standard stretched-and-twisted one-step test (DESIGN §5)."""
+    from frepd.bench.convergence import plot_convergence, run_convergence
+    from frepd.solvers.pd import METHODS
+
+    stiffnesses = _floats(stiffness, ctx.args, "--stiffness")
+    names = [s.strip() for s in solvers.split(",") if s.strip()]
+    unknown = [n for n in names if n not in METHODS]
+    if unknown:
+        fail(f"unknown solver '{unknown[0]}' in --solvers; choose from {', '.join(METHODS)}")
+    if any(s <= 0 for s in stiffnesses):
+        fail("--stiffness values must be positive (Pa)")
+    try:
+        dev = resolve_device(device)
+        with console.status("benchmarking") as status:
+            result = run_convergence(mesh, stiffnesses, names, iterations, dev, precision, sweep, quality,
+                                     mesher, progress=lambda msg: status.update(msg))
+    except FrepdInputError as exc:
+        fail(str(exc))
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(result, indent=1))
+    if plot is not None:
+        plot_convergence(result, plot)
+    table = Table(title=f"{mesh.name}: {result['vertices']} vertices, {result['tets']} tets, {result['device']}")
+    for col in ("s (Pa)", "solver", "it→1e-2", "it→1e-3", "it→1e-4", "ms/it", "µs/tet/it", "ρ", "restarts"):
+        table.add_column(col, justify="right")
+    for case in result["cases"]:
+        for name, run in case["solvers"].items():
+            its = run["iterations_to"]
+            table.add_row(f"{case['stiffness']:g}", name, *[str(its[t]) if its[t] is not None else "—" for t in its],
+                          f"{run['ms_per_iteration']:.3f}", f"{run['us_per_tet_iteration']:.3f}",
+                          "" if run["rho"] is None else f"{run['rho']:.6f}", str(run["restarts"]))
+        if "best_hand_picked" in case:
+            b = case["best_hand_picked"]
+            table.add_row(f"{case['stiffness']:g}", "best hand-picked ρ", *[str(b[t]) for t in b], "", "", "", "")
+    console.print(table)
+    console.print(f"wrote {json_path}" + (f" and {plot}" if plot else ""))
+
+
+def main() -> None:
+    app()

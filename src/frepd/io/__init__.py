@@ -1,0 +1,1 @@
+"""File input and output: meshes in, results out."""

@@ -1,0 +1,1 @@
+"""Physics model: materials, the Model/State/Control containers and the ModelBuilder."""

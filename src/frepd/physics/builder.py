@@ -1,0 +1,370 @@
+"""ModelBuilder: collects solids, shells, pins, attachments and colliders on the host, then
+``finalize(device)`` builds the :class:`~frepd.physics.model.Model` on a device."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from frepd.errors import FrepdInputError
+from frepd.physics.materials import Material
+from frepd.physics.model import AttachmentTrack, ConstraintGroup, Model
+from frepd.precision import check_precision
+
+COLLIDER_KINDS = {"plane": 0, "sphere": 1, "box": 2, "capsule": 3, "mesh": 4}
+DEGENERATE_VOLUME = 1e-14  # relative to the element's longest edge cubed
+
+
+def _finite(name: str, array: np.ndarray) -> np.ndarray:
+    if not np.all(np.isfinite(array)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(array.reshape(len(array), -1)), axis=1))[0])
+        raise FrepdInputError(f"{name} row {bad} is not finite (NaN or inf); fix or remove it")
+    return array
+
+
+def _indices(name: str, elements, width: int, count: int) -> np.ndarray:
+    e = np.asarray(elements)
+    if e.ndim != 2 or e.shape[1] != width or not np.issubdtype(e.dtype, np.integer):
+        raise FrepdInputError(f"{name} must be an integer array of shape (M, {width}), got {e.shape}")
+    bad = np.flatnonzero((e < 0).any(axis=1) | (e >= count).any(axis=1))
+    if bad.size:
+        raise FrepdInputError(f"{name} element {int(bad[0])} refers to a vertex outside [0, {count})")
+    return e.astype(np.int64)
+
+
+def tet_rest_frames(X: np.ndarray, tets: np.ndarray, name: str = "tetrahedron"):
+    """Positive winding, rest volumes and Dm⁻¹ of tetrahedra; degenerate elements are refused.
+
+    Returns (tets with positive orientation, volumes (M,) m³, Dm⁻¹ (M,3,3), number flipped)."""
+    tets = tets.copy()
+    Dm = np.stack([X[tets[:, k]] - X[tets[:, 0]] for k in (1, 2, 3)], axis=2)
+    det = np.linalg.det(Dm)
+    flipped = det < 0
+    tets[flipped, 1], tets[flipped, 2] = tets[flipped, 2].copy(), tets[flipped, 1].copy()
+    Dm[flipped] = Dm[flipped][:, :, [1, 0, 2]]
+    volume = np.abs(det) / 6.0
+    edge = np.max(np.linalg.norm(Dm, axis=1), axis=1)
+    bad = np.flatnonzero(volume <= DEGENERATE_VOLUME * np.maximum(edge, 1e-300) ** 3)
+    if bad.size:
+        raise FrepdInputError(
+            f"{name} {int(bad[0])} (vertices {tets[bad[0]].tolist()}) has zero volume; "
+            "remove degenerate elements or re-mesh"
+        )
+    return tets, volume, np.linalg.inv(Dm), int(flipped.sum())
+
+
+def tet_coefficients(dm_inv: np.ndarray) -> np.ndarray:
+    """c_j of G = Σ_j x_j c_jᵀ for a tetrahedron: rows of Dm⁻¹, c_0 = -Σ rows. (M,4,3)."""
+    c = np.empty((len(dm_inv), 4, 3))
+    c[:, 1:] = dm_inv
+    c[:, 0] = -dm_inv.sum(axis=1)
+    return c
+
+
+def triangle_rest_frames(X: np.ndarray, tris: np.ndarray):
+    """Areas (M,) m² and Dm⁻¹ (M,2,2) of triangles in their own 2-D rest frames."""
+    e1 = X[tris[:, 1]] - X[tris[:, 0]]
+    e2 = X[tris[:, 2]] - X[tris[:, 0]]
+    n = np.cross(e1, e2)
+    area = 0.5 * np.linalg.norm(n, axis=1)
+    scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
+    bad = np.flatnonzero(area <= 1e-12 * np.maximum(scale, 1e-300) ** 2)
+    if bad.size:
+        raise FrepdInputError(
+            f"triangle {int(bad[0])} (vertices {tris[bad[0]].tolist()}) has zero area; remove degenerate faces"
+        )
+    u = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
+    w = np.cross(n / (2 * area[:, None]), u)
+    Dm = np.stack(
+        [np.stack([(e1 * u).sum(1), (e2 * u).sum(1)], 1), np.stack([(e1 * w).sum(1), (e2 * w).sum(1)], 1)], 1
+    )
+    return area, np.linalg.inv(Dm)
+
+
+def _cot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return (a * b).sum(1) / np.maximum(np.linalg.norm(np.cross(a, b), axis=1), 1e-300)
+
+
+def hinges_of(tris: np.ndarray) -> np.ndarray:
+    """Interior edges as hinges (e0, e1, opposite in face A, opposite in face B), (H,4)."""
+    edges = {}
+    hinges = []
+    for f, tri in enumerate(tris):
+        for k in range(3):
+            a, b, o = int(tri[k]), int(tri[(k + 1) % 3]), int(tri[(k + 2) % 3])
+            key = (min(a, b), max(a, b))
+            if key in edges:
+                other_face, other_opposite = edges.pop(key)
+                hinges.append((a, b, o, other_opposite))
+            else:
+                edges[key] = (f, o)
+    return np.asarray(hinges, dtype=np.int64).reshape(-1, 4)
+
+
+def hinge_coefficients(X: np.ndarray, hinges: np.ndarray):
+    """Bergou et al. 2006 cotangent weights K (H,4) of the hinge curvature vector Σ K_j x_j,
+    and the hinge's two triangle areas summed (H,)."""
+    x0, x1, x2, x3 = (X[hinges[:, k]] for k in range(4))
+    e0, e1, e2, e3, e4 = x1 - x0, x2 - x0, x3 - x0, x2 - x1, x3 - x1
+    c01, c02, c03, c04 = _cot(e0, e1), _cot(e0, e2), _cot(-e0, e3), _cot(-e0, e4)
+    K = np.stack([c03 + c04, c01 + c02, -c01 - c03, -c02 - c04], axis=1)
+    areas = 0.5 * (np.linalg.norm(np.cross(e0, e1), axis=1) + np.linalg.norm(np.cross(e0, e2), axis=1))
+    return K, areas
+
+
+class ModelBuilder:
+    """Collects the pieces of a simulation; units are SI (m, kg, s, Pa).
+
+    Example::
+
+        b = ModelBuilder()
+        b.add_solid(vertices, tets, Material(youngs_modulus=1e5, poisson_ratio=0.3))
+        b.add_ground(height=0.0)
+        model = b.finalize(device="cpu")
+    """
+
+    def __init__(self, gravity=(0.0, -9.81, 0.0), damping: float = 0.0):
+        self.positions: list[np.ndarray] = []
+        self.masses: list[np.ndarray] = []
+        self._pins: list[np.ndarray] = []
+        self._tets, self._tris, self._surface = [], [], []
+        self._groups: dict[str, list[dict]] = {}
+        self._tracks: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        self._attachment_count = 0
+        self.colliders = {"kinds": [], "positions": [], "rotations": [], "sizes": [], "frictions": [],
+                          "mesh_index": [], "meshes": []}
+        self.set_gravity(gravity)
+        self.set_damping(damping)
+
+    # -- global settings ------------------------------------------------------------------
+    def set_gravity(self, gravity) -> None:
+        g = np.asarray(gravity, dtype=np.float64)
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise FrepdInputError(f"gravity must be 3 finite numbers (m/s²), got {gravity!r}")
+        self.gravity = g
+
+    def set_damping(self, damping: float) -> None:
+        """Velocity damping rate (1/s): v ← v·exp(-damping·h) each step."""
+        if not np.isfinite(damping) or damping < 0:
+            raise FrepdInputError(f"damping must be a finite rate >= 0 (1/s), got {damping!r}")
+        self.damping = float(damping)
+
+    @property
+    def particle_count(self) -> int:
+        return sum(len(p) for p in self.positions)
+
+    def _add_particles(self, vertices, name: str) -> tuple[np.ndarray, int]:
+        X = np.asarray(vertices, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != 3 or len(X) == 0:
+            raise FrepdInputError(f"{name} vertices must be a non-empty array of shape (N, 3), got {X.shape}")
+        _finite(f"{name} vertex", X)
+        start = self.particle_count
+        self.positions.append(X)
+        self.masses.append(np.zeros(len(X)))
+        return X, start
+
+    def _add_group(self, kind: str, vertices, coefficients, weights, **data) -> None:
+        self._groups.setdefault(kind, []).append(
+            {"vertices": vertices, "coefficients": coefficients, "weights": weights, **data}
+        )
+
+    # -- bodies ---------------------------------------------------------------------------
+    def add_solid(self, vertices, tets, material: Material, name: str = "solid") -> range:
+        """Add a tetrahedral solid: vertices (N×3, m), tets (M×4). Winding is made positive.
+        Returns the range of its particle indices."""
+        X, start = self._add_particles(vertices, name)
+        T = _indices(f"{name} tetrahedron", tets, 4, len(X))
+        if len(T) == 0:
+            raise FrepdInputError(f"{name} has no tetrahedra")
+        T, volume, dm_inv, _ = tet_rest_frames(X, T, f"{name} tetrahedron")
+        np.add.at(self.masses[-1], T.reshape(-1), np.repeat(material.density * volume / 4.0, 4))
+        coef = tet_coefficients(dm_inv)
+        glob = T + start
+        self._tets.append(glob)
+        self._surface.append(_boundary_faces(T) + start)
+        self._add_group("strain", glob, coef, material.strain_weight_density * volume,
+                        dm_inv=dm_inv, limits=np.tile(material.strain_limits, (len(T), 1)))
+        wv = material.volume_weight_density
+        if wv > 0:
+            self._add_group("volume", glob, coef, wv * volume,
+                            dm_inv=dm_inv, limits=np.tile(material.volume_limits, (len(T), 1)))
+        return range(start, start + len(X))
+
+    def add_solid_from_file(self, path: str | Path, material: Material, *, transform=None,
+                            quality: bool = False, mesher: str = "tetgen") -> range:
+        """Add a solid from a tet-mesh file (meshio) or a closed surface (tetrahedralized by
+        ``mesher``); ``transform`` maps the N×3 vertices (e.g. to scale them)."""
+        from frepd.io.meshes import load_solid
+
+        vertices, tets = load_solid(path, quality=quality, mesher=mesher)
+        if transform is not None:
+            vertices = transform(vertices)
+        return self.add_solid(vertices, tets, material, name=str(path))
+
+    def add_shell(self, vertices, triangles, material: Material, name: str = "shell",
+                  bending: bool = True) -> range:
+        """Add a shell: vertices (N×3, m), triangles (M×3); membrane strain + hinge bending."""
+        X, start = self._add_particles(vertices, name)
+        F = _indices(f"{name} triangle", triangles, 3, len(X))
+        if len(F) == 0:
+            raise FrepdInputError(f"{name} has no triangles")
+        area, dm_inv = triangle_rest_frames(X, F)
+        np.add.at(self.masses[-1], F.reshape(-1), np.repeat(material.density * material.thickness * area / 3, 3))
+        coef = np.zeros((len(F), 3, 3))
+        coef[:, 1, :2] = dm_inv[:, 0]
+        coef[:, 2, :2] = dm_inv[:, 1]
+        coef[:, 0, :2] = -dm_inv.sum(axis=1)
+        self._tris.append(F + start)
+        self._surface.append(F + start)
+        self._add_group("membrane", F + start, coef,
+                        material.strain_weight_density * material.thickness * area,
+                        dm_inv=dm_inv, limits=np.tile(material.strain_limits, (len(F), 1)))
+        hinges = hinges_of(F)
+        if bending and len(hinges) and material.bending_modulus > 0:
+            K, areas = hinge_coefficients(X, hinges)
+            rest = np.linalg.norm(np.einsum("hj,hjk->hk", K, X[hinges]), axis=1)
+            hc = np.zeros((len(hinges), 4, 3))
+            hc[:, :, 0] = K
+            self._add_group("bending", hinges + start, hc, 3.0 * material.bending_modulus / areas, rest=rest)
+        return range(start, start + len(X))
+
+    # -- pins and attachments -------------------------------------------------------------
+    def _check_vertices(self, indices, what: str) -> np.ndarray:
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        n = self.particle_count
+        if idx.size and (idx.min() < 0 or idx.max() >= n):
+            raise FrepdInputError(f"{what} index out of range [0, {n}): {int(idx[(idx < 0) | (idx >= n)][0])}")
+        return idx
+
+    def pin(self, indices) -> None:
+        """Hard-pin vertices (global indices) at their Control targets (rest by default)."""
+        self._pins.append(self._check_vertices(indices, "pin"))
+
+    def add_attachment(self, indices, stiffness: float, targets=None, keyframes=None) -> range:
+        """Soft attachments of vertices to targets (weight ``stiffness`` N/m each).
+
+        ``targets`` (A×3) default the rest positions; ``keyframes`` is a list of
+        ``(time_s, targets A×3)`` interpolated linearly. Returns the attachment indices."""
+        idx = self._check_vertices(indices, "attachment")
+        if not np.isfinite(stiffness) or stiffness <= 0:
+            raise FrepdInputError(f"attachment stiffness must be a positive finite number (N/m), got {stiffness!r}")
+        rest = np.concatenate(self.positions)[idx]
+        tgt = rest if targets is None else _finite("attachment target", np.asarray(targets, np.float64).reshape(-1, 3))
+        if tgt.shape != rest.shape:
+            raise FrepdInputError(f"attachment targets must have shape {rest.shape}, got {tgt.shape}")
+        coef = np.zeros((len(idx), 1, 3))
+        coef[:, 0, 0] = 1.0
+        self._add_group("attachment", idx[:, None], coef, np.full(len(idx), float(stiffness)), targets=tgt)
+        start = self._attachment_count
+        self._attachment_count += len(idx)
+        if keyframes:
+            times = np.asarray([k[0] for k in keyframes], dtype=np.float64)
+            frames = np.stack([np.asarray(k[1], np.float64).reshape(rest.shape) for k in keyframes])
+            if np.any(np.diff(times) <= 0) or not np.all(np.isfinite(frames)):
+                raise FrepdInputError("attachment keyframes need increasing times and finite targets")
+            self._tracks.append((start, len(idx), times, frames))
+        return range(start, start + len(idx))
+
+    # -- colliders ------------------------------------------------------------------------
+    def _add_collider(self, kind, position, rotation, size, friction, mesh_index=-1) -> None:
+        if not np.isfinite(friction) or friction < 0:
+            raise FrepdInputError(f"collider friction must be a finite number >= 0, got {friction!r}")
+        rot = np.eye(3) if rotation is None else np.asarray(rotation, np.float64).reshape(3, 3)
+        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+            raise FrepdInputError("collider rotation must be a proper rotation matrix")
+        c = self.colliders
+        c["kinds"].append(COLLIDER_KINDS[kind])
+        c["positions"].append(_finite(f"{kind} position", np.asarray(position, np.float64).reshape(1, 3))[0])
+        c["rotations"].append(rot)
+        c["sizes"].append(np.asarray(size, np.float64))
+        c["frictions"].append(float(friction))
+        c["mesh_index"].append(mesh_index)
+
+    def add_ground(self, height: float = 0.0, normal=(0.0, 1.0, 0.0), friction: float = 0.5) -> None:
+        """Half-space {x : n·x >= height} with unit normal n."""
+        n = np.asarray(normal, np.float64)
+        if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) == 0:
+            raise FrepdInputError("ground normal must be a non-zero 3-vector")
+        n = n / np.linalg.norm(n)
+        self._add_collider("plane", n * height, None, n, friction)
+
+    def add_sphere(self, center, radius: float, friction: float = 0.5) -> None:
+        _require_positive("sphere radius", radius)
+        self._add_collider("sphere", center, None, (radius, 0, 0), friction)
+
+    def add_box(self, center, half_extents, rotation=None, friction: float = 0.5) -> None:
+        h = np.asarray(half_extents, np.float64)
+        if h.shape != (3,) or not np.all(np.isfinite(h) & (h > 0)):
+            raise FrepdInputError("box half_extents must be 3 positive numbers (m)")
+        self._add_collider("box", center, rotation, h, friction)
+
+    def add_capsule(self, center, radius: float, half_height: float, rotation=None, friction: float = 0.5) -> None:
+        """Capsule around the segment ±half_height along the local y axis."""
+        _require_positive("capsule radius", radius)
+        _require_positive("capsule half_height", half_height)
+        self._add_collider("capsule", center, rotation, (radius, half_height, 0), friction)
+
+    def add_mesh_collider(self, vertices, faces, friction: float = 0.5, query_radius: float = 1.0) -> None:
+        """Static closed triangle mesh (world space, m); vertices within query_radius are tested."""
+        V = _finite("mesh collider vertex", np.asarray(vertices, np.float64))
+        F = _indices("mesh collider triangle", faces, 3, len(V))
+        _require_positive("mesh collider query_radius", query_radius)
+        self.colliders["meshes"].append((V, F))
+        self._add_collider("mesh", (0, 0, 0), None, (query_radius, 0, 0), friction,
+                           mesh_index=len(self.colliders["meshes"]) - 1)
+
+    # -- finalize -------------------------------------------------------------------------
+    def finalize(self, device: str = "cpu", precision: str = "float32") -> Model:
+        """Build the Model on ``device`` ("cpu", "cuda", "cuda:0", ...) in ``precision``."""
+        import warp as wp
+
+        check_precision(precision)
+        if not self.positions:
+            raise FrepdInputError("the model is empty: add a solid or a shell first")
+        wp.init()
+        X = np.concatenate(self.positions)
+        masses = np.concatenate(self.masses)
+        pinned = np.zeros(len(X), dtype=bool)
+        for idx in self._pins:
+            pinned[idx] = True
+        massless = np.flatnonzero((masses <= 0) & ~pinned)
+        if massless.size:
+            raise FrepdInputError(
+                f"vertex {int(massless[0])} belongs to no element and has no mass; remove unused vertices"
+            )
+        groups = []
+        for kind in ("strain", "volume", "membrane", "bending", "attachment"):
+            parts = self._groups.get(kind)
+            if not parts:
+                continue
+            data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]
+                    if k not in ("vertices", "coefficients", "weights")}
+            groups.append(ConstraintGroup(
+                kind,
+                np.concatenate([p["vertices"] for p in parts]),
+                np.concatenate([p["coefficients"] for p in parts]),
+                np.concatenate([p["weights"] for p in parts]),
+                data,
+            ))
+        tracks = [AttachmentTrack(s, c, t, f) for s, c, t, f in self._tracks]
+        return Model(
+            device=device, precision=precision, rest_positions=X, masses=masses, pinned=pinned,
+            groups=groups, attachment_tracks=tracks, gravity=self.gravity, damping=self.damping,
+            colliders=self.colliders,
+            surface_triangles=np.concatenate(self._surface) if self._surface else np.zeros((0, 3), np.int64),
+            tets=np.concatenate(self._tets) if self._tets else np.zeros((0, 4), np.int64),
+        )
+
+
+def _require_positive(name: str, value: float) -> None:
+    if not np.isfinite(value) or value <= 0:
+        raise FrepdInputError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def _boundary_faces(tets: np.ndarray) -> np.ndarray:
+    """Faces used by exactly one tetrahedron, oriented outwards (positively wound tets)."""
+    faces = np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 3, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 1]]])
+    key = np.sort(faces, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return faces[counts[inverse.reshape(-1)] == 1]

@@ -1,0 +1,291 @@
+"""Model (static, on a device), State (positions, velocities) and Control (time-varying
+targets): the Newton / warp.sim separation (DESIGN §7)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import warp as wp
+
+from frepd.errors import FrepdInputError
+from frepd.precision import types_of
+
+
+@dataclass
+class ConstraintGroup:
+    """Constraints of one kind in the generic form ``A_c S_c q = Σ_j x_{v_j} c_jᵀ``.
+
+    ``vertices`` (M, n) int, ``coefficients`` (M, n, 3) unweighted c_j, ``weights`` (M,) PD
+    weights (J per unit of the squared constraint norm). ``data`` holds what the kind's
+    projection kernel needs (host arrays)."""
+
+    kind: str
+    vertices: np.ndarray
+    coefficients: np.ndarray
+    weights: np.ndarray
+    data: dict = field(default_factory=dict)
+
+    @property
+    def count(self) -> int:
+        return len(self.weights)
+
+
+@dataclass
+class AttachmentTrack:
+    """Keyframed targets of attachments ``[start, start+count)``: times (F,), targets (F, count, 3)."""
+
+    start: int
+    count: int
+    times: np.ndarray
+    targets: np.ndarray
+
+    def at(self, time: float) -> np.ndarray:
+        """Targets at ``time`` (s), piecewise linear, held constant outside the keyframes."""
+        if len(self.times) == 1:
+            return self.targets[0]
+        k = int(np.clip(np.searchsorted(self.times, time) - 1, 0, len(self.times) - 2))
+        t0, t1 = self.times[k], self.times[k + 1]
+        a = float(np.clip((time - t0) / (t1 - t0), 0.0, 1.0))
+        return (1 - a) * self.targets[k] + a * self.targets[k + 1]
+
+
+class State:
+    """Positions ``q`` (N×3, m) and velocities ``v`` (N×3, m/s) on the model's device."""
+
+    def __init__(self, q: wp.array, v: wp.array):
+        self.q = q
+        self.v = v
+
+    def positions(self) -> np.ndarray:
+        return self.q.numpy().astype(np.float64)
+
+    def velocities(self) -> np.ndarray:
+        return self.v.numpy().astype(np.float64)
+
+
+class Control:
+    """Time-varying inputs: targets of hard pins (N×3, only pinned rows matter) and of soft
+    attachments (A×3), both in m. Set them each step or fill them from keyframes."""
+
+    def __init__(self, pin_targets: wp.array, attachment_targets: wp.array):
+        self.pin_targets = pin_targets
+        self.attachment_targets = attachment_targets
+
+    def set_pin_targets(self, targets: np.ndarray) -> None:
+        self.pin_targets.assign(np.asarray(targets, dtype=np.float64))
+
+    def set_attachment_targets(self, targets: np.ndarray) -> None:
+        self.attachment_targets.assign(np.asarray(targets, dtype=np.float64).reshape(-1, 3))
+
+
+class Model:
+    """Static simulation data on one device: rest shape, masses, constraints, the constant
+    matrix ``K = Σ w_c S_cᵀ A_cᵀ A_c S_c`` (CSR; the solver adds M/h²), vertex→constraint
+    incidences, pins and colliders. Built by :class:`frepd.physics.builder.ModelBuilder`."""
+
+    def __init__(
+        self,
+        *,
+        device: str,
+        precision: str,
+        rest_positions: np.ndarray,
+        masses: np.ndarray,
+        pinned: np.ndarray,
+        groups: list[ConstraintGroup],
+        attachment_tracks: list[AttachmentTrack],
+        gravity: np.ndarray,
+        damping: float,
+        colliders: dict,
+        surface_triangles: np.ndarray,
+        tets: np.ndarray,
+    ):
+        self.device = wp.get_device(device)
+        self.precision = precision
+        self.types = types_of(precision)
+        self.rest_positions = rest_positions
+        self.masses = masses
+        self.groups = groups
+        self.attachment_tracks = attachment_tracks
+        self.gravity = gravity
+        self.damping = damping
+        self.surface_triangles = surface_triangles
+        self.tets = tets
+        self.particle_count = len(rest_positions)
+        self.version = 0
+        self._colliders_host = colliders
+        self._collider_meshes = []
+        self.mass = self._array(masses, self.types.Real)
+        self._upload_groups()
+        self._upload_colliders()
+        self._pinned_host = np.zeros(self.particle_count, dtype=np.int32)
+        self.set_pinned(np.flatnonzero(pinned))
+        self.assemble()
+
+    # -- device helpers -------------------------------------------------------------------
+    def _array(self, values, dtype) -> wp.array:
+        return wp.array(np.ascontiguousarray(values), dtype=dtype, device=self.device)
+
+    def group(self, kind: str) -> ConstraintGroup | None:
+        for g in self.groups:
+            if g.kind == kind:
+                return g
+        return None
+
+    @property
+    def constraint_count(self) -> int:
+        return sum(g.count for g in self.groups)
+
+    def group_offset(self, kind: str) -> int:
+        offset = 0
+        for g in self.groups:
+            if g.kind == kind:
+                return offset
+            offset += g.count
+        raise KeyError(kind)
+
+    def _upload_groups(self) -> None:
+        t = self.types
+        self.device_groups = {}
+        for g in self.groups:
+            d = {"weights": self._array(g.weights, t.Real)}
+            if g.kind in ("strain", "volume"):
+                d["tets"] = self._array(g.vertices.astype(np.int32), wp.vec4i)
+                d["dm_inv"] = self._array(g.data["dm_inv"], t.Mat33)
+                d["limits"] = self._array(g.data["limits"], t.Vec2)
+            elif g.kind == "membrane":
+                d["tris"] = self._array(g.vertices.astype(np.int32), wp.vec3i)
+                d["dm_inv"] = self._array(g.data["dm_inv"], t.Mat22)
+                d["limits"] = self._array(g.data["limits"], t.Vec2)
+            elif g.kind == "bending":
+                d["hinges"] = self._array(g.vertices.astype(np.int32), wp.vec4i)
+                d["coefficients"] = self._array(g.coefficients[:, :, 0], t.Vec4)
+                d["rest"] = self._array(g.data["rest"], t.Real)
+            elif g.kind == "attachment":
+                d["vertices"] = self._array(g.vertices[:, 0].astype(np.int32), wp.int32)
+            self.device_groups[g.kind] = d
+
+    def _upload_colliders(self) -> None:
+        t, c = self.types, self._colliders_host
+        self.collider_count = len(c["kinds"])
+        meshes = []
+        for verts, faces in c["meshes"]:
+            mesh = wp.Mesh(
+                points=wp.array(verts, dtype=wp.vec3f, device=self.device),
+                indices=wp.array(faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=self.device),
+                support_winding_number=True,
+            )
+            meshes.append(mesh)
+        self._collider_meshes = meshes
+        ids = np.array([meshes[m].id if m >= 0 else 0 for m in c["mesh_index"]], dtype=np.uint64)
+        self.collider_kinds = self._array(np.asarray(c["kinds"], dtype=np.int32).reshape(-1), wp.int32)
+        self.collider_positions = self._array(np.asarray(c["positions"]).reshape(-1, 3), t.Vec3)
+        self.collider_rotations = self._array(np.asarray(c["rotations"]).reshape(-1, 3, 3), t.Mat33)
+        self.collider_sizes = self._array(np.asarray(c["sizes"]).reshape(-1, 3), t.Vec3)
+        self.collider_frictions = self._array(np.asarray(c["frictions"], dtype=np.float64).reshape(-1), t.Real)
+        self.collider_meshes = self._array(ids.reshape(-1), wp.uint64)
+
+    # -- pins and weights -----------------------------------------------------------------
+    @property
+    def pinned_mask(self) -> np.ndarray:
+        return self._pinned_host.astype(bool)
+
+    def set_pinned(self, indices) -> None:
+        """Make exactly the vertices ``indices`` hard pins (the solver refactorises)."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size and (idx.min() < 0 or idx.max() >= self.particle_count):
+            raise FrepdInputError(f"pin index out of range [0, {self.particle_count})")
+        mask = np.zeros(self.particle_count, dtype=np.int32)
+        mask[idx] = 1
+        self._pinned_host = mask
+        self.pinned = self._array(mask, wp.int32)
+        self.free_indices = np.flatnonzero(mask == 0)
+        self.free = self._array(self.free_indices.astype(np.int32), wp.int32)
+        self.version += 1
+
+    def set_weights(self, kind: str, weights) -> None:
+        """Replace the PD weights of constraint group ``kind`` (M,); rebuilds the matrix."""
+        g = self.group(kind)
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        if g is None or w.shape != g.weights.shape or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise FrepdInputError(f"weights for '{kind}' must be {0 if g is None else g.count} finite values >= 0")
+        g.weights = w
+        self.device_groups[kind]["weights"] = self._array(w, self.types.Real)
+        self.assemble()
+        self.version += 1
+
+    # -- global matrix --------------------------------------------------------------------
+    def assemble(self) -> None:
+        """Build the incidence lists and the CSR of K on the device from the groups."""
+        n = self.particle_count
+        rows, cols, vals = [], [], []
+        inc_v, inc_c, inc_coef = [], [], []
+        offset = 0
+        for g in self.groups:
+            wc = g.coefficients * g.weights[:, None, None]
+            local = np.einsum("mik,mjk->mij", wc, g.coefficients)
+            nv = g.vertices.shape[1]
+            rows.append(np.repeat(g.vertices, nv, axis=1).reshape(-1))
+            cols.append(np.tile(g.vertices, (1, nv)).reshape(-1))
+            vals.append(local.reshape(-1))
+            inc_v.append(g.vertices.reshape(-1))
+            inc_c.append(np.repeat(np.arange(g.count) + offset, nv))
+            inc_coef.append(wc.reshape(-1, 3))
+            offset += g.count
+        cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))
+        K = sp.coo_matrix((cat(vals, np.float64), (cat(rows, np.int64), cat(cols, np.int64))), shape=(n, n))
+        K = K.tocsr()
+        K.sum_duplicates()
+        K.sort_indices()
+        self.stiffness_matrix = K
+        order = np.argsort(cat(inc_v, np.int64), kind="stable")
+        inc_vertex = cat(inc_v, np.int64)[order]
+        inc_offsets = np.zeros(n + 1, dtype=np.int32)
+        np.cumsum(np.bincount(inc_vertex, minlength=n), out=inc_offsets[1:])
+        t = self.types
+        self.inc_offsets = self._array(inc_offsets, wp.int32)
+        self.inc_constraint = self._array(cat(inc_c, np.int32)[order], wp.int32)
+        coef = np.concatenate(inc_coef)[order] if inc_coef else np.zeros((0, 3))
+        self.inc_coefficient = self._array(coef, t.Vec3)
+        self.row_offsets = self._array(K.indptr.astype(np.int32), wp.int32)
+        self.columns = self._array(K.indices.astype(np.int32), wp.int32)
+        self.values = self._array(K.data, t.Real)
+        self.diagonal = self._array(K.diagonal(), t.Real)
+
+    def system_matrix(self, dt: float) -> sp.csr_matrix:
+        """A = K + M/h² (float64, host, all vertices)."""
+        return (self.stiffness_matrix + sp.diags(self.masses / dt**2)).tocsr()
+
+    # -- states and controls --------------------------------------------------------------
+    def state(self, positions: np.ndarray | None = None, velocities: np.ndarray | None = None) -> State:
+        """A State at ``positions`` (default: rest) with ``velocities`` (default: zero)."""
+        q = self.rest_positions if positions is None else np.asarray(positions, dtype=np.float64)
+        v = np.zeros_like(self.rest_positions) if velocities is None else np.asarray(velocities, np.float64)
+        if q.shape != self.rest_positions.shape or v.shape != q.shape:
+            raise FrepdInputError(f"state arrays must have shape {self.rest_positions.shape}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise FrepdInputError("state positions and velocities must be finite (found NaN or inf)")
+        return State(self._array(q, self.types.Vec3), self._array(v, self.types.Vec3))
+
+    def attachment_targets_at(self, time: float) -> np.ndarray:
+        g = self.group("attachment")
+        targets = np.zeros((0 if g is None else g.count, 3))
+        if g is not None:
+            targets[:] = g.data["targets"]
+        for track in self.attachment_tracks:
+            targets[track.start : track.start + track.count] = track.at(time)
+        return targets
+
+    def control(self, time: float = 0.0) -> Control:
+        """A Control with pins at their rest positions and attachments at their keyframes."""
+        t = self.types
+        return Control(
+            self._array(self.rest_positions, t.Vec3),
+            self._array(self.attachment_targets_at(time), t.Vec3),
+        )
+
+    def update_control(self, control: Control, time: float) -> None:
+        """Set the keyframed attachment targets of ``control`` to their values at ``time`` (s)."""
+        if self.attachment_tracks:
+            control.set_attachment_targets(self.attachment_targets_at(time))

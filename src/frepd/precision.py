@@ -1,0 +1,70 @@
+"""One Warp kernel source, compiled once per floating-point precision.
+
+Every file in ``frepd/kernels`` is written against the aliases returned by
+:func:`scalar_types` (``Real``, ``Vec3``, ``Mat33`` ...). :func:`kernel_module` executes
+that file under the name ``frepd.kernels.<name>_<precision>``, so float32 and float64
+become two ordinary Warp modules: both compile ahead of time for CUDA without overloads.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType, SimpleNamespace
+
+import warp as wp
+
+PRECISIONS = ("float32", "float64")
+KERNEL_DIR = Path(__file__).parent / "kernels"
+# Modules with kernels (polar.py holds Warp functions only, compiled into constraints).
+KERNEL_MODULES = ("constraints", "global_step", "contact")
+
+_TYPES = {
+    "float32": SimpleNamespace(
+        Real=wp.float32, Vec2=wp.vec2f, Vec3=wp.vec3f, Vec4=wp.vec4f, Mat22=wp.mat22f, Mat33=wp.mat33f
+    ),
+    "float64": SimpleNamespace(
+        Real=wp.float64, Vec2=wp.vec2d, Vec3=wp.vec3d, Vec4=wp.vec4d, Mat22=wp.mat22d, Mat33=wp.mat33d
+    ),
+}
+
+
+def check_precision(precision: str) -> str:
+    """Return ``precision`` if it is ``"float32"`` or ``"float64"``, else raise ValueError."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    return precision
+
+
+def precision_of(module_name: str) -> str:
+    """The precision a kernel module was loaded for, read from its name suffix."""
+    suffix = module_name.rsplit("_", 1)[-1]
+    if suffix not in PRECISIONS:
+        raise ImportError(
+            f"{module_name} is a kernel source; load it with frepd.precision.kernel_module(name, precision)"
+        )
+    return suffix
+
+
+def scalar_types(module_name: str) -> SimpleNamespace:
+    """Warp scalar, vector and matrix types for the precision encoded in ``module_name``."""
+    return _TYPES[precision_of(module_name)]
+
+
+def types_of(precision: str) -> SimpleNamespace:
+    """Warp types (Real, Vec3, Mat33, ...) of ``precision``."""
+    return _TYPES[check_precision(precision)]
+
+
+def kernel_module(name: str, precision: str) -> ModuleType:
+    """Import kernel source ``frepd/kernels/<name>.py`` compiled for ``precision``."""
+    check_precision(precision)
+    key = f"frepd.kernels.{name}_{precision}"
+    module = sys.modules.get(key)
+    if module is None:
+        spec = importlib.util.spec_from_file_location(key, KERNEL_DIR / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        spec.loader.exec_module(module)
+    return module

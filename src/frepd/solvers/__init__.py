@@ -1,0 +1,1 @@
+"""Solvers: Projective Dynamics with selectable global steps, and their parameters."""

@@ -1,0 +1,42 @@
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import warp as wp
+
+wp.config.quiet = True
+wp.init()
+
+SHARED = Path(os.environ.get("FREPD_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+MESHES = SHARED / "data" / "meshes"
+
+
+def box_tets(n: int = 3, size=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+    """A box of n³ cubes, each split into 6 tetrahedra (Kuhn subdivision), centred at 0."""
+    g = np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, n + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    g = g * np.asarray(size)
+    idx = lambda i, j, k: (i * (n + 1) + j) * (n + 1) + k  # noqa: E731
+    tets = []
+    perms = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]
+    for i in range(n):
+        for j in range(n):
+            for k in range(n):
+                for p in perms:
+                    c = [0, 0, 0]
+                    path = [idx(i, j, k)]
+                    for axis in p:
+                        c[axis] += 1
+                        path.append(idx(i + c[0], j + c[1], k + c[2]))
+                    tets.append(path)
+    return g, np.asarray(tets)
+
+
+@pytest.fixture(scope="session")
+def spot_tets():
+    from frepd.io.meshes import load_tet_mesh
+
+    path = MESHES / "spot_tets.vtk"
+    if not path.exists():
+        pytest.skip(f"{path} not found (set FREPD_SHARED)")
+    return load_tet_mesh(path)

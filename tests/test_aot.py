@@ -1,0 +1,15 @@
+"""Every kernel module compiles for CUDA ahead of time (sm_80, sm_90); no GPU needed."""
+
+import pytest
+import warp as wp
+
+from frepd.precision import KERNEL_MODULES, PRECISIONS, kernel_module
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+@pytest.mark.parametrize("name", KERNEL_MODULES)
+def test_kernel_module_compiles_for_cuda(name, precision, tmp_path):
+    module = kernel_module(name, precision)
+    artifacts = wp.compile_aot_module(module, arch=[80, 90], module_dir=tmp_path)
+    assert len(artifacts) == 2 and all(p.exists() and p.stat().st_size > 0 for p in artifacts)
+    assert {p.suffixes[-2] for p in artifacts} == {".sm80", ".sm90"}

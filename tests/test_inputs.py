@@ -1,0 +1,122 @@
+"""Bad input gets one clear sentence naming what is wrong."""
+
+import numpy as np
+import pytest
+from conftest import MESHES, box_tets
+
+import frepd
+from frepd.errors import FrepdInputError
+from frepd.io.meshes import load_solid, load_surface
+
+SOFT = frepd.Material(stiffness=1e4)
+
+
+def one_sentence(exc: pytest.ExceptionInfo) -> str:
+    msg = str(exc.value)
+    assert "\n" not in msg and len(msg) < 300
+    return msg
+
+
+def test_degenerate_tet_is_named():
+    rest, tets = box_tets(1)
+    rest = np.vstack([rest, rest[:1] + 0.5 * (rest[1] - rest[0])])
+    tets = np.vstack([tets, [[0, 1, len(rest) - 1, 1]]])
+    with pytest.raises(FrepdInputError) as e:
+        frepd.ModelBuilder().add_solid(rest, tets, SOFT)
+    assert "tetrahedron 6" in one_sentence(e) and "zero volume" in str(e.value)
+
+
+def test_inverted_rest_tets_are_rewound():
+    rest, tets = box_tets(1)
+    b = frepd.ModelBuilder(gravity=(0, 0, 0))
+    b.add_solid(rest, tets[:, [0, 2, 1, 3]], SOFT)
+    model = b.finalize()
+    T = model.tets
+    Dm = np.stack([rest[T[:, k]] - rest[T[:, 0]] for k in (1, 2, 3)], axis=2)
+    assert np.all(np.linalg.det(Dm) > 0)
+
+
+@pytest.mark.parametrize("bad", ["index", "nan", "shape"])
+def test_bad_arrays(bad):
+    rest, tets = box_tets(1)
+    if bad == "index":
+        tets = tets.copy()
+        tets[2, 3] = 99
+        match = "element 2"
+    elif bad == "nan":
+        rest = rest.copy()
+        rest[4, 1] = np.nan
+        match = "row 4"
+    else:
+        tets = tets[:, :3]
+        match = "shape"
+    with pytest.raises(FrepdInputError, match=match) as e:
+        frepd.ModelBuilder().add_solid(rest, tets, SOFT)
+    one_sentence(e)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"stiffness": -1.0}, "stiffness"), ({"youngs_modulus": float("nan")}, "youngs_modulus"),
+    ({"stiffness": 1.0, "youngs_modulus": 1.0}, "exactly one"), ({"youngs_modulus": 1e5, "poisson_ratio": 0.5},
+                                                                 "poisson_ratio"),
+    ({"stiffness": 1.0, "density": 0.0}, "density"), ({"stiffness": 1.0, "strain_limits": (1.2, 1.5)},
+                                                     "strain_limits"),
+])
+def test_impossible_materials(kwargs, field):
+    with pytest.raises(FrepdInputError, match=field) as e:
+        frepd.Material(**kwargs)
+    one_sentence(e)
+
+
+def test_solver_parameters_are_checked():
+    rest, tets = box_tets(1)
+    b = frepd.ModelBuilder()
+    b.add_solid(rest, tets, SOFT)
+    model = b.finalize()
+    for kwargs, match in [({"method": "gauss"}, "unknown global step"), ({"rho": 1.5}, "rho"),
+                          ({"gamma": "fast"}, "gamma"), ({"iterations": 0}, "iterations")]:
+        with pytest.raises(FrepdInputError, match=match):
+            frepd.PDSolver(model, **kwargs)
+    solver = frepd.PDSolver(model)
+    with pytest.raises(FrepdInputError, match="dt"):
+        solver.step(model.state(), model.state(), None, float("nan"))
+    with pytest.raises(FrepdInputError, match="finite"):
+        model.state(np.full_like(rest, np.nan))
+
+
+def test_open_surface_refused_as_solid():
+    path = MESHES / "suzanne.obj"
+    if not path.exists():
+        pytest.skip("shared meshes missing")
+    with pytest.raises(FrepdInputError) as e:
+        load_solid(path)
+    msg = one_sentence(e)
+    assert "open" in msg and "shell" in msg
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(FrepdInputError, match="does not exist"):
+        load_surface(tmp_path / "missing.obj")
+    junk = tmp_path / "junk.obj"
+    junk.write_bytes(b"\x00\x01garbage\xff" * 10)
+    with pytest.raises(FrepdInputError, match="junk.obj"):
+        load_surface(junk)
+    with pytest.raises(FrepdInputError, match="unknown mesh type"):
+        load_solid(tmp_path / "x.xyz")
+    (tmp_path / "x.xyz").write_text("1 2 3")
+    with pytest.raises(FrepdInputError, match="unknown mesh type"):
+        load_solid(tmp_path / "x.xyz")
+    vtk = tmp_path / "bad.vtk"
+    vtk.write_text("# vtk DataFile Version 2.0\nnot really\nASCII\n")
+    with pytest.raises(FrepdInputError, match="bad.vtk"):
+        load_solid(vtk)
+
+
+def test_massless_vertex_and_empty_model():
+    rest, tets = box_tets(1)
+    b = frepd.ModelBuilder()
+    b.add_solid(np.vstack([rest, [[5.0, 5.0, 5.0]]]), tets, SOFT)
+    with pytest.raises(FrepdInputError, match="vertex 8"):
+        b.finalize()
+    with pytest.raises(FrepdInputError, match="empty"):
+        frepd.ModelBuilder().finalize()

@@ -1,0 +1,143 @@
+"""Polar decomposition through invariants against a float64 SVD reference."""
+
+import numpy as np
+import pytest
+import warp as wp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from reference import random_rotation, svd_polar
+
+from frepd.precision import kernel_module, types_of
+
+
+def _kernels(precision: str):
+    polar = kernel_module("polar", precision)
+    t = types_of(precision)
+
+    @wp.kernel(module="unique")
+    def rotations(G: wp.array(dtype=t.Mat33), R: wp.array(dtype=t.Mat33)):
+        i = wp.tid()
+        R[i] = polar.polar_rotation(G[i])
+
+    @wp.kernel(module="unique")
+    def strain(G: wp.array(dtype=t.Mat33), lo: t.Real, hi: t.Real, out: wp.array(dtype=t.Mat33)):
+        i = wp.tid()
+        out[i] = polar.project_strain(G[i], lo, hi)
+
+    @wp.kernel(module="unique")
+    def volume(G: wp.array(dtype=t.Mat33), lo: t.Real, hi: t.Real, out: wp.array(dtype=t.Mat33)):
+        i = wp.tid()
+        out[i] = polar.project_volume(G[i], lo, hi)
+
+    @wp.kernel(module="unique")
+    def membrane(g0: wp.array(dtype=t.Vec3), g1: wp.array(dtype=t.Vec3), lo: t.Real, hi: t.Real,
+                 r0: wp.array(dtype=t.Vec3), r1: wp.array(dtype=t.Vec3)):
+        i = wp.tid()
+        a, b = polar.project_membrane(g0[i], g1[i], lo, hi)
+        r0[i] = a
+        r1[i] = b
+
+    return t, rotations, strain, volume, membrane
+
+
+KERNELS = {p: _kernels(p) for p in ("float32", "float64")}
+
+
+def polar_warp(G: np.ndarray, precision: str = "float64") -> np.ndarray:
+    t, rotations, *_ = KERNELS[precision]
+    a = wp.array(G, dtype=t.Mat33)
+    out = wp.zeros_like(a)
+    wp.launch(rotations, len(G), inputs=[a], outputs=[out])
+    return out.numpy().astype(np.float64)
+
+
+def matrices(kind: str, n: int = 400, seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    R = np.stack([random_rotation(rng) for _ in range(n)])
+    W = np.stack([random_rotation(rng) for _ in range(n)])
+    if kind == "random":
+        return rng.standard_normal((n, 3, 3)) + 2 * np.eye(3)
+    if kind == "rotated":
+        return R
+    if kind == "large_stretch":
+        s = np.exp(rng.uniform(-1.5, 2.5, (n, 3)))
+        return R @ (s[:, :, None] * W)
+    if kind == "near_singular":
+        s = np.stack([rng.uniform(0.5, 2, n), rng.uniform(0.5, 2, n), 10 ** rng.uniform(-6, -2, n)], 1)
+        return R @ (s[:, :, None] * W)
+    raise ValueError(kind)
+
+
+@pytest.mark.parametrize("kind", ["random", "rotated", "large_stretch", "near_singular"])
+def test_invariants_match_svd_float64(kind):
+    G = matrices(kind)
+    G = G[np.linalg.det(G) > 0]
+    R = polar_warp(G)
+    assert np.abs(R - svd_polar(G)).max() < 1e-9
+
+
+@pytest.mark.parametrize("kind", ["random", "rotated", "large_stretch", "near_singular"])
+def test_invariants_match_svd_float32(kind):
+    G = matrices(kind)
+    G = G[np.linalg.det(G) > 0]
+    err = np.abs(polar_warp(G, "float32") - svd_polar(G)).max(axis=(1, 2))
+    assert np.median(err) < 1e-6 and err.max() < 2e-5
+
+
+def test_inverted_elements_give_proper_rotations():
+    G = matrices("random", seed=4)
+    G[:, :, 0] *= -1  # reflect: det < 0
+    G = np.concatenate([G, np.zeros((1, 3, 3)), np.diag([1.0, 1.0, 0.0])[None]])
+    R = polar_warp(G)
+    assert np.allclose(np.linalg.det(R), 1.0, atol=1e-9)
+    assert np.allclose(R @ np.swapaxes(R, 1, 2), np.eye(3), atol=1e-9)
+    inv = np.linalg.det(G) < 0
+    # the closest rotation: the SVD with the smallest singular value's sign flipped
+    assert np.abs(R[inv] - svd_polar(G[inv])).max() < 1e-9
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(0.05, 5.0), min_size=3, max_size=3), st.integers(0, 2**31 - 1))
+def test_polar_is_rotation_factor(stretches, seed):
+    rng = np.random.default_rng(seed)
+    R0, W = random_rotation(rng), random_rotation(rng)
+    G = R0 @ np.diag(stretches) @ W
+    R = polar_warp(G[None])[0]
+    U = R.T @ G
+    assert np.allclose(U, U.T, atol=1e-8) and np.all(np.linalg.eigvalsh(0.5 * (U + U.T)) > 0)
+
+
+def test_strain_limits_clamp_singular_values():
+    t, _, strain, _, _ = KERNELS["float64"]
+    G = matrices("large_stretch", 200)
+    out = wp.zeros(len(G), dtype=t.Mat33)
+    wp.launch(strain, len(G), inputs=[wp.array(G, dtype=t.Mat33), 0.9, 1.1], outputs=[out])
+    P = out.numpy()
+    U, s, Vt = np.linalg.svd(G)
+    expected = U @ (np.clip(s, 0.9, 1.1)[:, :, None] * Vt)
+    assert np.abs(P - expected).max() < 1e-9
+
+
+def test_volume_projection_reaches_limits():
+    t, _, _, volume, _ = KERNELS["float64"]
+    G = matrices("large_stretch", 200)
+    out = wp.zeros(len(G), dtype=t.Mat33)
+    wp.launch(volume, len(G), inputs=[wp.array(G, dtype=t.Mat33), 0.95, 1.05], outputs=[out])
+    det = np.linalg.det(out.numpy())
+    assert np.all((det > 0.95 - 1e-7) & (det < 1.05 + 1e-7))
+    inside = (np.linalg.det(G) > 0.95) & (np.linalg.det(G) < 1.05)
+    assert np.allclose(out.numpy()[inside], G[inside])
+
+
+@pytest.mark.parametrize("limits", [(1.0, 1.0), (0.9, 1.2)])
+def test_membrane_projection_matches_svd(limits):
+    t, _, _, _, membrane = KERNELS["float64"]
+    rng = np.random.default_rng(5)
+    G = rng.standard_normal((300, 3, 2))
+    outs = [wp.zeros(len(G), dtype=t.Vec3) for _ in range(2)]
+    wp.launch(membrane, len(G), inputs=[wp.array(G[:, :, 0], dtype=t.Vec3), wp.array(G[:, :, 1], dtype=t.Vec3),
+                                        *limits], outputs=outs)
+    P = np.stack([o.numpy() for o in outs], axis=2)
+    U, s, Vt = np.linalg.svd(G, full_matrices=False)
+    expected = U @ (np.clip(s, *limits)[:, :, None] * Vt)
+    assert np.abs(P - expected).max() < 1e-8
