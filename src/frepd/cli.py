@@ -104,5 +104,177 @@ def bench_convergence(
     console.print(f"wrote {json_path}" + (f" and {plot}" if plot else ""))
 
 
+def _guard(action):
+    """Run ``action``; a FrepdInputError becomes one red line and exit code 2."""
+    try:
+        return action()
+    except FrepdInputError as exc:
+        fail(str(exc))
+
+
+@app.command()
+def make(
+    surface: Path | None = typer.Argument(None, help="Surface (OBJ/PLY/STL) or tet mesh to build the object on."),
+    output: Path = typer.Option(..., "-o", "--output", help="The .frep file to write."),
+    solid: bool = typer.Option(True, "--solid/--shell", help="A solid (closed surface) or a shell."),
+    perturbations: int | None = typer.Option(None, "--perturbations", help="Total perturbations, spread evenly."),
+    per_patch: int | None = typer.Option(None, "--per-patch", help="Perturbations on every patch."),
+    amplitude: float = typer.Option(0.3, help="Amplitude relative to the perturbation's in-plane radius."),
+    seed: int = typer.Option(0, help="Random seed (the output is reproducible)."),
+    paper_test: int | None = typer.Option(None, help="Write the paper's test object 1, 2 or 3 instead."),
+    inline: bool = typer.Option(False, help="Store the base mesh inside the .frep instead of by path."),
+) -> None:
+    """Make a valid free-form object: seeded perturbations whose supports fit their patches."""
+    from frepd.geometry.generate import object_from_mesh, paper_test_object, random_perturbations
+    from frepd.io.frep_format import save_frep
+
+    def action():
+        if paper_test is not None:
+            obj, mesh_file = paper_test_object(paper_test), None
+        else:
+            if surface is None:
+                raise FrepdInputError("give a SURFACE mesh or --paper-test N")
+            obj = object_from_mesh(surface, "solid" if solid else "shell")
+            count = perturbations if perturbations is not None or per_patch is not None else obj.patch_count
+            obj.perturbations = random_perturbations(obj, count if per_patch is None else None, per_patch,
+                                                     amplitude, seed)
+            mesh_file = None if inline else surface
+        save_frep(obj, output, mesh_file)
+        console.print(f"wrote {output}: {obj.kind}, {obj.patch_count} patches, {obj.perturbation_count} perturbations")
+
+    _guard(action)
+
+
+def _states_for(source: Path | None, vertex_count: int):
+    from frepd.io.export import load_states
+
+    if source is None:
+        return None
+    return load_states(source / "states.npz" if source.is_dir() else source, vertex_count)
+
+
+def _object_and_states(target: Path, state: Path | None):
+    """A .frep file (optionally with a state file) or a run directory → (object, frames or None)."""
+    from frepd.io.frep_format import load_frep
+
+    if target.is_dir():
+        obj, _, _ = load_frep(target / "object.frep")
+        return obj, _states_for(target, len(obj.vertices))
+    obj, _, _ = load_frep(target)
+    return obj, _states_for(state, len(obj.vertices))
+
+
+@app.command("export")
+def export_cmd(
+    target: Path = typer.Argument(..., help="OBJECT.frep or a run directory."),
+    output: Path = typer.Option(..., "-o", "--output", help="OUT.obj, .ply, .glb, .usd or .usda."),
+    state: Path | None = typer.Option(None, help="State file (.npz with q or frames) or run directory."),
+    level: int = typer.Option(4, help="Tessellation level L (L² triangles per patch)."),
+    frame: int = typer.Option(-1, help="Frame to export to OBJ/PLY/glTF (default: the last)."),
+) -> None:
+    """Tessellate the (deformed) free-form surface and write it; USD gets every frame, time-sampled."""
+    from frepd.geometry.field import PatchField
+    from frepd.geometry.tessellate import Tessellator
+    from frepd.io.export import USD_SUFFIXES, write_mesh, write_usd_animation
+
+    def action():
+        obj, frames = _object_and_states(target, state)
+        tess = Tessellator(PatchField(obj, "cpu", "float64"), level)
+        positions = [None] if frames is None else list(frames)
+        if output.suffix.lower() in USD_SUFFIXES:
+            meshes = [tess.mesh(q) for q in positions]
+            write_usd_animation(output, [m[0] for m in meshes], tess.faces, [m[2] for m in meshes])
+        else:
+            if not -len(positions) <= frame < len(positions):
+                raise FrepdInputError(f"--frame {frame} is outside the {len(positions)} frames")
+            V, F, N = tess.mesh(positions[frame])
+            write_mesh(output, V, F, N)
+        console.print(f"wrote {output}: {len(tess.faces)} triangles × {len(positions)} frame(s)")
+
+    _guard(action)
+
+
+@app.command()
+def render(
+    target: Path = typer.Argument(..., help="OBJECT.frep or a run directory."),
+    output: Path = typer.Option(..., "-o", "--output", help="OUT.png, .mp4 or .gif."),
+    width: int = typer.Option(640), height: int = typer.Option(480),
+    camera: str | None = typer.Option(None, help="'ex,ey,ez:tx,ty,tz[:fov]'; default: framed on the object."),
+    state: Path | None = typer.Option(None, help="State file or run directory (positions to render)."),
+    device: str = typer.Option("auto", help="cpu, cuda or auto."),
+    mesh_level: int | None = typer.Option(None, help="Ray cast the level-L tessellation instead of the exact surface."),
+    fps: float = typer.Option(30.0, help="Video frame rate."),
+) -> None:
+    """Ray cast the free-form surface (exactly, or its tessellation) to an image or a video."""
+    from frepd.geometry.field import PatchField
+    from frepd.geometry.tessellate import Tessellator
+    from frepd.render.camera import Camera
+    from frepd.render.output import VideoWriter, write_image
+    from frepd.render.renderer import MeshRenderer, PatchRenderer
+
+    def action():
+        obj, frames = _object_and_states(target, state)
+        dev = resolve_device(device)
+        cam = Camera.parse(camera) if camera else None
+        field = PatchField(obj, dev)
+        positions = [obj.vertices] if frames is None else list(frames)
+        ground = float(np.min([p[:, 1].min() for p in positions])) - 1e-3
+        if mesh_level is not None:
+            tess = Tessellator(field, mesh_level)
+            V, F, N = tess.mesh()
+            renderer = MeshRenderer(V, F, N, device=dev, ground=ground)
+
+            def draw(q):
+                V, _, N = tess.mesh(q)
+                renderer.update(V, N)
+                return renderer.render(width, height, cam)[0]
+        else:
+            renderer = PatchRenderer([field], ground=ground)
+
+            def draw(q):
+                field.update_frames(q)
+                return renderer.render(width, height, cam)[0]
+        if output.suffix.lower() == ".png":
+            write_image(output, draw(positions[-1]))
+        else:
+            with VideoWriter(output, fps) as video:
+                for q in positions:
+                    video.append(draw(q))
+        console.print(f"wrote {output} ({len(positions)} frame(s), {renderer.last_ms:.1f} ms for the last)")
+
+    import numpy as np
+
+    _guard(action)
+
+
+@app.command()
+def demo(
+    output: Path = typer.Option(Path("out/demo"), "-o", "--output", help="Run directory to write."),
+    frames: int = typer.Option(90, min=2, help="Frames (at 30 fps)."),
+    width: int = typer.Option(480), height: int = typer.Option(360),
+    device: str = typer.Option("auto", help="cpu, cuda or auto."),
+    method: str = typer.Option("chebyshev", help="Global step."),
+    iterations: int = typer.Option(64, min=1, help="PD iterations per step."),
+) -> None:
+    """The main job on the bundled default scene: spot, a free-form solid with a bump or dent on
+    every patch, dropped on the ground. Writes video.mp4, images/, stats.json, stats.jsonl, states.npz."""
+    from rich.progress import Progress
+
+    from frepd.run import DEFAULT_MATERIAL, RunSettings, default_object, simulate
+
+    def action():
+        settings = RunSettings(frames=frames, width=width, height=height, device=resolve_device(device),
+                               method=method, iterations=iterations)
+        with Progress(console=console) as bar:
+            task = bar.add_task("simulating and rendering", total=frames)
+            summary = simulate(default_object(), DEFAULT_MATERIAL, output, settings,
+                               progress=lambda done, total: bar.update(task, completed=done))
+        console.print(f"wrote {output}/: video.mp4, images/, stats.json — {summary['mean_sim_ms_per_frame']:.0f} ms "
+                      f"simulation and {summary['mean_render_ms_per_frame']:.0f} ms rendering per frame on "
+                      f"{summary['device']}")
+
+    _guard(action)
+
+
 def main() -> None:
     app()

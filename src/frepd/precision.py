@@ -18,7 +18,7 @@ import warp as wp
 PRECISIONS = ("float32", "float64")
 KERNEL_DIR = Path(__file__).parent / "kernels"
 # Modules with kernels (polar.py holds Warp functions only, compiled into constraints).
-KERNEL_MODULES = ("constraints", "global_step", "contact")
+KERNEL_MODULES = ("constraints", "global_step", "contact", "patches", "render")
 
 _TYPES = {
     "float32": SimpleNamespace(

@@ -19,6 +19,7 @@ Real, Vec2, Vec3, Mat33 = T.Real, T.Vec2, T.Vec3, T.Mat33
 # singular-value ratio 1/10 in float32, 1/1000 in float64.
 INVARIANTS_MIN_RATIO = 1.0e-2 if precision_of(__name__) == "float32" else 1.0e-6
 VOLUME_PROJECTION_NEWTON_STEPS = 20
+VOLUME_TOLERANCE = 1.0e-6 if precision_of(__name__) == "float32" else 1.0e-11
 
 
 @wp.func
@@ -107,12 +108,33 @@ def project_strain(G: Mat33, lo: Real, hi: Real) -> Mat33:
 
 @wp.func
 def project_volume(G: Mat33, vmin: Real, vmax: Real) -> Mat33:
-    """Closest matrix (in singular values) to G whose determinant lies in [vmin, vmax]."""
-    U, s, V = svd_proper(G)
-    volume = s[0] * s[1] * s[2]
+    """Closest matrix (in singular values) to G whose determinant lies in [vmin, vmax].
+
+    Newton steps on the singular values move each σ_k by c/σ_k with one scalar c, a function of
+    σ; so with G = R U the same steps act on U as U ← U + c U⁻¹, and no SVD is needed unless the
+    element is inverted or badly conditioned."""
+    C = wp.transpose(G) * G
+    lam = sym_eigenvalues(C)
+    volume = wp.determinant(G)
     target = wp.clamp(volume, vmin, vmax)
     if volume == target:
         return G
+    if volume > Real(0.0) and lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
+        R = rotation_from_invariants(G, C, lam)
+        U = wp.transpose(R) * G
+        U = (U + wp.transpose(U)) * Real(0.5)
+        s = Vec3(wp.sqrt(lam[0]), wp.sqrt(lam[1]), wp.sqrt(lam[2]))
+        for _ in range(VOLUME_PROJECTION_NEWTON_STEPS):
+            product = s[0] * s[1] * s[2]
+            excess = product - target
+            if wp.abs(excess) <= Real(VOLUME_TOLERANCE) * target:
+                break
+            grad = Vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])
+            c = -excess * product / wp.dot(grad, grad)
+            s = s + Vec3(c / s[0], c / s[1], c / s[2])
+            U = U + wp.inverse(U) * c
+        return R * U
+    U, s, V = svd_proper(G)
     for _ in range(VOLUME_PROJECTION_NEWTON_STEPS):
         grad = Vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])
         g2 = wp.dot(grad, grad)

@@ -182,7 +182,7 @@ class ModelBuilder:
         coef = tet_coefficients(dm_inv)
         glob = T + start
         self._tets.append(glob)
-        self._surface.append(_boundary_faces(T) + start)
+        self._surface.append(boundary_faces(T) + start)
         self._add_group("strain", glob, coef, material.strain_weight_density * volume,
                         dm_inv=dm_inv, limits=np.tile(material.strain_limits, (len(T), 1)))
         wv = material.volume_weight_density
@@ -362,7 +362,7 @@ def _require_positive(name: str, value: float) -> None:
         raise FrepdInputError(f"{name} must be a positive finite number, got {value!r}")
 
 
-def _boundary_faces(tets: np.ndarray) -> np.ndarray:
+def boundary_faces(tets: np.ndarray) -> np.ndarray:
     """Faces used by exactly one tetrahedron, oriented outwards (positively wound tets)."""
     faces = np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 3, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 1]]])
     key = np.sort(faces, axis=1)

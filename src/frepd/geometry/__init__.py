@@ -1,0 +1,1 @@
+"""Geometry of free-form patch objects: the object itself, its generator and tessellation."""

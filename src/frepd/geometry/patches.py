@@ -1,0 +1,196 @@
+"""Free-form patch objects on the host: base mesh, perturbations in each patch's local frame,
+validation of the support rule, and the arrays the patch kernels read.
+
+A perturbation lives in its patch's frame: origin X1, e1 along X1→X2, n the outward unit
+normal, e2 = n × e1. Its centre is ``Σ b_k X_k + height·n`` (barycentric b, height in m), its
+ellipsoid has radii (r1, r2) in the plane, rotated by ``angle`` (rad) from e1, and r3 along n;
+``amplitude`` (m) is signed: positive makes a bump, negative a dent (DESIGN §1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from frepd.errors import FrepdInputError
+
+PERTURBATION_FIELDS = ("patch", "barycentric", "height", "radii", "angle", "amplitude")
+# Supports must clear the prism's side planes by this fraction of the patch's inradius.
+SUPPORT_CLEARANCE = 1e-9
+
+
+def empty_perturbations() -> dict[str, np.ndarray]:
+    return {"patch": np.zeros(0, np.int64), "barycentric": np.zeros((0, 3)), "height": np.zeros(0),
+            "radii": np.zeros((0, 3)), "angle": np.zeros(0), "amplitude": np.zeros(0)}
+
+
+@dataclass
+class PatchObject:
+    """A functionally defined object: ``kind`` "solid" or "shell"; ``vertices`` (N×3, m) and
+    outward-wound ``triangles`` (P×3, the patches); for solids ``tets`` (M×4, the surface
+    vertices first) and ``apex`` (P,), each patch's boundary tetrahedron's fourth vertex."""
+
+    kind: str
+    vertices: np.ndarray
+    triangles: np.ndarray
+    perturbations: dict[str, np.ndarray] = field(default_factory=empty_perturbations)
+    tets: np.ndarray | None = None
+    apex: np.ndarray | None = None
+    name: str = "object"
+
+    @property
+    def patch_count(self) -> int:
+        return len(self.triangles)
+
+    @property
+    def perturbation_count(self) -> int:
+        return len(self.perturbations["patch"])
+
+    # -- frames ---------------------------------------------------------------------------
+    def frames(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per patch e1, e2, n (P×3 each), from the rest base triangles."""
+        X = self.vertices[self.triangles]
+        e1 = X[:, 1] - X[:, 0]
+        n = np.cross(e1, X[:, 2] - X[:, 0])
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+        return e1, np.cross(n, e1), n
+
+    def inradius(self) -> np.ndarray:
+        X = self.vertices[self.triangles]
+        a, b, c = (np.linalg.norm(X[:, (k + 1) % 3] - X[:, k], axis=1) for k in range(3))
+        area = 0.5 * np.linalg.norm(np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]), axis=1)
+        return 2 * area / (a + b + c)
+
+    def world_perturbations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centres (K×3), axes (K×3×3, columns a1 a2 n) and radii (K×3) in rest space."""
+        pert = self.perturbations
+        e1, e2, n = self.frames()
+        p = pert["patch"]
+        X = self.vertices[self.triangles[p]]
+        centers = np.einsum("kj,kjd->kd", pert["barycentric"], X) + pert["height"][:, None] * n[p]
+        c, s = np.cos(pert["angle"])[:, None], np.sin(pert["angle"])[:, None]
+        a1 = c * e1[p] + s * e2[p]
+        a2 = -s * e1[p] + c * e2[p]
+        return centers, np.stack([a1, a2, n[p]], axis=2), pert["radii"]
+
+    def shapes(self) -> np.ndarray:
+        """A_i = Σ_k a_k a_kᵀ / r_k² (K×3×3)."""
+        _, axes, radii = self.world_perturbations()
+        return np.einsum("kdj,kj,kej->kde", axes, 1.0 / radii**2, axes)
+
+    def prism_heights(self) -> np.ndarray:
+        """Height range [lo, hi] (P×2, m) of each patch's prism: it holds every support and every
+        root of F' (|h| <= Σ|f_i|)."""
+        pert = self.perturbations
+        base = 1e-3 * self.inradius()
+        lo, hi = -base.copy(), base.copy()
+        p = pert["patch"]
+        amp_sum = np.zeros(self.patch_count)
+        np.add.at(amp_sum, p, np.abs(pert["amplitude"]))
+        np.maximum.at(hi, p, pert["height"] + pert["radii"][:, 2])
+        np.minimum.at(lo, p, pert["height"] - pert["radii"][:, 2])
+        return np.stack([np.minimum(lo, -amp_sum) * 1.01, np.maximum(hi, amp_sum) * 1.01], axis=1)
+
+    # -- validation -----------------------------------------------------------------------
+    def validate(self) -> None:
+        """Refuse malformed perturbations with one sentence naming patch and perturbation."""
+        pert = self.perturbations
+        k = len(pert["patch"])
+        shapes = {"patch": (k,), "barycentric": (k, 3), "height": (k,), "radii": (k, 3), "angle": (k,),
+                  "amplitude": (k,)}
+        for key, shape in shapes.items():
+            if pert[key].shape != shape:
+                raise FrepdInputError(f"{self.name}: perturbation field '{key}' must have shape {shape}, "
+                                      f"got {pert[key].shape}")
+        for key in PERTURBATION_FIELDS[1:]:
+            bad = np.flatnonzero(~np.isfinite(pert[key].reshape(k, -1)).all(axis=1))
+            if bad.size:
+                raise FrepdInputError(self._where(int(bad[0])) + f" has a non-finite '{key}'; give finite numbers")
+        out = np.flatnonzero((pert["patch"] < 0) | (pert["patch"] >= self.patch_count))
+        if out.size:
+            i = int(out[0])
+            raise FrepdInputError(f"{self.name}: perturbation {i} refers to patch {int(pert['patch'][i])}, "
+                                  f"outside [0, {self.patch_count})")
+        bad = np.flatnonzero((pert["radii"] <= 0).any(axis=1))
+        if bad.size:
+            raise FrepdInputError(self._where(int(bad[0])) + " has a zero or negative radius; radii must be > 0")
+        bary = pert["barycentric"]
+        bad = np.flatnonzero((np.abs(bary.sum(axis=1) - 1) > 1e-9) | (bary < 0).any(axis=1))
+        if bad.size:
+            raise FrepdInputError(self._where(int(bad[0])) + " has barycentric coordinates that are negative "
+                                  "or do not sum to 1")
+        margin = self.support_margin()
+        bad = np.flatnonzero(margin < SUPPORT_CLEARANCE * self.inradius()[pert["patch"]])
+        if bad.size:
+            raise FrepdInputError(self._where(int(bad[0])) + " has a support that leaves its patch's prism; "
+                                  "shrink its radii or move its centre inwards")
+
+    def _where(self, i: int) -> str:
+        return f"{self.name}: perturbation {i} (patch {int(self.perturbations['patch'][i])})"
+
+    def side_clearance(self) -> tuple[np.ndarray, np.ndarray]:
+        """(distance, support), both K×3 (m): the distance of each ellipsoid's centre to its
+        prism's three side planes, and the ellipsoid's extent towards each of them."""
+        centers, axes, radii = self.world_perturbations()
+        p = self.perturbations["patch"]
+        X = self.vertices[self.triangles[p]]
+        _, _, n = self.frames()
+        distance, support = np.empty((len(p), 3)), np.empty((len(p), 3))
+        for e in range(3):
+            a, b = X[:, e], X[:, (e + 1) % 3]
+            inward = np.cross(n[p], b - a)
+            inward /= np.linalg.norm(inward, axis=1, keepdims=True)
+            distance[:, e] = ((centers - a) * inward).sum(axis=1)
+            support[:, e] = np.sqrt((radii**2 * np.einsum("kd,kdj->kj", inward, axes) ** 2).sum(axis=1))
+        return distance, support
+
+    def support_margin(self) -> np.ndarray:
+        """Smallest clearance (m) between each ellipsoid and its prism's side planes."""
+        distance, support = self.side_clearance()
+        return (distance - support).min(axis=1)
+
+    # -- device data ----------------------------------------------------------------------
+    def sorted_perturbations(self) -> tuple[np.ndarray, np.ndarray]:
+        """(order, offsets): perturbations sorted by patch and the CSR offsets (P+1)."""
+        order = np.argsort(self.perturbations["patch"], kind="stable")
+        offsets = np.zeros(self.patch_count + 1, dtype=np.int64)
+        np.cumsum(np.bincount(self.perturbations["patch"], minlength=self.patch_count), out=offsets[1:])
+        return order, offsets
+
+    def rest_apex(self) -> np.ndarray:
+        """Rest apex of every patch (P×3): the tet's fourth vertex, or centroid + sqrt(2A)·n."""
+        X = self.vertices[self.triangles]
+        if self.kind == "solid":
+            return self.vertices[self.apex]
+        c = np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0])
+        twice_area = np.linalg.norm(c, axis=1, keepdims=True)
+        return X.mean(axis=1) + c / twice_area * np.sqrt(twice_area)
+
+    def frame_rest_inverse(self) -> np.ndarray:
+        X = self.vertices[self.triangles]
+        Dm = np.stack([X[:, 1] - X[:, 0], X[:, 2] - X[:, 0], self.rest_apex() - X[:, 0]], axis=2)
+        return np.linalg.inv(Dm)
+
+    def add_to(self, builder, material) -> range:
+        """Add the base mesh to a ModelBuilder: the tetrahedra (solid) or the triangles (shell)."""
+        if self.kind == "solid":
+            return builder.add_solid(self.vertices, self.tets, material, name=self.name)
+        return builder.add_shell(self.vertices, self.triangles, material, name=self.name)
+
+
+def solid_apex(triangles: np.ndarray, tets: np.ndarray, name: str) -> np.ndarray:
+    """For each boundary triangle the fourth vertex of the one tetrahedron that has it as a face."""
+    fourth = {}
+    for t in tets:
+        for k in range(4):
+            face = tuple(sorted(int(v) for j, v in enumerate(t) if j != k))
+            fourth.setdefault(face, []).append(int(t[k]))
+    apex = np.empty(len(triangles), dtype=np.int64)
+    for p, tri in enumerate(triangles):
+        owners = fourth.get(tuple(sorted(int(v) for v in tri)))
+        if not owners or len(owners) != 1:
+            raise FrepdInputError(f"{name}: patch {p} is not the face of exactly one tetrahedron; "
+                                  "the tetrahedralization must keep every boundary face")
+        apex[p] = owners[0]
+    return apex

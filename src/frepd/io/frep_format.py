@@ -1,0 +1,171 @@
+"""The ``.frep`` file: a JSON, versioned description of a free-form patch object (docs/frep-format.md).
+
+Validated on load with pydantic; every problem becomes one FrepdInputError sentence naming
+the file and the field, patch or perturbation."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
+
+from frepd.errors import FrepdInputError
+from frepd.geometry.patches import PERTURBATION_FIELDS, PatchObject, solid_apex
+from frepd.physics.builder import tet_rest_frames
+
+FORMAT_VERSION = 1
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class BaseMeshSpec(BaseModel):
+    """Either ``path`` (relative to the .frep file) or inline arrays."""
+
+    model_config = _STRICT
+    path: str | None = None
+    vertices: list[tuple[float, float, float]] | None = None
+    triangles: list[tuple[int, int, int]] | None = None
+    tetrahedra: list[tuple[int, int, int, int]] | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.path is None) == (self.vertices is None):
+            raise ValueError("give either 'path' or inline 'vertices'")
+        if self.vertices is not None and self.triangles is None and self.tetrahedra is None:
+            raise ValueError("inline vertices need 'triangles' (or 'tetrahedra' for a solid)")
+        return self
+
+
+class PerturbationSpec(BaseModel):
+    """Columns of equal length; units m and rad."""
+
+    model_config = _STRICT
+    patch: list[int] = []
+    barycentric: list[tuple[float, float, float]] = []
+    height: list[float] = []
+    radii: list[tuple[float, float, float]] = []
+    angle: list[float] = []
+    amplitude: list[float] = []
+
+    @model_validator(mode="after")
+    def _equal_lengths(self):
+        lengths = {name: len(getattr(self, name)) for name in PERTURBATION_FIELDS}
+        if len(set(lengths.values())) > 1:
+            raise ValueError(f"columns differ in length: {lengths}")
+        return self
+
+
+class FrepSpec(BaseModel):
+    model_config = _STRICT
+    format: Literal["frep"]
+    version: int
+    kind: Literal["solid", "shell"]
+    base_mesh: BaseMeshSpec
+    perturbations: PerturbationSpec = PerturbationSpec()
+    material: dict | None = None
+
+    @field_validator("version")
+    @classmethod
+    def _known_version(cls, v: int) -> int:
+        if v != FORMAT_VERSION:
+            raise ValueError(f"unknown format version {v}; this frepd reads version {FORMAT_VERSION}")
+        return v
+
+
+def _describe(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(x) for x in err["loc"]) or "file"
+    return f"field '{loc}': {err['msg']}"
+
+
+def load_frep(path: str | Path) -> tuple[PatchObject, dict | None, FrepSpec]:
+    """Read and validate a .frep file. Returns (object, material dict or None, the parsed spec)."""
+    from frepd.geometry.generate import object_from_mesh, solid_object
+
+    path = Path(path)
+    if not path.is_file():
+        raise FrepdInputError(f"object file '{path}' does not exist; check the path")
+    try:
+        raw = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FrepdInputError(f"'{path}' is not a JSON .frep file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(raw, dict):
+        raise FrepdInputError(f"'{path}' must hold a JSON object with 'format': 'frep'")
+    try:
+        spec = FrepSpec.model_validate(raw)
+    except ValidationError as exc:
+        raise FrepdInputError(f"{path}: {_describe(exc)}") from None
+    mesh = spec.base_mesh
+    if mesh.path is not None:
+        mesh_path = (path.parent / mesh.path)
+        if not mesh_path.is_file():
+            raise FrepdInputError(f"{path}: base mesh '{mesh.path}' (resolved to '{mesh_path}') does not exist")
+        obj = object_from_mesh(mesh_path, spec.kind)
+    else:
+        V = np.asarray(mesh.vertices, dtype=np.float64)
+        if spec.kind == "solid" and mesh.tetrahedra is not None:
+            T = _checked_indices(path, "tetrahedra", mesh.tetrahedra, len(V))
+            obj = solid_object(V, T, path.name)
+            if mesh.triangles is not None:
+                F = _checked_indices(path, "triangles", mesh.triangles, len(V))
+                tets, *_ = tet_rest_frames(V, T, f"{path.name} tetrahedron")
+                obj = PatchObject("solid", V, F, tets=tets, apex=solid_apex(F, tets, path.name), name=path.name)
+        elif spec.kind == "solid":
+            raise FrepdInputError(f"{path}: an inline solid needs 'tetrahedra'")
+        else:
+            F = _checked_indices(path, "triangles", mesh.triangles, len(V))
+            obj = PatchObject("shell", V, F, name=path.name)
+    obj.name = path.name
+    pert = spec.perturbations
+    obj.perturbations = {
+        "patch": np.asarray(pert.patch, dtype=np.int64),
+        "barycentric": np.asarray(pert.barycentric, dtype=np.float64).reshape(-1, 3),
+        "height": np.asarray(pert.height, dtype=np.float64),
+        "radii": np.asarray(pert.radii, dtype=np.float64).reshape(-1, 3),
+        "angle": np.asarray(pert.angle, dtype=np.float64),
+        "amplitude": np.asarray(pert.amplitude, dtype=np.float64),
+    }
+    obj.validate()
+    return obj, spec.material, spec
+
+
+def _checked_indices(path: Path, name: str, rows, count: int) -> np.ndarray:
+    a = np.asarray(rows, dtype=np.int64)
+    bad = np.flatnonzero((a < 0).any(axis=1) | (a >= count).any(axis=1)) if a.size else []
+    if len(bad):
+        raise FrepdInputError(f"{path}: base_mesh {name} row {int(bad[0])} refers to a vertex outside [0, {count})")
+    return a
+
+
+def frep_document(obj: PatchObject, mesh_path: str | None = None, material: dict | None = None) -> dict:
+    """The JSON document of ``obj``: its base mesh by ``mesh_path`` (as written) or inline."""
+    if mesh_path is not None:
+        base = {"path": mesh_path}
+    else:
+        base = {"vertices": obj.vertices.tolist(), "triangles": obj.triangles.tolist()}
+        if obj.kind == "solid":
+            base["tetrahedra"] = obj.tets.tolist()
+    pert = obj.perturbations
+    doc = {"format": "frep", "version": FORMAT_VERSION, "kind": obj.kind, "base_mesh": base,
+           "perturbations": {k: np.asarray(pert[k]).tolist() for k in PERTURBATION_FIELDS}}
+    if material is not None:
+        doc["material"] = material
+    return doc
+
+
+def save_frep(obj: PatchObject, path: str | Path, mesh_file: str | Path | None = None,
+              material: dict | None = None) -> None:
+    """Write ``obj`` to ``path``; ``mesh_file`` (a real path) is stored relative to the .frep."""
+    obj.validate()
+    path = Path(path)
+    rel = None if mesh_file is None else os.path.relpath(Path(mesh_file).resolve(), path.resolve().parent)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(frep_document(obj, rel, material)))
+
+
+def mesh_file_of(path: str | Path, spec: FrepSpec) -> Path | None:
+    """The real path of a .frep file's referenced base mesh (None when inline)."""
+    return None if spec.base_mesh.path is None else Path(path).parent / spec.base_mesh.path

@@ -1,0 +1,321 @@
+"""Ray casting of deformed free-form patches (exact) and of triangle meshes, with Blinn-Phong
+shading, shadow rays, a ground plane and a sky gradient.
+
+Exact path: candidate patches come from a BVH over the world bounds of the deformed prisms;
+each ray is mapped into the patch's rest space by Φ⁻¹ (an affine map keeps rays rays and the
+ray parameter t), clipped by the prism's five planes, and the first outside→inside change of
+sign of F' along it is bracketed by marching and refined by bisection. Normal ∝ -G⁻ᵀ∇F'."""
+
+import warp as wp
+
+from frepd.precision import kernel_module, precision_of, scalar_types
+
+T = scalar_types(__name__)
+Real, Vec2, Vec3, Mat33 = T.Real, T.Vec2, T.Vec3, T.Mat33
+patches = kernel_module("patches", precision_of(__name__))
+
+MARCH_STEPS = 24
+BISECTION_STEPS = 24
+NO_HIT = wp.constant(1.0e30)
+
+
+@wp.func
+def to_f32(v: Vec3) -> wp.vec3f:
+    return wp.vec3f(float(v[0]), float(v[1]), float(v[2]))
+
+
+@wp.func
+def to_real(v: wp.vec3f) -> Vec3:
+    return Vec3(Real(v[0]), Real(v[1]), Real(v[2]))
+
+
+@wp.kernel
+def prism_bounds(
+    rest: wp.array(dtype=Vec3), triangles: wp.array(dtype=wp.vec3i), normals: wp.array(dtype=Vec3),
+    heights: wp.array(dtype=Vec2), frame_origin: wp.array(dtype=Vec3), frame_gradient: wp.array(dtype=Mat33),
+    lowers: wp.array(dtype=wp.vec3f), uppers: wp.array(dtype=wp.vec3f),
+):
+    """World-space bounds of each deformed prism: its six corners mapped by Φ."""
+    p = wp.tid()
+    tri = triangles[p]
+    X1 = rest[tri[0]]
+    lo = wp.vec3f(1.0e30, 1.0e30, 1.0e30)
+    hi = wp.vec3f(-1.0e30, -1.0e30, -1.0e30)
+    for k in range(3):
+        for s in range(2):
+            X = rest[tri[k]] + normals[p] * heights[p][s]
+            x = to_f32(frame_origin[p] + frame_gradient[p] * (X - X1))
+            lo = wp.min(lo, x)
+            hi = wp.max(hi, x)
+    pad = wp.vec3f(1.0e-6, 1.0e-6, 1.0e-6) * (1.0 + wp.length(hi - lo))
+    lowers[p] = lo - pad
+    uppers[p] = hi + pad
+
+
+@wp.func
+def clip_slab(t0: Real, t1: Real, start: Real, rate: Real, lo: Real, hi: Real) -> Vec2:
+    """Clip [t0, t1] to lo <= start + rate·t <= hi."""
+    a = t0
+    b = t1
+    if wp.abs(rate) < Real(1.0e-20):
+        if start < lo or start > hi:
+            b = a - Real(1.0)
+    else:
+        u = (lo - start) / rate
+        v = (hi - start) / rate
+        a = wp.max(a, wp.min(u, v))
+        b = wp.min(b, wp.max(u, v))
+    return Vec2(a, b)
+
+
+@wp.func
+def hit_patch(
+    p: int, o: Vec3, d: Vec3, t_max: Real,
+    rest: wp.array(dtype=Vec3), triangles: wp.array(dtype=wp.vec3i), normals: wp.array(dtype=Vec3),
+    heights: wp.array(dtype=Vec2), offsets: wp.array(dtype=wp.int32),
+    centers: wp.array(dtype=Vec3), shapes: wp.array(dtype=Mat33), amplitudes: wp.array(dtype=Real),
+    frame_origin: wp.array(dtype=Vec3), frame_inverse: wp.array(dtype=Mat33),
+) -> Real:
+    """Ray parameter of the first entry of the ray into patch p's solid part, or NO_HIT."""
+    tri = triangles[p]
+    X1 = rest[tri[0]]
+    n = normals[p]
+    Ginv = frame_inverse[p]
+    O = X1 + Ginv * (o - frame_origin[p])
+    D = Ginv * d
+    span = Vec2(Real(1.0e-6), t_max)
+    span = clip_slab(span[0], span[1], wp.dot(n, O - X1), wp.dot(n, D), heights[p][0], heights[p][1])
+    for e in range(3):
+        a = rest[tri[e]]
+        b = rest[tri[(e + 1) % 3]]
+        inward = wp.normalize(wp.cross(n, b - a))
+        span = clip_slab(span[0], span[1], wp.dot(inward, O - a), wp.dot(inward, D), Real(0.0), Real(1.0e30))
+    if span[0] >= span[1]:
+        return Real(NO_HIT)
+    start = offsets[p]
+    end = offsets[p + 1]
+    step = (span[1] - span[0]) / Real(MARCH_STEPS)
+    # The first change of sign of F' (either way: a shell is seen from both sides) is the hit.
+    inside = patches.free_form_value(O + D * span[0], X1, n, start, end, centers, shapes, amplitudes) >= Real(0.0)
+    for k in range(1, MARCH_STEPS + 1):
+        t = span[0] + step * Real(k)
+        if (patches.free_form_value(O + D * t, X1, n, start, end, centers, shapes, amplitudes) >= Real(0.0)) != inside:
+            lo = t - step
+            hi = t
+            for _ in range(BISECTION_STEPS):
+                mid = Real(0.5) * (lo + hi)
+                value = patches.free_form_value(O + D * mid, X1, n, start, end, centers, shapes, amplitudes)
+                if (value >= Real(0.0)) != inside:
+                    hi = mid
+                else:
+                    lo = mid
+            return Real(0.5) * (lo + hi)
+    return Real(NO_HIT)
+
+
+@wp.func
+def sky(d: Vec3) -> Vec3:
+    a = wp.clamp(Real(0.5) * (d[1] + Real(1.0)), Real(0.0), Real(1.0))
+    return Vec3(Real(0.93), Real(0.95), Real(0.98)) * (Real(1.0) - a) + Vec3(Real(0.45), Real(0.62), Real(0.86)) * a
+
+
+@wp.func
+def blinn_phong(base: Vec3, n: Vec3, view: Vec3, light: Vec3, lit: Real) -> Vec3:
+    diffuse = wp.max(wp.dot(n, light), Real(0.0)) * lit
+    h = wp.normalize(light - view)
+    specular = wp.pow(wp.max(wp.dot(n, h), Real(0.0)), Real(48.0)) * lit * Real(0.35)
+    return base * (Real(0.18) + Real(0.82) * diffuse) + Vec3(specular, specular, specular)
+
+
+@wp.func
+def ground_color(x: Vec3, scale: Real) -> Vec3:
+    cx = int(wp.floor(x[0] / scale))
+    cz = int(wp.floor(x[2] / scale))
+    if (cx + cz) % 2 == 0:
+        return Vec3(Real(0.78), Real(0.78), Real(0.76))
+    return Vec3(Real(0.66), Real(0.67), Real(0.66))
+
+
+@wp.func
+def camera_ray(px: int, py: int, width: int, height: int, eye: Vec3, forward: Vec3, right: Vec3, up: Vec3,
+               tan_half: Real) -> Vec3:
+    aspect = Real(width) / Real(height)
+    u = (Real(2.0) * (Real(px) + Real(0.5)) / Real(width) - Real(1.0)) * tan_half * aspect
+    v = (Real(1.0) - Real(2.0) * (Real(py) + Real(0.5)) / Real(height)) * tan_half
+    return wp.normalize(forward + right * u + up * v)
+
+
+@wp.struct
+class PatchScene:
+    bvh: wp.uint64
+    rest: wp.array(dtype=Vec3)
+    triangles: wp.array(dtype=wp.vec3i)
+    normals: wp.array(dtype=Vec3)
+    heights: wp.array(dtype=Vec2)
+    offsets: wp.array(dtype=wp.int32)
+    centers: wp.array(dtype=Vec3)
+    shapes: wp.array(dtype=Mat33)
+    amplitudes: wp.array(dtype=Real)
+    frame_origin: wp.array(dtype=Vec3)
+    frame_inverse: wp.array(dtype=Mat33)
+    colors: wp.array(dtype=Vec3)
+    count: int
+
+
+@wp.struct
+class View:
+    eye: Vec3
+    forward: Vec3
+    right: Vec3
+    up: Vec3
+    tan_half: Real
+    light: Vec3
+    ground: Real
+    has_ground: int
+    checker: Real
+    shadows: int
+    eps: Real
+
+
+@wp.func
+def trace_patches(scene: PatchScene, o: Vec3, d: Vec3, t_max: Real):
+    """Nearest exact hit: (t, patch) with t = NO_HIT when nothing is hit."""
+    best = t_max
+    best_patch = int(-1)
+    if scene.count > 0:
+        query = wp.bvh_query_ray(scene.bvh, to_f32(o), to_f32(d))
+        p = int(0)
+        while wp.bvh_query_next(query, p):
+            t = hit_patch(p, o, d, best, scene.rest, scene.triangles, scene.normals, scene.heights, scene.offsets,
+                          scene.centers, scene.shapes, scene.amplitudes, scene.frame_origin, scene.frame_inverse)
+            if t < best:
+                best = t
+                best_patch = p
+    if best_patch < 0:
+        best = Real(NO_HIT)
+    return best, best_patch
+
+
+@wp.func
+def patch_normal(scene: PatchScene, p: int, x: Vec3) -> Vec3:
+    tri = scene.triangles[p]
+    X1 = scene.rest[tri[0]]
+    Ginv = scene.frame_inverse[p]
+    X = X1 + Ginv * (x - scene.frame_origin[p])
+    g = patches.free_form_gradient(X, scene.normals[p], scene.offsets[p], scene.offsets[p + 1],
+                                   scene.centers, scene.shapes, scene.amplitudes)
+    return wp.normalize(-(wp.transpose(Ginv) * g))
+
+
+@wp.func
+def trace_mesh(mesh: wp.uint64, has_mesh: int, o: Vec3, d: Vec3, t_max: Real):
+    """Nearest hit on a triangle mesh: (t or NO_HIT, face, u, v)."""
+    if has_mesh != 0:
+        q = wp.mesh_query_ray(mesh, to_f32(o), to_f32(d), float(t_max))
+        if q.result:
+            return Real(q.t), q.face, Real(q.u), Real(q.v)
+    return Real(NO_HIT), int(-1), Real(0.0), Real(0.0)
+
+
+@wp.func
+def mesh_normal(mesh: wp.uint64, normals: wp.array(dtype=Vec3), face: int, u: Real, v: Real) -> Vec3:
+    i0 = wp.mesh_get_index(mesh, face * 3 + 0)
+    i1 = wp.mesh_get_index(mesh, face * 3 + 1)
+    i2 = wp.mesh_get_index(mesh, face * 3 + 2)
+    return wp.normalize(normals[i0] * u + normals[i1] * v + normals[i2] * (Real(1.0) - u - v))
+
+
+@wp.func
+def shade(view: View, d: Vec3, n: Vec3, base: Vec3, lit: Real) -> Vec3:
+    nn = n
+    if wp.dot(nn, d) > Real(0.0):
+        nn = -nn
+    return blinn_phong(base, nn, d, view.light, lit)
+
+
+@wp.func
+def ground_hit(view: View, o: Vec3, d: Vec3) -> Real:
+    if view.has_ground != 0 and d[1] < Real(0.0):
+        t = (view.ground - o[1]) / d[1]
+        if t > Real(0.0):
+            return t
+    return Real(NO_HIT)
+
+
+@wp.kernel
+def render_patches(
+    scene: PatchScene, view: View, width: int, height: int,
+    image: wp.array2d(dtype=wp.vec3f), depth: wp.array2d(dtype=wp.float32),
+):
+    py, px = wp.tid()
+    d = camera_ray(px, py, width, height, view.eye, view.forward, view.right, view.up, view.tan_half)
+    o = view.eye
+    t, p = trace_patches(scene, o, d, Real(NO_HIT))
+    tg = ground_hit(view, o, d)
+    color = sky(d)
+    eps = view.eps
+    if p >= 0 and t < tg:
+        x = o + d * t
+        n = patch_normal(scene, p, x)
+        nn = n
+        if wp.dot(nn, d) > Real(0.0):
+            nn = -nn
+        lit = Real(1.0)
+        if view.shadows != 0:
+            ts, ps = trace_patches(scene, x + nn * eps, view.light, Real(NO_HIT))
+            if ps >= 0:
+                lit = Real(0.0)
+        color = shade(view, d, n, scene.colors[p], lit)
+        depth[py, px] = float(t)
+    elif tg < Real(NO_HIT):
+        x = o + d * tg
+        lit = Real(1.0)
+        if view.shadows != 0:
+            ts, ps = trace_patches(scene, x + Vec3(Real(0.0), eps, Real(0.0)), view.light, Real(NO_HIT))
+            if ps >= 0:
+                lit = Real(0.35)
+        color = ground_color(x, view.checker) * (Real(0.55) + Real(0.45) * lit)
+        depth[py, px] = 1.0e30
+    else:
+        depth[py, px] = 1.0e30
+    image[py, px] = to_f32(color)
+
+
+@wp.kernel
+def render_mesh(
+    mesh: wp.uint64, has_mesh: int, normals: wp.array(dtype=Vec3), face_colors: wp.array(dtype=Vec3),
+    view: View, width: int, height: int,
+    image: wp.array2d(dtype=wp.vec3f), depth: wp.array2d(dtype=wp.float32),
+):
+    py, px = wp.tid()
+    d = camera_ray(px, py, width, height, view.eye, view.forward, view.right, view.up, view.tan_half)
+    o = view.eye
+    t, face, u, v = trace_mesh(mesh, has_mesh, o, d, Real(NO_HIT))
+    tg = ground_hit(view, o, d)
+    color = sky(d)
+    eps = view.eps
+    if face >= 0 and t < tg:
+        x = o + d * t
+        n = mesh_normal(mesh, normals, face, u, v)
+        nn = n
+        if wp.dot(nn, d) > Real(0.0):
+            nn = -nn
+        lit = Real(1.0)
+        if view.shadows != 0:
+            ts, fs, us, vs = trace_mesh(mesh, has_mesh, x + nn * eps, view.light, Real(NO_HIT))
+            if fs >= 0:
+                lit = Real(0.0)
+        color = shade(view, d, n, face_colors[face], lit)
+        depth[py, px] = float(t)
+    elif tg < Real(NO_HIT):
+        x = o + d * tg
+        lit = Real(1.0)
+        if view.shadows != 0:
+            ts, fs, us, vs = trace_mesh(mesh, has_mesh, x + Vec3(Real(0.0), eps, Real(0.0)), view.light, Real(NO_HIT))
+            if fs >= 0:
+                lit = Real(0.35)
+        color = ground_color(x, view.checker) * (Real(0.55) + Real(0.45) * lit)
+        depth[py, px] = 1.0e30
+    else:
+        depth[py, px] = 1.0e30
+    image[py, px] = to_f32(color)

@@ -1,0 +1,1 @@
+"""Rendering: exact ray casting of deformed free-form patches, a mesh path, images and video."""
