@@ -26,3 +26,30 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
     if np.linalg.det(Q) < 0:
         Q[:, 0] *= -1
     return Q
+
+
+def free_form(obj, X: np.ndarray, patch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """F' and ∇F' of a PatchObject at points X (K×3) of the given patches, straight from the
+    definition in DESIGN §1 (float64): local frames → ellipsoids → Σ f Q³."""
+    V, F = obj.vertices, obj.triangles
+    pert = obj.perturbations
+    values, grads = np.empty(len(X)), np.empty((len(X), 3))
+    for k, (x, p) in enumerate(zip(X, patch, strict=True)):
+        v1, v2, v3 = V[F[p]]
+        n = np.cross(v2 - v1, v3 - v1)
+        n /= np.linalg.norm(n)
+        e1 = (v2 - v1) / np.linalg.norm(v2 - v1)
+        e2 = np.cross(n, e1)
+        value, grad = -n @ (x - v1), -n.copy()
+        for i in np.flatnonzero(pert["patch"] == p):
+            b = pert["barycentric"][i]
+            c = b[0] * v1 + b[1] * v2 + b[2] * v3 + pert["height"][i] * n
+            th = pert["angle"][i]
+            axes = [np.cos(th) * e1 + np.sin(th) * e2, -np.sin(th) * e1 + np.cos(th) * e2, n]
+            A = sum(np.outer(a, a) / r**2 for a, r in zip(axes, pert["radii"][i], strict=True))
+            q = 1 - (x - c) @ A @ (x - c)
+            if q > 0:
+                value += pert["amplitude"][i] * q**3
+                grad += pert["amplitude"][i] * 3 * q**2 * (-2 * A @ (x - c))
+        values[k], grads[k] = value, grad
+    return values, grads

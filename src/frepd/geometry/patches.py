@@ -94,7 +94,20 @@ class PatchObject:
 
     # -- validation -----------------------------------------------------------------------
     def validate(self) -> None:
-        """Refuse malformed perturbations with one sentence naming patch and perturbation."""
+        """Refuse degenerate patches and malformed perturbations with one sentence naming the
+        patch and the perturbation."""
+        V, F = self.vertices, self.triangles
+        if F.ndim != 2 or F.shape[1] != 3 or F.min(initial=0) < 0 or F.max(initial=0) >= len(V):
+            raise FrepdInputError(f"{self.name}: patches must be vertex triples in [0, {len(V)})")
+        if not np.all(np.isfinite(V)):
+            raise FrepdInputError(f"{self.name}: base mesh vertices must be finite (found NaN or inf)")
+        X = V[F]
+        twice_area = np.linalg.norm(np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]), axis=1)
+        longest = np.max(np.linalg.norm(X - np.roll(X, 1, axis=1), axis=2), axis=1)
+        bad = np.flatnonzero(twice_area <= 1e-12 * np.maximum(longest, 1e-300) ** 2)
+        if bad.size:
+            raise FrepdInputError(f"{self.name}: patch {int(bad[0])} has a degenerate (zero-area) base triangle; "
+                                  "remove it from the mesh")
         pert = self.perturbations
         k = len(pert["patch"])
         shapes = {"patch": (k,), "barycentric": (k, 3), "height": (k,), "radii": (k, 3), "angle": (k,),
@@ -103,6 +116,8 @@ class PatchObject:
             if pert[key].shape != shape:
                 raise FrepdInputError(f"{self.name}: perturbation field '{key}' must have shape {shape}, "
                                       f"got {pert[key].shape}")
+        if k == 0:
+            return
         for key in PERTURBATION_FIELDS[1:]:
             bad = np.flatnonzero(~np.isfinite(pert[key].reshape(k, -1)).all(axis=1))
             if bad.size:

@@ -68,7 +68,8 @@ def load_states(path: str | Path, vertex_count: int) -> np.ndarray:
         data = np.load(path)
         q = data["frames"] if "frames" in data else data["q"]
     except Exception as exc:  # numpy raises many types for bad files
-        raise FrepdInputError(f"'{path}' is not a state file (.npz with 'q' or 'frames'): {type(exc).__name__}") from None
+        raise FrepdInputError(f"'{path}' is not a state file (.npz with 'q' or 'frames'): "
+                              f"{type(exc).__name__}") from None
     q = np.asarray(q, dtype=np.float64)
     if q.ndim == 2:
         q = q[None]

@@ -15,8 +15,8 @@ from frepd.precision import precision_of, scalar_types
 T = scalar_types(__name__)
 Real, Vec2, Vec3, Mat33 = T.Real, T.Vec2, T.Vec3, T.Mat33
 
-MARCH_STEPS = 24
-BISECTION_STEPS = 40 if precision_of(__name__) == "float64" else 28
+MARCH_STEPS = wp.constant(24)
+BISECTION_STEPS = wp.constant(40 if precision_of(__name__) == "float64" else 28)
 
 
 @wp.func
@@ -61,7 +61,7 @@ def surface_height(
         return Real(0.0)
     lo = heights[0]
     hi = heights[1]
-    step = (hi - lo) / Real(MARCH_STEPS)
+    step = (hi - lo) / Real(float(MARCH_STEPS))
     top = hi
     bottom = lo
     for k in range(MARCH_STEPS):
@@ -135,7 +135,8 @@ def patch_frames(
 
 @wp.kernel
 def tessellate(
-    sample_patch: wp.array(dtype=wp.int32), sample_bary: wp.array(dtype=Vec3), sample_interior: wp.array(dtype=wp.int32),
+    sample_patch: wp.array(dtype=wp.int32), sample_bary: wp.array(dtype=Vec3),
+    sample_interior: wp.array(dtype=wp.int32),
     rest: wp.array(dtype=Vec3), triangles: wp.array(dtype=wp.vec3i),
     normals: wp.array(dtype=Vec3), heights: wp.array(dtype=Vec2), offsets: wp.array(dtype=wp.int32),
     centers: wp.array(dtype=Vec3), shapes: wp.array(dtype=Mat33), amplitudes: wp.array(dtype=Real),

@@ -14,8 +14,8 @@ T = scalar_types(__name__)
 Real, Vec2, Vec3, Mat33 = T.Real, T.Vec2, T.Vec3, T.Mat33
 patches = kernel_module("patches", precision_of(__name__))
 
-MARCH_STEPS = 24
-BISECTION_STEPS = 24
+MARCH_STEPS = wp.constant(24)
+BISECTION_STEPS = wp.constant(24)
 NO_HIT = wp.constant(1.0e30)
 
 
@@ -41,13 +41,21 @@ def prism_bounds(
     X1 = rest[tri[0]]
     lo = wp.vec3f(1.0e30, 1.0e30, 1.0e30)
     hi = wp.vec3f(-1.0e30, -1.0e30, -1.0e30)
+    finite = True
     for k in range(3):
         for s in range(2):
             X = rest[tri[k]] + normals[p] * heights[p][s]
             x = to_f32(frame_origin[p] + frame_gradient[p] * (X - X1))
+            if not wp.isfinite(x[0] + x[1] + x[2]):
+                finite = False
             lo = wp.min(lo, x)
             hi = wp.max(hi, x)
     pad = wp.vec3f(1.0e-6, 1.0e-6, 1.0e-6) * (1.0 + wp.length(hi - lo))
+    if not finite:
+        # a collapsed (degenerate) deformed patch: park its box far away, rays never reach it
+        lo = wp.vec3f(1.0e30, 1.0e30, 1.0e30)
+        hi = lo
+        pad = wp.vec3f(0.0, 0.0, 0.0)
     lowers[p] = lo - pad
     uppers[p] = hi + pad
 
@@ -94,7 +102,7 @@ def hit_patch(
         return Real(NO_HIT)
     start = offsets[p]
     end = offsets[p + 1]
-    step = (span[1] - span[0]) / Real(MARCH_STEPS)
+    step = (span[1] - span[0]) / Real(float(MARCH_STEPS))
     # The first change of sign of F' (either way: a shell is seen from both sides) is the hit.
     inside = patches.free_form_value(O + D * span[0], X1, n, start, end, centers, shapes, amplitudes) >= Real(0.0)
     for k in range(1, MARCH_STEPS + 1):
@@ -181,10 +189,10 @@ class View:
 def trace_patches(scene: PatchScene, o: Vec3, d: Vec3, t_max: Real):
     """Nearest exact hit: (t, patch) with t = NO_HIT when nothing is hit."""
     best = t_max
-    best_patch = int(-1)
+    best_patch = -1
     if scene.count > 0:
         query = wp.bvh_query_ray(scene.bvh, to_f32(o), to_f32(d))
-        p = int(0)
+        p = 0
         while wp.bvh_query_next(query, p):
             t = hit_patch(p, o, d, best, scene.rest, scene.triangles, scene.normals, scene.heights, scene.offsets,
                           scene.centers, scene.shapes, scene.amplitudes, scene.frame_origin, scene.frame_inverse)
@@ -214,7 +222,7 @@ def trace_mesh(mesh: wp.uint64, has_mesh: int, o: Vec3, d: Vec3, t_max: Real):
         q = wp.mesh_query_ray(mesh, to_f32(o), to_f32(d), float(t_max))
         if q.result:
             return Real(q.t), q.face, Real(q.u), Real(q.v)
-    return Real(NO_HIT), int(-1), Real(0.0), Real(0.0)
+    return Real(NO_HIT), (-1), Real(0.0), Real(0.0)
 
 
 @wp.func

@@ -233,7 +233,9 @@ class Model:
             inc_c.append(np.repeat(np.arange(g.count) + offset, nv))
             inc_coef.append(wc.reshape(-1, 3))
             offset += g.count
-        cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))
+        def cat(parts, dtype):
+            return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
+
         K = sp.coo_matrix((cat(vals, np.float64), (cat(rows, np.int64), cat(cols, np.int64))), shape=(n, n))
         K = K.tocsr()
         K.sum_duplicates()

@@ -65,10 +65,11 @@ class _Renderer:
 class PatchRenderer(_Renderer):
     """Exact ray caster of one or more PatchFields (their current frames)."""
 
-    def __init__(self, fields: list[PatchField], colors=None, ground: float | None = None, shadows: bool = True):
-        if not fields:
-            raise FrepdInputError("nothing to render: give at least one object")
-        super().__init__(fields[0].device, fields[0].precision, ground, shadows)
+    def __init__(self, fields: list[PatchField], colors=None, ground: float | None = None, shadows: bool = True,
+                 device: str = "cpu", precision: str = "float32"):
+        if fields:
+            device, precision = fields[0].device, fields[0].precision
+        super().__init__(device, precision, ground, shadows)
         self.fields = fields
         self.colors = colors
         self._build()
@@ -76,13 +77,18 @@ class PatchRenderer(_Renderer):
     def _build(self) -> None:
         """Concatenate the fields' arrays (one scene) and build the BVH over prism bounds."""
         t, dev = self.k.T, self.device
-        cat = lambda name: np.concatenate([getattr(f, name).numpy() for f in self.fields])  # noqa: E731
+        shapes = {"rest": (0, 3), "normals": (0, 3), "heights": (0, 2), "centers": (0, 3), "shapes": (0, 3, 3),
+                  "amplitudes": (0,)}
+        cat = lambda name: np.concatenate([np.zeros(shapes[name])] + [getattr(f, name).numpy()  # noqa: E731
+                                                                      for f in self.fields])
         vert_offsets = np.cumsum([0] + [len(f.obj.vertices) for f in self.fields])
         pert_offsets = np.cumsum([0] + [len(f.amplitudes) for f in self.fields])
-        tris = np.concatenate([f.obj.triangles + vert_offsets[i] for i, f in enumerate(self.fields)])
+        tris = np.concatenate([np.zeros((0, 3), np.int64)]
+                              + [f.obj.triangles + vert_offsets[i] for i, f in enumerate(self.fields)])
         offsets = np.concatenate([f.offsets.numpy()[:-1] + pert_offsets[i] for i, f in enumerate(self.fields)]
                                  + [[pert_offsets[-1]]])
-        colors = np.concatenate([np.tile(self._color(i), (f.obj.patch_count, 1)) for i, f in enumerate(self.fields)])
+        colors = np.concatenate([np.zeros((0, 3))] + [np.tile(self._color(i), (f.obj.patch_count, 1))
+                                                      for i, f in enumerate(self.fields)])
         arr = lambda a, dt: wp.array(np.ascontiguousarray(a), dtype=dt, device=dev)  # noqa: E731
         s = self.scene = self.k.PatchScene()
         s.rest, s.triangles = arr(cat("rest"), t.Vec3), arr(tris.astype(np.int32), wp.vec3i)
@@ -93,11 +99,12 @@ class PatchRenderer(_Renderer):
         s.colors = arr(colors, t.Vec3)
         s.count = len(tris)
         self.patch_count = len(tris)
-        s.frame_origin = wp.zeros(len(tris), dtype=t.Vec3, device=dev)
-        s.frame_inverse = wp.zeros(len(tris), dtype=t.Mat33, device=dev)
-        self.frame_gradient = wp.zeros(len(tris), dtype=t.Mat33, device=dev)
-        self.lowers = wp.zeros(len(tris), dtype=wp.vec3f, device=dev)
-        self.uppers = wp.zeros(len(tris), dtype=wp.vec3f, device=dev)
+        slots = max(len(tris), 1)  # an empty scene keeps one parked box so the BVH is valid
+        s.frame_origin = wp.zeros(slots, dtype=t.Vec3, device=dev)
+        s.frame_inverse = wp.zeros(slots, dtype=t.Mat33, device=dev)
+        self.frame_gradient = wp.zeros(slots, dtype=t.Mat33, device=dev)
+        self.lowers = wp.full(slots, wp.vec3f(1e30, 1e30, 1e30), dtype=wp.vec3f, device=dev)
+        self.uppers = wp.full(slots, wp.vec3f(1e30, 1e30, 1e30), dtype=wp.vec3f, device=dev)
         self._gather_frames()
         self.bvh = wp.Bvh(self.lowers, self.uppers)
         s.bvh = self.bvh.id
@@ -116,12 +123,19 @@ class PatchRenderer(_Renderer):
             wp.copy(s.frame_inverse, f.frame_inverse, dest_offset=start, count=n)
             wp.copy(self.frame_gradient, f.frame_gradient, dest_offset=start, count=n)
             start += n
+        if self.patch_count == 0:
+            return
         wp.launch(self.k.prism_bounds, self.patch_count, device=self.device,
                   inputs=[s.rest, s.triangles, s.normals, s.heights, s.frame_origin, self.frame_gradient],
                   outputs=[self.lowers, self.uppers])
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.lowers.numpy().min(axis=0).astype(float), self.uppers.numpy().max(axis=0).astype(float)
+        """World bounds (m) of every deformed prism; the unit cube for an empty scene."""
+        lo, hi = self.lowers.numpy().astype(float), self.uppers.numpy().astype(float)
+        keep = np.all(lo < 1e29, axis=1)
+        if not keep.any():
+            return np.zeros(3), np.ones(3)
+        return lo[keep].min(axis=0), hi[keep].max(axis=0)
 
     def render(self, width: int = 640, height: int = 480, camera: Camera | None = None):
         """Image (H×W×3 uint8) and depth (H×W, ray distance in m, inf where nothing is hit)
