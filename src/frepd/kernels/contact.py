@@ -24,7 +24,7 @@ def box_distance(p: Vec3, half: Vec3):
     sgn = Vec3(wp.sign(p[0]), wp.sign(p[1]), wp.sign(p[2]))
     if out_len > Real(0.0):
         return out_len, wp.normalize(wp.cw_mul(outside, sgn))
-    k = 0
+    k = int(0)
     if d[1] > d[k]:
         k = 1
     if d[2] > d[k]:

@@ -55,7 +55,7 @@ def svd_proper(G: Mat33):
     U = Mat33(Ud)
     s = Vec3(sd)
     V = Mat33(Vd)
-    k = 0
+    k = int(0)
     if s[1] < s[k]:
         k = 1
     if s[2] < s[k]:

@@ -41,7 +41,7 @@ def prism_bounds(
     X1 = rest[tri[0]]
     lo = wp.vec3f(1.0e30, 1.0e30, 1.0e30)
     hi = wp.vec3f(-1.0e30, -1.0e30, -1.0e30)
-    finite = True
+    finite = bool(True)
     for k in range(3):
         for s in range(2):
             X = rest[tri[k]] + normals[p] * heights[p][s]
@@ -189,10 +189,10 @@ class View:
 def trace_patches(scene: PatchScene, o: Vec3, d: Vec3, t_max: Real):
     """Nearest exact hit: (t, patch) with t = NO_HIT when nothing is hit."""
     best = t_max
-    best_patch = -1
+    best_patch = int(-1)
     if scene.count > 0:
         query = wp.bvh_query_ray(scene.bvh, to_f32(o), to_f32(d))
-        p = 0
+        p = int(0)
         while wp.bvh_query_next(query, p):
             t = hit_patch(p, o, d, best, scene.rest, scene.triangles, scene.normals, scene.heights, scene.offsets,
                           scene.centers, scene.shapes, scene.amplitudes, scene.frame_origin, scene.frame_inverse)
@@ -222,7 +222,7 @@ def trace_mesh(mesh: wp.uint64, has_mesh: int, o: Vec3, d: Vec3, t_max: Real):
         q = wp.mesh_query_ray(mesh, to_f32(o), to_f32(d), float(t_max))
         if q.result:
             return Real(q.t), q.face, Real(q.u), Real(q.v)
-    return Real(NO_HIT), (-1), Real(0.0), Real(0.0)
+    return Real(NO_HIT), int(-1), Real(0.0), Real(0.0)
 
 
 @wp.func
