@@ -48,12 +48,12 @@ def bundled(name: str) -> Path:
 
 def default_object(seed: int = 7) -> PatchObject:
     """The demo's object: spot (bundled, CC0) as a solid, 0.8 m long, one bump or dent per patch,
-    tilted and lifted 0.25 m above the ground."""
+    tilted by 10° and lifted 0.25 m above the ground."""
     obj = object_from_mesh(bundled("spot_tets.vtk"), "solid")
     V = obj.vertices
     lo, hi = V.min(axis=0), V.max(axis=0)
     V = (V - 0.5 * (lo + hi)) * (0.8 / (hi - lo).max())
-    angle = np.radians(25.0)
+    angle = np.radians(10.0)
     c, s = np.cos(angle), np.sin(angle)
     V = V @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
     V[:, 1] += 0.25 - V[:, 1].min()
@@ -81,8 +81,10 @@ def simulate(obj: PatchObject, material: Material, out_dir: str | Path, settings
     renderer = PatchRenderer([field], ground=ground)
     if camera is None:
         lo, hi = renderer.bounds()
+        center, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        lo, hi = center - 1.3 * half, center + 1.3 * half  # room for the object to settle
         lo[1] = ground
-        camera = Camera.framing(lo, hi + [0.0, 0.1, 0.0], direction=(-0.7, 0.5, -1.0))
+        camera = Camera.framing(lo, hi, direction=(-0.7, 0.5, -1.0))
     dt = 1.0 / (settings.fps * settings.substeps)
     state, spare, control = model.state(), model.state(), model.control()
     snapshot_frames = set(np.linspace(0, settings.frames - 1, settings.snapshots).round().astype(int).tolist())

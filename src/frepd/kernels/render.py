@@ -234,20 +234,44 @@ def mesh_normal(mesh: wp.uint64, normals: wp.array(dtype=Vec3), face: int, u: Re
 
 
 @wp.func
-def shade(view: View, d: Vec3, n: Vec3, base: Vec3, lit: Real) -> Vec3:
-    nn = n
-    if wp.dot(nn, d) > Real(0.0):
-        nn = -nn
-    return blinn_phong(base, nn, d, view.light, lit)
-
-
-@wp.func
 def ground_hit(view: View, o: Vec3, d: Vec3) -> Real:
     if view.has_ground != 0 and d[1] < Real(0.0):
         t = (view.ground - o[1]) / d[1]
         if t > Real(0.0):
             return t
     return Real(NO_HIT)
+
+
+@wp.func
+def patches_visible(scene: PatchScene, view: View, x: Vec3) -> Real:
+    """1 if the light is visible from x (or shadows are off), else 0."""
+    if view.shadows != 0:
+        ts, ps = trace_patches(scene, x, view.light, Real(NO_HIT))
+        if ps >= 0:
+            return Real(0.0)
+    return Real(1.0)
+
+
+@wp.func
+def mesh_visible(mesh: wp.uint64, has_mesh: int, view: View, x: Vec3) -> Real:
+    if view.shadows != 0:
+        ts, fs, us, vs = trace_mesh(mesh, has_mesh, x, view.light, Real(NO_HIT))
+        if fs >= 0:
+            return Real(0.0)
+    return Real(1.0)
+
+
+@wp.func
+def facing(n: Vec3, d: Vec3) -> Vec3:
+    """n turned towards the viewer (shells are seen from both sides)."""
+    if wp.dot(n, d) > Real(0.0):
+        return -n
+    return n
+
+
+@wp.func
+def ground_shade(view: View, x: Vec3, lit: Real) -> Vec3:
+    return ground_color(x, view.checker) * (Real(0.55) + Real(0.45) * (Real(0.35) + Real(0.65) * lit))
 
 
 @wp.kernel
@@ -257,35 +281,19 @@ def render_patches(
 ):
     py, px = wp.tid()
     d = camera_ray(px, py, width, height, view.eye, view.forward, view.right, view.up, view.tan_half)
-    o = view.eye
-    t, p = trace_patches(scene, o, d, Real(NO_HIT))
-    tg = ground_hit(view, o, d)
+    t, p = trace_patches(scene, view.eye, d, Real(NO_HIT))
+    tg = ground_hit(view, view.eye, d)
     color = sky(d)
-    eps = view.eps
+    depth[py, px] = 1.0e30
     if p >= 0 and t < tg:
-        x = o + d * t
-        n = patch_normal(scene, p, x)
-        nn = n
-        if wp.dot(nn, d) > Real(0.0):
-            nn = -nn
-        lit = Real(1.0)
-        if view.shadows != 0:
-            ts, ps = trace_patches(scene, x + nn * eps, view.light, Real(NO_HIT))
-            if ps >= 0:
-                lit = Real(0.0)
-        color = shade(view, d, n, scene.colors[p], lit)
+        x = view.eye + d * t
+        n = facing(patch_normal(scene, p, x), d)
+        color = blinn_phong(scene.colors[p], n, d, view.light, patches_visible(scene, view, x + n * view.eps))
         depth[py, px] = float(t)
     elif tg < Real(NO_HIT):
-        x = o + d * tg
-        lit = Real(1.0)
-        if view.shadows != 0:
-            ts, ps = trace_patches(scene, x + Vec3(Real(0.0), eps, Real(0.0)), view.light, Real(NO_HIT))
-            if ps >= 0:
-                lit = Real(0.35)
-        color = ground_color(x, view.checker) * (Real(0.55) + Real(0.45) * lit)
-        depth[py, px] = 1.0e30
-    else:
-        depth[py, px] = 1.0e30
+        x = view.eye + d * tg
+        up = Vec3(Real(0.0), view.eps, Real(0.0))
+        color = ground_shade(view, x, patches_visible(scene, view, x + up))
     image[py, px] = to_f32(color)
 
 
@@ -297,33 +305,17 @@ def render_mesh(
 ):
     py, px = wp.tid()
     d = camera_ray(px, py, width, height, view.eye, view.forward, view.right, view.up, view.tan_half)
-    o = view.eye
-    t, face, u, v = trace_mesh(mesh, has_mesh, o, d, Real(NO_HIT))
-    tg = ground_hit(view, o, d)
+    t, face, u, v = trace_mesh(mesh, has_mesh, view.eye, d, Real(NO_HIT))
+    tg = ground_hit(view, view.eye, d)
     color = sky(d)
-    eps = view.eps
+    depth[py, px] = 1.0e30
     if face >= 0 and t < tg:
-        x = o + d * t
-        n = mesh_normal(mesh, normals, face, u, v)
-        nn = n
-        if wp.dot(nn, d) > Real(0.0):
-            nn = -nn
-        lit = Real(1.0)
-        if view.shadows != 0:
-            ts, fs, us, vs = trace_mesh(mesh, has_mesh, x + nn * eps, view.light, Real(NO_HIT))
-            if fs >= 0:
-                lit = Real(0.0)
-        color = shade(view, d, n, face_colors[face], lit)
+        x = view.eye + d * t
+        n = facing(mesh_normal(mesh, normals, face, u, v), d)
+        color = blinn_phong(face_colors[face], n, d, view.light, mesh_visible(mesh, has_mesh, view, x + n * view.eps))
         depth[py, px] = float(t)
     elif tg < Real(NO_HIT):
-        x = o + d * tg
-        lit = Real(1.0)
-        if view.shadows != 0:
-            ts, fs, us, vs = trace_mesh(mesh, has_mesh, x + Vec3(Real(0.0), eps, Real(0.0)), view.light, Real(NO_HIT))
-            if fs >= 0:
-                lit = Real(0.35)
-        color = ground_color(x, view.checker) * (Real(0.55) + Real(0.45) * lit)
-        depth[py, px] = 1.0e30
-    else:
-        depth[py, px] = 1.0e30
+        x = view.eye + d * tg
+        up = Vec3(Real(0.0), view.eps, Real(0.0))
+        color = ground_shade(view, x, mesh_visible(mesh, has_mesh, view, x + up))
     image[py, px] = to_f32(color)

@@ -36,7 +36,7 @@ class _Renderer:
         view = self.k.View()
         view.eye, view.forward, view.right, view.up = (t.Vec3(*np.asarray(v, float)) for v in (camera.eye, f, r, u))
         view.tan_half = t.Real(math.tan(math.radians(camera.fov) / 2))
-        light = np.array([0.35, 1.0, 0.55])
+        light = np.array([0.0, 1.0, 0.0]) - 0.6 * f + 0.35 * r  # key light above, behind the camera
         view.light = t.Vec3(*(light / np.linalg.norm(light)))
         view.has_ground = int(self.ground is not None)
         view.ground = t.Real(self.ground if self.ground is not None else 0.0)
