@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from frepd.errors import FrepdInputError
@@ -94,7 +95,7 @@ def bench_convergence(
     for case in result["cases"]:
         for name, run in case["solvers"].items():
             its = run["iterations_to"]
-            table.add_row(f"{case['stiffness']:g}", name, *[str(its[t]) if its[t] is not None else "—" for t in its],
+            table.add_row(f"{case['stiffness']:g}", escape(name), *[str(its[t]) if its[t] is not None else "—" for t in its],
                           f"{run['ms_per_iteration']:.3f}", f"{run['us_per_tet_iteration']:.3f}",
                           "" if run["rho"] is None else f"{run['rho']:.6f}", str(run["restarts"]))
         if "best_hand_picked" in case:
@@ -237,6 +238,8 @@ def render(
     fps: float = typer.Option(30.0, help="Video frame rate."),
 ) -> None:
     """Ray cast the free-form surface (exactly, or its tessellation) to an image or a video."""
+    import numpy as np
+
     from frepd.geometry.field import PatchField
     from frepd.geometry.tessellate import Tessellator
     from frepd.render.camera import Camera
@@ -272,8 +275,6 @@ def render(
                 for q in positions:
                     video.append(draw(q))
         console.print(f"wrote {output} ({len(positions)} frame(s), {renderer.last_ms:.1f} ms for the last)")
-
-    import numpy as np
 
     _guard(action)
 

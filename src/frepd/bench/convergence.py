@@ -106,8 +106,8 @@ def run_convergence(mesh: str | Path, stiffnesses=(1e4, 1e5, 1e6),
                     progress=None) -> dict:
     """Run the standard case for each stiffness (Pa) and solver; returns the JSON document.
 
-    ``sweep`` adds Chebyshev runs with hand-picked ρ = 1 - 2^j (1 - ρ_lin) as
-    ``chebyshev[rho=...]`` entries and a ``best_hand_picked`` summary."""
+    ``sweep`` adds Chebyshev runs with hand-picked ρ = 1 - 2^j (1 - ρ_lin), without the
+    divergence guard, as ``chebyshev[rho=...]`` entries and a ``best_hand_picked`` summary."""
     import warp as wp
 
     wp.init()
@@ -134,8 +134,8 @@ def run_convergence(mesh: str | Path, stiffnesses=(1e4, 1e5, 1e6),
         if sweep:
             mu_min, mu_max = case["spectrum"]
             rho_lin = (mu_max - mu_min) / (mu_max + mu_min)
-            runs += [(f"chebyshev[rho={1 - 2**j * (1 - rho_lin):.6g}]", {"rho": 1 - 2**j * (1 - rho_lin)})
-                     for j in SWEEP_EXPONENTS]
+            runs += [(f"chebyshev[rho={1 - 2**j * (1 - rho_lin):.6g}]",
+                      {"rho": 1 - 2**j * (1 - rho_lin), "guard": False}) for j in SWEEP_EXPONENTS]
         for name, options in runs:
             if progress:
                 progress(f"s={stiffness:g} {name}")
