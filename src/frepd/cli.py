@@ -95,7 +95,8 @@ def bench_convergence(
     for case in result["cases"]:
         for name, run in case["solvers"].items():
             its = run["iterations_to"]
-            table.add_row(f"{case['stiffness']:g}", escape(name), *[str(its[t]) if its[t] is not None else "—" for t in its],
+            counts = [str(its[t]) if its[t] is not None else "—" for t in its]
+            table.add_row(f"{case['stiffness']:g}", escape(name), *counts,
                           f"{run['ms_per_iteration']:.3f}", f"{run['us_per_tet_iteration']:.3f}",
                           "" if run["rho"] is None else f"{run['rho']:.6f}", str(run["restarts"]))
         if "best_hand_picked" in case:

@@ -8,12 +8,12 @@ h = 1/30 s, density 1000 kg/m³, strain constraints of weight s·V only, one ste
 
 from __future__ import annotations
 
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
+from frepd.bench import machine_description
 from frepd.io.meshes import SURFACE_SUFFIXES, load_solid
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
@@ -118,7 +118,7 @@ def run_convergence(mesh: str | Path, stiffnesses=(1e4, 1e5, 1e6),
         "mesh": str(mesh), "vertices": int(len(rest)), "tets": int(len(tets)),
         "device": str(wp.get_device(device)), "precision": precision, "dt": DT,
         "iterations": iterations, "mesher": mesher if Path(mesh).suffix.lower() in SURFACE_SUFFIXES else None,
-        "machine": f"{platform.node()} {platform.processor() or platform.machine()}",
+        "machine": machine_description(),
         "cases": [],
     }
     for stiffness in stiffnesses:

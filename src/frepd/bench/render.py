@@ -5,12 +5,12 @@ simulated frame; every timing is the median of ``repeats`` runs after one warm-u
 
 from __future__ import annotations
 
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
+from frepd.bench import machine_description
 from frepd.geometry.field import PatchField
 from frepd.geometry.tessellate import Tessellator
 from frepd.io.frep_format import load_frep
@@ -54,7 +54,7 @@ def run_render_bench(path: str | Path, sizes=((640, 480), (1280, 720)), level: i
     camera = Camera.framing(lo, hi, direction=(0.4, 0.9, 0.8))
     mesh = MeshRenderer(V, F, N, device=device, ground=float(V[:, 1].min()) - 0.02)
     result = {"object": str(path), "patches": obj.patch_count, "perturbations": obj.perturbation_count,
-              "device": str(field.device), "machine": f"{platform.node()} {platform.machine()}",
+              "device": str(field.device), "machine": machine_description(),
               "tessellation": {"level": level, "triangles": int(len(F)), "vertices": int(len(V)),
                                "ms": tess_ms}, "renders": []}
     for width, height in sizes:

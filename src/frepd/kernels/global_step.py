@@ -20,7 +20,12 @@ SCHED_SINCE_RESTART = wp.constant(2)
 SCHED_RESTARTS = wp.constant(3)
 SCHED_GAMMA = wp.constant(4)
 SCHED_RISES = wp.constant(5)
-SCHED_SIZE = 6
+SCHED_START_ENERGY = wp.constant(6)
+SCHED_MIN_ENERGY = wp.constant(7)
+SCHED_SIZE = 8
+# The guard restarts only when a rise has undone this fraction of the sequence's progress:
+# Chebyshev's own ripple (measured on spot, DESIGN §5 case) stays below a tenth of it.
+GUARD_LOST_FRACTION = 0.15
 
 
 @wp.kernel
@@ -135,23 +140,33 @@ def chebyshev_schedule(
     energy: wp.array(dtype=Real),
     sched: wp.array(dtype=Real),
 ):
-    """ω for iterate k+1 (Wang 2015). Guard: when ε(q_k) is not finite or has risen in each of
-    the last `window` iterations (the signature of divergence, not of Chebyshev's ripple),
-    restart the sequence (ω = 1 for `delay` iterations) with ρ ← 1 - 2(1 - ρ)."""
+    """ω for iterate k+1 (Wang 2015). Guard: when ε(q_k) is not finite, or has risen in each of
+    the last `window` iterations and so undone GUARD_LOST_FRACTION of the progress since the
+    sequence began (divergence, not Chebyshev's ripple), restart the sequence (ω = 1 for
+    `delay` iterations) with ρ ← 1 - 2(1 - ρ)."""
     rho = sched[SCHED_RHO]
     omega = sched[SCHED_OMEGA]
     since = int(sched[SCHED_SINCE_RESTART])
     rises = int(sched[SCHED_RISES])
     now = energy[k]
+    if since == 0:
+        sched[SCHED_START_ENERGY] = now
+        sched[SCHED_MIN_ENERGY] = now
     if k > 0:
         if now > energy[k - 1]:
             rises = rises + 1
         else:
             rises = 0
-    if guard != 0 and (rises >= window or not wp.isfinite(now)):
+    lowest = wp.min(sched[SCHED_MIN_ENERGY], now)
+    sched[SCHED_MIN_ENERGY] = lowest
+    progress = sched[SCHED_START_ENERGY] - lowest
+    diverging = rises >= window and now - lowest > Real(GUARD_LOST_FRACTION) * progress
+    if guard != 0 and (diverging or not wp.isfinite(now)):
         rho = wp.max(Real(1.0) - Real(2.0) * (Real(1.0) - rho), Real(0.0))
         since = 0
         rises = 0
+        sched[SCHED_START_ENERGY] = now
+        sched[SCHED_MIN_ENERGY] = now
         sched[SCHED_RESTARTS] = sched[SCHED_RESTARTS] + Real(1.0)
     if chebyshev == 0 or since < delay:
         omega = Real(1.0)

@@ -1,6 +1,6 @@
 """Projective Dynamics solver (Bouaziz et al. 2014) with selectable global steps:
 ``jacobi`` (relaxed), ``chebyshev`` (Wang 2015), ``direct`` (prefactorised sparse LU),
-``direct+chebyshev`` and ``cg`` (Warp's conjugate gradients, warm-started)."""
+``direct+chebyshev`` and ``cg`` (Warp's Jacobi-preconditioned conjugate gradients, warm-started)."""
 
 from __future__ import annotations
 
@@ -184,11 +184,14 @@ class PDSolver:
                 Ared = (keep @ A @ keep + sp.diags(pinned.astype(float))).tocoo()
                 t = m.types
                 blocks = Ared.data[:, None, None] * np.eye(3)[None]
+                from warp.optim.linear import preconditioner
+
                 entry["bsr"] = wps.bsr_from_triplets(
                     m.particle_count, m.particle_count,
                     wp.array(Ared.row.astype(np.int32), dtype=wp.int32, device=m.device),
                     wp.array(Ared.col.astype(np.int32), dtype=wp.int32, device=m.device),
                     wp.array(blocks, dtype=t.Mat33, device=m.device))
+                entry["preconditioner"] = preconditioner(entry["bsr"], "diag")
             self._linear_cache = {key: entry}
         return self._linear_cache[key]
 
@@ -204,7 +207,7 @@ class PDSolver:
 
             wp.copy(self.q_hat, q)
             cg(linear["bsr"], self.rhs, self.q_hat, tol=1e-12, maxiter=self.cg_iterations,
-               check_every=0, use_cuda_graph=False)
+               M=linear["preconditioner"], check_every=0, use_cuda_graph=False)
 
     # -- the step -------------------------------------------------------------------------
     def _iterate(self, state_in: State, control: Control, dt: float, iterations: int,
