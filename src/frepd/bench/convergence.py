@@ -22,6 +22,7 @@ from frepd.solvers.pd import PDSolver
 TOLERANCES = ("1e-2", "1e-3", "1e-4")
 DT = 1.0 / 30.0
 SWEEP_EXPONENTS = np.arange(0.0, 3.75, 0.25)
+TIMED_REPEATS = 3
 
 
 def normalize(vertices: np.ndarray) -> np.ndarray:
@@ -72,14 +73,16 @@ def iterations_to(energy: np.ndarray, e_star: float) -> dict[str, int | None]:
 
 def measure(model, name: str, deformed, e_star: float, iterations: int, **options) -> dict:
     """One solver on the standard case: a warm-up step (compilation, tuning, factorisation),
-    then the measured step (deterministic, so it repeats the warm-up exactly)."""
+    then TIMED_REPEATS measured steps (deterministic, so each repeats the warm-up exactly);
+    the time per iteration is their median."""
     solver = PDSolver(model, name.split("[")[0], iterations=iterations, **options)
     t0 = time.perf_counter()
     solver.step(model.state(deformed), model.state(), None, DT)
     setup_ms = 1e3 * (time.perf_counter() - t0)
-    stats = solver.step(model.state(deformed), model.state(), None, DT)
+    runs = [solver.step(model.state(deformed), model.state(), None, DT) for _ in range(TIMED_REPEATS)]
+    stats = runs[0]
     energy = np.asarray(stats.energy)
-    ms_per_iteration = stats.total_ms / iterations
+    ms_per_iteration = float(np.median([r.total_ms for r in runs])) / iterations
     its = iterations_to(energy, e_star)
     grad = np.asarray(stats.gradient_norm)
     return {
@@ -87,8 +90,8 @@ def measure(model, name: str, deformed, e_star: float, iterations: int, **option
         "ms_to": {k: (None if v is None else v * ms_per_iteration) for k, v in its.items()},
         "ms_per_iteration": ms_per_iteration,
         "us_per_tet_iteration": 1e3 * ms_per_iteration / len(model.tets),
-        "local_ms": stats.local_ms,
-        "global_ms": stats.global_ms,
+        "local_ms_per_iteration": None if stats.local_ms is None else stats.local_ms / iterations,
+        "global_ms_per_iteration": None if stats.global_ms is None else stats.global_ms / iterations,
         "first_step_ms": setup_ms,
         "final_energy_gap": float((energy[-1] - e_star) / (energy[0] - e_star)),
         "final_gradient_ratio": float(grad[-1] / grad[0]),

@@ -164,8 +164,3 @@ def save_frep(obj: PatchObject, path: str | Path, mesh_file: str | Path | None =
     rel = None if mesh_file is None else os.path.relpath(Path(mesh_file).resolve(), path.resolve().parent)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(frep_document(obj, rel, material)))
-
-
-def mesh_file_of(path: str | Path, spec: FrepSpec) -> Path | None:
-    """The real path of a .frep file's referenced base mesh (None when inline)."""
-    return None if spec.base_mesh.path is None else Path(path).parent / spec.base_mesh.path

@@ -1,9 +1,11 @@
 """Local step of Projective Dynamics: every constraint projects its current configuration
-onto its constraint set, independently, and writes the projection to its own slot.
+onto its constraint set, independently, and writes the result to its own slots.
 
-A constraint c reads ``A_c S_c q = Σ_j x_j c_jᵀ`` (a 3xk matrix, k <= 3) and stores the target
-``p_c`` as the columns of a 3x3 matrix in ``proj[offset + c]`` together with its energy
-``w_c/2 ‖A_c S_c q - p_c‖²`` in ``energy[offset + c]``. No atomics: results are deterministic.
+A constraint c reads ``A_c S_c q = Σ_j x_j c_jᵀ`` (a 3xk matrix, k <= 3) and projects it to
+``p_c``. Its slots ``slot_offset + n·c + j`` (n vertices) receive its right-hand-side
+contribution ``w_c p_c c_j`` to each of its vertices j, and ``energy[offset + c]`` receives
+``w_c/2 ‖A_c S_c q - p_c‖²``. No atomics: the global step gathers the slots of each vertex,
+so results are deterministic.
 """
 
 import warp as wp
@@ -35,20 +37,33 @@ def project_tets(
     limits: wp.array(dtype=Vec2),
     mode: int,
     offset: int,
-    proj: wp.array(dtype=Mat33),
+    slot_offset: int,
+    slots: wp.array(dtype=Vec3),
     energy: wp.array(dtype=Real),
 ):
     c = wp.tid()
-    G = tet_gradient(q, tets[c], dm_inv[c])
+    B = dm_inv[c]
+    G = tet_gradient(q, tets[c], B)
     lim = limits[c]
     P = G
     if mode == STRAIN:
         P = polar.project_strain(G, lim[0], lim[1])
     else:
         P = polar.project_volume(G, lim[0], lim[1])
-    proj[offset + c] = P
+    w = weights[c]
+    # c_{k+1} = row k of Dm⁻¹ and c_0 = -Σ rows: row k of w Dm⁻¹ Pᵀ is the contribution
+    # w P c_{k+1} to vertex k+1, and vertex 0 gets minus their sum.
+    F = B * wp.transpose(P) * w
+    f1 = F[0]
+    f2 = F[1]
+    f3 = F[2]
+    base = slot_offset + 4 * c
+    slots[base + 0] = -(f1 + f2 + f3)
+    slots[base + 1] = f1
+    slots[base + 2] = f2
+    slots[base + 3] = f3
     d = G - P
-    energy[offset + c] = Real(0.5) * weights[c] * wp.ddot(d, d)
+    energy[offset + c] = Real(0.5) * w * wp.ddot(d, d)
 
 
 @wp.kernel
@@ -59,7 +74,8 @@ def project_triangles(
     weights: wp.array(dtype=Real),
     limits: wp.array(dtype=Vec2),
     offset: int,
-    proj: wp.array(dtype=Mat33),
+    slot_offset: int,
+    slots: wp.array(dtype=Vec3),
     energy: wp.array(dtype=Real),
 ):
     c = wp.tid()
@@ -71,10 +87,16 @@ def project_triangles(
     g1 = e1 * B[0, 1] + e2 * B[1, 1]
     lim = limits[c]
     t0, t1 = polar.project_membrane(g0, g1, lim[0], lim[1])
-    proj[offset + c] = wp.matrix_from_cols(t0, t1, Vec3())
+    w = weights[c]
+    f1 = (t0 * B[0, 0] + t1 * B[0, 1]) * w
+    f2 = (t0 * B[1, 0] + t1 * B[1, 1]) * w
+    base = slot_offset + 3 * c
+    slots[base + 0] = -(f1 + f2)
+    slots[base + 1] = f1
+    slots[base + 2] = f2
     d0 = g0 - t0
     d1 = g1 - t1
-    energy[offset + c] = Real(0.5) * weights[c] * (wp.dot(d0, d0) + wp.dot(d1, d1))
+    energy[offset + c] = Real(0.5) * w * (wp.dot(d0, d0) + wp.dot(d1, d1))
 
 
 @wp.kernel
@@ -85,7 +107,8 @@ def project_hinges(
     rest_curvature: wp.array(dtype=Real),
     weights: wp.array(dtype=Real),
     offset: int,
-    proj: wp.array(dtype=Mat33),
+    slot_offset: int,
+    slots: wp.array(dtype=Vec3),
     energy: wp.array(dtype=Real),
 ):
     """Bending: the hinge's curvature vector keeps its current direction and its rest length."""
@@ -97,9 +120,12 @@ def project_hinges(
     target = e
     if length > Real(0.0):
         target = e * (rest_curvature[c] / length)
-    proj[offset + c] = wp.matrix_from_cols(target, Vec3(), Vec3())
+    w = weights[c]
+    base = slot_offset + 4 * c
+    for j in range(4):
+        slots[base + j] = target * (k[j] * w)
     d = e - target
-    energy[offset + c] = Real(0.5) * weights[c] * wp.dot(d, d)
+    energy[offset + c] = Real(0.5) * w * wp.dot(d, d)
 
 
 @wp.kernel
@@ -109,11 +135,12 @@ def project_attachments(
     targets: wp.array(dtype=Vec3),
     weights: wp.array(dtype=Real),
     offset: int,
-    proj: wp.array(dtype=Mat33),
+    slot_offset: int,
+    slots: wp.array(dtype=Vec3),
     energy: wp.array(dtype=Real),
 ):
     c = wp.tid()
     target = targets[c]
-    proj[offset + c] = wp.matrix_from_cols(target, Vec3(), Vec3())
+    slots[slot_offset + c] = target * weights[c]
     d = q[vertices[c]] - target
     energy[offset + c] = Real(0.5) * weights[c] * wp.dot(d, d)

@@ -1,7 +1,7 @@
 """Global step of Projective Dynamics and the per-step bookkeeping around it.
 
-One thread per vertex gathers the projections of its adjacent constraints (vertex ->
-constraint incidence lists) and its CSR row of the constant matrix; no atomics, so every
+One thread per vertex gathers the right-hand-side contributions its adjacent constraints
+wrote to their slots (vertex -> slot incidence lists) and its CSR row of the constant matrix; no atomics, so every
 result is deterministic. The Chebyshev schedule and its divergence guard run on the device
 (one thread), which keeps the whole K-iteration loop free of host round trips (CUDA graphs).
 """
@@ -57,20 +57,21 @@ def residual(
     pinned: wp.array(dtype=wp.int32),
     pin_targets: wp.array(dtype=Vec3),
     inc_offsets: wp.array(dtype=wp.int32),
-    inc_constraint: wp.array(dtype=wp.int32),
-    inc_coefficient: wp.array(dtype=Vec3),
-    proj: wp.array(dtype=Mat33),
+    inc_slot: wp.array(dtype=wp.int32),
+    slots: wp.array(dtype=Vec3),
     row_offsets: wp.array(dtype=wp.int32),
     columns: wp.array(dtype=wp.int32),
     values: wp.array(dtype=Real),
     diagonal: wp.array(dtype=Real),
+    reduced: int,
     rhs_reduced: wp.array(dtype=Vec3),
     jacobi: wp.array(dtype=Vec3),
     vertex_energy: wp.array(dtype=Real),
     residual_sq: wp.array(dtype=Real),
 ):
-    """r = b - A q for vertex i (r = -∇ε), the Jacobi point q + D⁻¹ r, and the reduced
-    right-hand side b_f - A_fp q_p of the system with pinned vertices eliminated."""
+    """r = b - A q for vertex i (r = -∇ε), the Jacobi point q + D⁻¹ r, and (if ``reduced``,
+    for the direct and CG steps) the right-hand side b_f - A_fp q_p of the system with the
+    pinned vertices eliminated."""
     i = wp.tid()
     if pinned[i] != 0:
         rhs_reduced[i] = pin_targets[i]
@@ -81,7 +82,7 @@ def residual(
     m = mass[i] * inv_dt2
     b = s[i] * m
     for e in range(inc_offsets[i], inc_offsets[i + 1]):
-        b = b + proj[inc_constraint[e]] * inc_coefficient[e]
+        b = b + slots[inc_slot[e]]
     qi = q[i]
     aq = qi * m
     coupling = Vec3()
@@ -89,10 +90,12 @@ def residual(
         j = columns[e]
         kq = q[j] * values[e]
         aq = aq + kq
-        if pinned[j] != 0:
-            coupling = coupling + kq
+        if reduced != 0:
+            if pinned[j] != 0:
+                coupling = coupling + kq
     r = b - aq
-    rhs_reduced[i] = b - coupling
+    if reduced != 0:
+        rhs_reduced[i] = b - coupling
     jacobi[i] = qi + r / (m + diagonal[i])
     d = qi - s[i]
     vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)
@@ -190,6 +193,22 @@ def partial_sums(
     for i in range(c * chunk, wp.min((c + 1) * chunk, count)):
         total = total + values[i]
     out[out_offset + c] = total
+
+
+@wp.kernel
+def partial_sums_pair(
+    a: wp.array(dtype=Real), b: wp.array(dtype=Real), count: int, chunk: int, a_offset: int,
+    a_out: wp.array(dtype=Real), b_out: wp.array(dtype=Real),
+):
+    """partial_sums of two arrays of the same length in one pass."""
+    c = wp.tid()
+    sa = Real(0.0)
+    sb = Real(0.0)
+    for i in range(c * chunk, wp.min((c + 1) * chunk, count)):
+        sa = sa + a[i]
+        sb = sb + b[i]
+    a_out[a_offset + c] = sa
+    b_out[c] = sb
 
 
 @wp.kernel

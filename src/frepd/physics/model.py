@@ -82,7 +82,7 @@ class Control:
 
 class Model:
     """Static simulation data on one device: rest shape, masses, constraints, the constant
-    matrix ``K = Σ w_c S_cᵀ A_cᵀ A_c S_c`` (CSR; the solver adds M/h²), vertex→constraint
+    matrix ``K = Σ w_c S_cᵀ A_cᵀ A_c S_c`` (CSR; the solver adds M/h²), vertex→slot
     incidences, pins and colliders. Built by :class:`frepd.physics.builder.ModelBuilder`."""
 
     def __init__(
@@ -136,14 +136,6 @@ class Model:
     @property
     def constraint_count(self) -> int:
         return sum(g.count for g in self.groups)
-
-    def group_offset(self, kind: str) -> int:
-        offset = 0
-        for g in self.groups:
-            if g.kind == kind:
-                return offset
-            offset += g.count
-        raise KeyError(kind)
 
     def _upload_groups(self) -> None:
         t = self.types
@@ -217,11 +209,14 @@ class Model:
 
     # -- global matrix --------------------------------------------------------------------
     def assemble(self) -> None:
-        """Build the incidence lists and the CSR of K on the device from the groups."""
+        """Build the CSR of K and the vertex→slot incidence lists on the device.
+
+        Constraint c of a group with n vertices owns slots ``slot_offset + n·c + j``; the local
+        step writes its contribution to vertex j there and the global step gathers them."""
         n = self.particle_count
-        rows, cols, vals = [], [], []
-        inc_v, inc_c, inc_coef = [], [], []
-        offset = 0
+        rows, cols, vals, slot_vertex = [], [], [], []
+        self.slot_offsets = {}
+        slot_count = 0
         for g in self.groups:
             wc = g.coefficients * g.weights[:, None, None]
             local = np.einsum("mik,mjk->mij", wc, g.coefficients)
@@ -229,10 +224,11 @@ class Model:
             rows.append(np.repeat(g.vertices, nv, axis=1).reshape(-1))
             cols.append(np.tile(g.vertices, (1, nv)).reshape(-1))
             vals.append(local.reshape(-1))
-            inc_v.append(g.vertices.reshape(-1))
-            inc_c.append(np.repeat(np.arange(g.count) + offset, nv))
-            inc_coef.append(wc.reshape(-1, 3))
-            offset += g.count
+            slot_vertex.append(g.vertices.reshape(-1))
+            self.slot_offsets[g.kind] = slot_count
+            slot_count += g.count * nv
+        self.slot_count = slot_count
+
         def cat(parts, dtype):
             return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
 
@@ -241,15 +237,13 @@ class Model:
         K.sum_duplicates()
         K.sort_indices()
         self.stiffness_matrix = K
-        order = np.argsort(cat(inc_v, np.int64), kind="stable")
-        inc_vertex = cat(inc_v, np.int64)[order]
+        vertex_of_slot = cat(slot_vertex, np.int64)
+        order = np.argsort(vertex_of_slot, kind="stable")
         inc_offsets = np.zeros(n + 1, dtype=np.int32)
-        np.cumsum(np.bincount(inc_vertex, minlength=n), out=inc_offsets[1:])
+        np.cumsum(np.bincount(vertex_of_slot, minlength=n), out=inc_offsets[1:])
         t = self.types
         self.inc_offsets = self._array(inc_offsets, wp.int32)
-        self.inc_constraint = self._array(cat(inc_c, np.int32)[order], wp.int32)
-        coef = np.concatenate(inc_coef)[order] if inc_coef else np.zeros((0, 3))
-        self.inc_coefficient = self._array(coef, t.Vec3)
+        self.inc_slot = self._array(order.astype(np.int32), wp.int32)
         self.row_offsets = self._array(K.indptr.astype(np.int32), wp.int32)
         self.columns = self._array(K.indices.astype(np.int32), wp.int32)
         self.values = self._array(K.data, t.Real)

@@ -8,7 +8,6 @@ import numpy as np
 
 from frepd.errors import FrepdInputError
 
-IMAGE_SUFFIXES = (".png",)
 VIDEO_SUFFIXES = (".mp4", ".gif")
 
 

@@ -19,6 +19,7 @@ from frepd.precision import kernel_module
 from frepd.solvers import parameters as params
 
 METHODS = ("jacobi", "chebyshev", "direct", "direct+chebyshev", "cg")
+REDUCED_METHODS = ("direct", "direct+chebyshev", "cg")  # they solve the pinned-eliminated system
 REDUCTION_CHUNK = 256
 
 
@@ -101,7 +102,7 @@ class PDSolver:
         z = lambda count, dtype: wp.zeros(count, dtype=dtype, device=dev)  # noqa: E731
         self.s, self.q_hat, self.rhs = z(n, t.Vec3), z(n, t.Vec3), z(n, t.Vec3)
         self.buffers = [z(n, t.Vec3) for _ in range(3)]
-        self.proj, self.constraint_energy = z(nc, t.Mat33), z(nc, t.Real)
+        self.slots, self.constraint_energy = z(max(m.slot_count, 1), t.Vec3), z(nc, t.Real)
         self.vertex_energy, self.residual_sq = z(n, t.Real), z(n, t.Real)
         self.chunks_c = (nc + REDUCTION_CHUNK - 1) // REDUCTION_CHUNK
         self.chunks_v = (n + REDUCTION_CHUNK - 1) // REDUCTION_CHUNK
@@ -120,37 +121,36 @@ class PDSolver:
         offset = 0
         for group in m.groups:
             d = m.device_groups[group.kind]
-            out = [self.proj, self.constraint_energy]
+            where = [offset, m.slot_offsets[group.kind]]
+            out = [self.slots, self.constraint_energy]
             if group.kind in ("strain", "volume"):
                 mode = c.STRAIN if group.kind == "strain" else c.VOLUME
                 wp.launch(c.project_tets, group.count, device=m.device, outputs=out,
-                          inputs=[q, d["tets"], d["dm_inv"], d["weights"], d["limits"], mode, offset])
+                          inputs=[q, d["tets"], d["dm_inv"], d["weights"], d["limits"], mode, *where])
             elif group.kind == "membrane":
                 wp.launch(c.project_triangles, group.count, device=m.device, outputs=out,
-                          inputs=[q, d["tris"], d["dm_inv"], d["weights"], d["limits"], offset])
+                          inputs=[q, d["tris"], d["dm_inv"], d["weights"], d["limits"], *where])
             elif group.kind == "bending":
                 wp.launch(c.project_hinges, group.count, device=m.device, outputs=out,
-                          inputs=[q, d["hinges"], d["coefficients"], d["rest"], d["weights"], offset])
+                          inputs=[q, d["hinges"], d["coefficients"], d["rest"], d["weights"], *where])
             else:
                 wp.launch(c.project_attachments, group.count, device=m.device, outputs=out,
-                          inputs=[q, d["vertices"], control.attachment_targets, d["weights"], offset])
+                          inputs=[q, d["vertices"], control.attachment_targets, d["weights"], *where])
             offset += group.count
 
     def _residual(self, q: wp.array, control: Control, inv_dt2: float, k: int) -> None:
         m, g, R = self.model, self.g, self.model.types.Real
         wp.launch(g.residual, m.particle_count, device=m.device,
                   inputs=[q, self.s, m.mass, R(inv_dt2), m.pinned, control.pin_targets,
-                          m.inc_offsets, m.inc_constraint, m.inc_coefficient, self.proj,
-                          m.row_offsets, m.columns, m.values, m.diagonal],
+                          m.inc_offsets, m.inc_slot, self.slots,
+                          m.row_offsets, m.columns, m.values, m.diagonal, int(self.method in REDUCED_METHODS)],
                   outputs=[self.rhs, self.q_hat, self.vertex_energy, self.residual_sq])
-        nc = m.constraint_count
         wp.launch(g.partial_sums, self.chunks_c, device=m.device,
-                  inputs=[self.constraint_energy, nc, REDUCTION_CHUNK, 0], outputs=[self.energy_partials])
-        wp.launch(g.partial_sums, self.chunks_v, device=m.device,
-                  inputs=[self.vertex_energy, m.particle_count, REDUCTION_CHUNK, self.chunks_c],
+                  inputs=[self.constraint_energy, m.constraint_count, REDUCTION_CHUNK, 0],
                   outputs=[self.energy_partials])
-        wp.launch(g.partial_sums, self.chunks_v, device=m.device,
-                  inputs=[self.residual_sq, m.particle_count, REDUCTION_CHUNK, 0], outputs=[self.residual_partials])
+        wp.launch(g.partial_sums_pair, self.chunks_v, device=m.device,
+                  inputs=[self.vertex_energy, self.residual_sq, m.particle_count, REDUCTION_CHUNK, self.chunks_c],
+                  outputs=[self.energy_partials, self.residual_partials])
         wp.launch(g.record_totals, 1, device=m.device,
                   inputs=[self.energy_partials, self.residual_partials, k],
                   outputs=[self.energy_history, self.gradient_history])
@@ -215,7 +215,7 @@ class PDSolver:
         """K iterations of one step; returns the buffer holding q_{t+1} (before finish)."""
         m, g, R = self.model, self.g, self.model.types.Real
         inv_dt2 = 1.0 / (dt * dt)
-        linear = self._linear_system(dt) if self.method in ("direct", "direct+chebyshev", "cg") else None
+        linear = self._linear_system(dt) if self.method in REDUCED_METHODS else None
         chebyshev = int(self.method in ("chebyshev", "direct+chebyshev"))
         relax = int(self.method in ("jacobi", "chebyshev"))
         t = m.types
@@ -259,7 +259,7 @@ class PDSolver:
              gamma: float, iterations: int, guard: bool, graph_ok: bool = True) -> StepStats:
         m = self.model
         self._ensure_history(iterations)
-        if self.method in ("direct", "direct+chebyshev", "cg"):
+        if self.method in REDUCED_METHODS:
             self._linear_system(dt)  # factorise outside the timed region
         self.params.assign(np.array([rho, gamma]))
         wp.synchronize_device(m.device)
