@@ -127,6 +127,11 @@ def test_volume_projection_reaches_limits():
     assert np.all((det > 0.95 - 1e-7) & (det < 1.05 + 1e-7))
     inside = (np.linalg.det(G) > 0.95) & (np.linalg.det(G) < 1.05)
     assert np.allclose(out.numpy()[inside], G[inside])
+    # collapsed and inverted elements get a bounded target on the set (no Newton blow-up)
+    flat = np.stack([np.diag([1.0, 1.0, 1e-3]), np.diag([0.01, 0.01, -0.01]), -np.eye(3), np.zeros((3, 3))])
+    wp.launch(volume, len(flat), inputs=[wp.array(flat, dtype=t.Mat33), 1.0, 1.0], outputs=[out])
+    P = out.numpy()[: len(flat)]
+    assert np.allclose(np.linalg.det(P), 1.0) and np.abs(P).max() <= 1.0 + 1e-12
 
 
 @pytest.mark.parametrize("limits", [(1.0, 1.0), (0.9, 1.2)])

@@ -22,7 +22,7 @@ def test_demo_writes_video_images_stats_and_states(tmp_path):
     assert summary["frames"] == 4 and summary["patches"] == 5856 and summary["perturbations"] == 5856
     lines = [json.loads(line) for line in (out / "stats.jsonl").read_text().splitlines()]
     assert [r["frame"] for r in lines] == [0, 1, 2, 3]
-    assert all(len(r["steps"]) == 1 and r["steps"][0]["iterations"] == 8 for r in lines[1:])
+    assert all(len(r["steps"]) == 2 and r["steps"][0]["iterations"] == 8 for r in lines[1:])
     frames = np.load(out / "states.npz")["frames"]
     assert frames.shape == (4, 2930, 3) and frames[-1, :, 1].min() < frames[0, :, 1].min()  # it fell
 

@@ -32,7 +32,7 @@ class RunSettings:
 
     frames: int = 90
     fps: float = 30.0
-    substeps: int = 1
+    substeps: int = 2
     width: int = 480
     height: int = 360
     device: str = "cpu"
@@ -48,7 +48,7 @@ def bundled(name: str) -> Path:
 
 def default_object(seed: int = 7) -> PatchObject:
     """The demo's object: spot (bundled, CC0) as a solid, 0.8 m long, one bump or dent per patch,
-    tilted by 10° and lifted 0.25 m above the ground."""
+    tilted by 10° and lifted 0.1 m above the ground."""
     obj = object_from_mesh(bundled("spot_tets.vtk"), "solid")
     V = obj.vertices
     lo, hi = V.min(axis=0), V.max(axis=0)
@@ -56,7 +56,7 @@ def default_object(seed: int = 7) -> PatchObject:
     angle = np.radians(10.0)
     c, s = np.cos(angle), np.sin(angle)
     V = V @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
-    V[:, 1] += 0.25 - V[:, 1].min()
+    V[:, 1] += 0.1 - V[:, 1].min()
     obj.vertices = V
     obj.perturbations = random_perturbations(obj, per_patch=1, amplitude=0.6, seed=seed)
     obj.name = "spot"

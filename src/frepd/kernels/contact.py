@@ -77,6 +77,7 @@ def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, me
 @wp.kernel
 def resolve_contacts(
     q: wp.array(dtype=Vec3),
+    q_previous: wp.array(dtype=Vec3),
     q_start: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
     kinds: wp.array(dtype=wp.int32),
@@ -85,14 +86,38 @@ def resolve_contacts(
     sizes: wp.array(dtype=Vec3),
     frictions: wp.array(dtype=Real),
     meshes: wp.array(dtype=wp.uint64),
+    hold: int,
+    contact_free: wp.array(dtype=Vec3),
+    contact_state: wp.array(dtype=wp.int32),
+    contact_target: wp.array(dtype=Vec3),
 ):
+    """Project vertex i out of every collider (with friction against its motion this step).
+
+    With ``hold`` (the Jacobi-type steps) a corrected vertex is then held at that position for
+    the step, like a pin: the global step solves its neighbours against it instead of pushing it
+    back in, which would flatten and invert the elements in contact; it is released as soon as
+    its unconstrained Jacobi point ``contact_free`` lies outside every collider (lift-off). Its
+    previous iterate is overwritten too, so the Chebyshev update carries no momentum from the
+    correction."""
     i = wp.tid()
     if pinned[i] != 0:
         return
+    if contact_state[i] != 0:
+        # release a held vertex once the global step would pull it out of every collider
+        outside = bool(True)
+        for c in range(kinds.shape[0]):
+            dist, n = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], contact_free[i])
+            if dist < Real(0.0):
+                outside = False
+        if outside:
+            contact_state[i] = 0
+        return
     x = q[i]
+    touched = bool(False)
     for c in range(kinds.shape[0]):
         dist, n = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], x)
         if dist < Real(0.0):
+            touched = True
             depth = -dist
             x = x + n * depth
             step = x - q_start[i]
@@ -104,3 +129,8 @@ def resolve_contacts(
             else:
                 x = x - tangential * (limit / slide)
     q[i] = x
+    if touched:
+        q_previous[i] = x
+        if hold != 0:
+            contact_state[i] = 1
+            contact_target[i] = x

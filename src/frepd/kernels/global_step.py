@@ -38,14 +38,17 @@ def predict(
     dt: Real,
     s: wp.array(dtype=Vec3),
     q_start: wp.array(dtype=Vec3),
+    contact_state: wp.array(dtype=wp.int32),
 ):
-    """Inertial prediction s = q + h v + h² g, also the first iterate (pins at their targets)."""
+    """Inertial prediction s = q + h v + h² g, also the first iterate (pins at their targets);
+    no vertex is held by contact yet."""
     i = wp.tid()
     p = q[i] + v[i] * dt + gravity * (dt * dt)
     if pinned[i] != 0:
         p = pin_targets[i]
     s[i] = p
     q_start[i] = p
+    contact_state[i] = 0
 
 
 @wp.kernel
@@ -56,6 +59,9 @@ def residual(
     inv_dt2: Real,
     pinned: wp.array(dtype=wp.int32),
     pin_targets: wp.array(dtype=Vec3),
+    contact_state: wp.array(dtype=wp.int32),
+    contact_target: wp.array(dtype=Vec3),
+    contact_free: wp.array(dtype=Vec3),
     inc_offsets: wp.array(dtype=wp.int32),
     inc_slot: wp.array(dtype=wp.int32),
     slots: wp.array(dtype=Vec3),
@@ -71,7 +77,8 @@ def residual(
 ):
     """r = b - A q for vertex i (r = -∇ε), the Jacobi point q + D⁻¹ r, and (if ``reduced``,
     for the direct and CG steps) the right-hand side b_f - A_fp q_p of the system with the
-    pinned vertices eliminated."""
+    pinned vertices eliminated. Pinned vertices, and vertices held by contact, stay at their
+    targets."""
     i = wp.tid()
     if pinned[i] != 0:
         rhs_reduced[i] = pin_targets[i]
@@ -96,10 +103,18 @@ def residual(
     r = b - aq
     if reduced != 0:
         rhs_reduced[i] = b - coupling
-    jacobi[i] = qi + r / (m + diagonal[i])
     d = qi - s[i]
     vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)
-    residual_sq[i] = wp.dot(r, r)
+    free_point = qi + r / (m + diagonal[i])
+    if contact_state[i] != 0:
+        # held by contact: stays put; the contact step reads the free point to release it
+        contact_free[i] = free_point
+        free_point = contact_target[i]
+        # the contact force balances the normal part of r; only its tangential part counts
+        residual_sq[i] = Real(0.0)
+    else:
+        residual_sq[i] = wp.dot(r, r)
+    jacobi[i] = free_point
 
 
 @wp.kernel

@@ -19,6 +19,7 @@ Real, Vec2, Vec3, Mat33 = T.Real, T.Vec2, T.Vec3, T.Mat33
 # singular-value ratio 1/10 in float32, 1/1000 in float64.
 INVARIANTS_MIN_RATIO = 1.0e-2 if precision_of(__name__) == "float32" else 1.0e-6
 VOLUME_PROJECTION_NEWTON_STEPS = 20
+VOLUME_NEWTON_LOW, VOLUME_NEWTON_HIGH = 0.25, 4.0  # det G / target where Newton steps are used
 VOLUME_TOLERANCE = 1.0e-6 if precision_of(__name__) == "float32" else 1.0e-11
 
 
@@ -112,14 +113,20 @@ def project_volume(G: Mat33, vmin: Real, vmax: Real) -> Mat33:
 
     Newton steps on the singular values move each σ_k by c/σ_k with one scalar c, a function of
     σ; so with G = R U the same steps act on U as U ← U + c U⁻¹, and no SVD is needed unless the
-    element is inverted or badly conditioned."""
+    element is badly conditioned. Outside det G / target ∈ [1/4, 4] (inverted or collapsed
+    elements among them) the target is R·target^(1/3)."""
     C = wp.transpose(G) * G
     lam = sym_eigenvalues(C)
     volume = wp.determinant(G)
     target = wp.clamp(volume, vmin, vmax)
     if volume == target:
         return G
-    if volume > Real(0.0) and lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
+    if volume < Real(VOLUME_NEWTON_LOW) * target or volume > Real(VOLUME_NEWTON_HIGH) * target:
+        # Far from the set (collapsed, inverted or blown up) Newton on the product of singular
+        # values can overshoot without bound; the rotation scaled to the target volume is a
+        # point of the set and recovers the element.
+        return polar_rotation(G) * wp.pow(target, Real(1.0 / 3.0))
+    if lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
         R = rotation_from_invariants(G, C, lam)
         U = wp.transpose(R) * G
         U = (U + wp.transpose(U)) * Real(0.5)

@@ -39,19 +39,27 @@ def rho_candidates(rho: float, count: int = 8, step: float = 0.5) -> list[float]
     return [max(1.0 - 2.0 ** (j * step) * (1.0 - rho), 0.0) for j in range(count)]
 
 
-def convergence_score(histories: list[np.ndarray], tolerances=(1e-2, 1e-3)) -> list[float]:
-    """Score of each energy history (lower is better): the iterations each needs to bring the
-    relative energy gap below each tolerance, summed; ε* is estimated as the lowest energy any
-    history reached. A tolerance not reached counts 1.5 × the history length."""
+def convergence_score(histories: list[np.ndarray], iterations: int, tolerances=(1e-2, 1e-3)) -> list[float]:
+    """Score of each energy history of a pre-simulation (lower is better) for a solver that runs
+    ``iterations`` iterations. ε* is estimated as the lowest energy any history reached.
+
+    If some history reaches the last tolerance within ``iterations``, the score is the number of
+    iterations each needs to bring the relative energy gap below each tolerance, summed (a
+    tolerance not reached counts 1.5 × the history length). Otherwise it is the gap left after
+    ``iterations``: for short iteration budgets the best ρ is the one that gets furthest."""
     finite = [h[np.isfinite(h)] for h in histories]
     e_star = min((f.min() for f in finite if f.size), default=0.0)
+    gaps = [(h - e_star) / max(h[0] - e_star, 1e-300) for h in histories]
+    gaps = [np.where(np.isfinite(g), g, np.inf) for g in gaps]
+    k = min(iterations, len(gaps[0]) - 1)
+    if not any(np.any(g[: k + 1] < tolerances[-1]) for g in gaps):
+        return [float(g[k]) for g in gaps]
     scores = []
-    for h in histories:
-        gap = (h - e_star) / max(h[0] - e_star, 1e-300)
+    for g in gaps:
         score = 0.0
         for tol in tolerances:
-            hit = np.flatnonzero(np.isfinite(gap) & (gap < tol))
-            score += hit[0] if hit.size else 1.5 * len(h)
+            hit = np.flatnonzero(g < tol)
+            score += hit[0] if hit.size else 1.5 * len(g)
         scores.append(float(score))
     return scores
 

@@ -104,6 +104,7 @@ class PDSolver:
         self.buffers = [z(n, t.Vec3) for _ in range(3)]
         self.slots, self.constraint_energy = z(max(m.slot_count, 1), t.Vec3), z(nc, t.Real)
         self.vertex_energy, self.residual_sq = z(n, t.Real), z(n, t.Real)
+        self.contact_state, self.contact_target, self.contact_free = z(n, wp.int32), z(n, t.Vec3), z(n, t.Vec3)
         self.chunks_c = (nc + REDUCTION_CHUNK - 1) // REDUCTION_CHUNK
         self.chunks_v = (n + REDUCTION_CHUNK - 1) // REDUCTION_CHUNK
         self.energy_partials = z(self.chunks_c + self.chunks_v, t.Real)
@@ -142,6 +143,7 @@ class PDSolver:
         m, g, R = self.model, self.g, self.model.types.Real
         wp.launch(g.residual, m.particle_count, device=m.device,
                   inputs=[q, self.s, m.mass, R(inv_dt2), m.pinned, control.pin_targets,
+                          self.contact_state, self.contact_target, self.contact_free,
                           m.inc_offsets, m.inc_slot, self.slots,
                           m.row_offsets, m.columns, m.values, m.diagonal, int(self.method in REDUCED_METHODS)],
                   outputs=[self.rhs, self.q_hat, self.vertex_energy, self.residual_sq])
@@ -155,12 +157,14 @@ class PDSolver:
                   inputs=[self.energy_partials, self.residual_partials, k],
                   outputs=[self.energy_history, self.gradient_history])
 
-    def _contact(self, q: wp.array, q_start: wp.array) -> None:
+    def _contact(self, q: wp.array, q_previous: wp.array, q_start: wp.array) -> None:
         m = self.model
         if m.collider_count:
             wp.launch(self.k_contact.resolve_contacts, m.particle_count, device=m.device,
-                      inputs=[q, q_start, m.pinned, m.collider_kinds, m.collider_positions,
-                              m.collider_rotations, m.collider_sizes, m.collider_frictions, m.collider_meshes])
+                      inputs=[q, q_previous, q_start, m.pinned, m.collider_kinds, m.collider_positions,
+                              m.collider_rotations, m.collider_sizes, m.collider_frictions, m.collider_meshes,
+                              int(self.method not in REDUCED_METHODS), self.contact_free],
+                      outputs=[self.contact_state, self.contact_target])
 
     # -- linear solves of the global step -------------------------------------------------
     def _linear_system(self, dt: float) -> dict:
@@ -222,8 +226,8 @@ class PDSolver:
         b = self.buffers
         wp.launch(g.predict, m.particle_count, device=m.device,
                   inputs=[state_in.q, state_in.v, m.pinned, control.pin_targets,
-                          t.Vec3(*m.gravity), R(dt)], outputs=[self.s, b[0]])
-        self._contact(b[0], state_in.q)
+                          t.Vec3(*m.gravity), R(dt)], outputs=[self.s, b[0], self.contact_state])
+        self._contact(b[0], b[0], state_in.q)
         wp.launch(g.reset_schedule, 1, device=m.device, inputs=[self.params], outputs=[self.sched])
         prev = cur = 0
         clock = time.perf_counter
@@ -243,7 +247,7 @@ class PDSolver:
             nxt = next(i for i in range(3) if i not in (prev, cur))
             wp.launch(g.combine, m.particle_count, device=m.device,
                       inputs=[b[prev], b[cur], self.q_hat, self.sched, relax], outputs=[b[nxt]])
-            self._contact(b[nxt], state_in.q)
+            self._contact(b[nxt], b[cur], state_in.q)
             prev, cur = cur, nxt
             if timers is not None:
                 t2 = clock()
@@ -366,7 +370,7 @@ class PDSolver:
                 return float(self.rho), gamma
             candidates = params.rho_candidates(rho_lin)
         histories = [np.asarray(self._probe(dt, rho, gamma).energy) for rho in candidates]
-        scores = params.convergence_score(histories)
+        scores = params.convergence_score(histories, self.iterations)
         best = candidates[int(np.argmin(scores))]
         self.tuning = {"candidates": candidates, "scores": scores, "rho": best, "gamma": gamma,
                        "ms": 1e3 * (time.perf_counter() - t0)}
