@@ -115,6 +115,24 @@ class PDSolver:
         self.sched = z(self.g.SCHED_SIZE, t.Real)
         self.params = z(2, t.Real)
         self._graphs: dict = {}  # captured against these buffers
+        self._recorded: dict = {}
+
+    def _launch(self, key: str, kernel, dim: int, inputs: list, outputs: list) -> None:
+        """wp.launch through a recorded command: the iteration's launches repeat with few
+        arguments changed, and setting only those costs ~2 µs on the CPU instead of ~20."""
+        args = [*inputs, *outputs]
+        entry = self._recorded.get(key)
+        if entry is None:
+            cmd = wp.launch(kernel, dim, inputs=inputs, outputs=outputs, device=self.model.device, record_cmd=True)
+            entry = self._recorded[key] = (cmd, args)
+        else:
+            cmd, last = entry
+            for i, (new, old) in enumerate(zip(args, last, strict=True)):
+                arrays = isinstance(new, wp.array) or isinstance(old, wp.array)
+                if new is not old and (arrays or new != old):
+                    cmd.set_param_at_index(i, new)
+                    last[i] = new
+        entry[0].launch()
 
     # -- kernels of one iteration ---------------------------------------------------------
     def _local(self, q: wp.array, control: Control) -> None:
@@ -126,45 +144,44 @@ class PDSolver:
             out = [self.slots, self.constraint_energy]
             if group.kind in ("strain", "volume"):
                 mode = c.STRAIN if group.kind == "strain" else c.VOLUME
-                wp.launch(c.project_tets, group.count, device=m.device, outputs=out,
-                          inputs=[q, d["tets"], d["dm_inv"], d["weights"], d["limits"], mode, *where])
+                self._launch(group.kind, c.project_tets, group.count, outputs=out,
+                             inputs=[q, d["tets"], d["dm_inv"], d["weights"], d["limits"], mode, *where])
             elif group.kind == "membrane":
-                wp.launch(c.project_triangles, group.count, device=m.device, outputs=out,
-                          inputs=[q, d["tris"], d["dm_inv"], d["weights"], d["limits"], *where])
+                self._launch(group.kind, c.project_triangles, group.count, outputs=out,
+                             inputs=[q, d["tris"], d["dm_inv"], d["weights"], d["limits"], *where])
             elif group.kind == "bending":
-                wp.launch(c.project_hinges, group.count, device=m.device, outputs=out,
-                          inputs=[q, d["hinges"], d["coefficients"], d["rest"], d["weights"], *where])
+                self._launch(group.kind, c.project_hinges, group.count, outputs=out,
+                             inputs=[q, d["hinges"], d["coefficients"], d["rest"], d["weights"], *where])
             else:
-                wp.launch(c.project_attachments, group.count, device=m.device, outputs=out,
-                          inputs=[q, d["vertices"], control.attachment_targets, d["weights"], *where])
+                self._launch(group.kind, c.project_attachments, group.count, outputs=out,
+                             inputs=[q, d["vertices"], control.attachment_targets, d["weights"], *where])
             offset += group.count
 
     def _residual(self, q: wp.array, control: Control, inv_dt2: float, k: int) -> None:
-        m, g, R = self.model, self.g, self.model.types.Real
-        wp.launch(g.residual, m.particle_count, device=m.device,
-                  inputs=[q, self.s, m.mass, R(inv_dt2), m.pinned, control.pin_targets,
-                          self.contact_state, self.contact_target, self.contact_free,
-                          m.inc_offsets, m.inc_slot, self.slots,
-                          m.row_offsets, m.columns, m.values, m.diagonal, int(self.method in REDUCED_METHODS)],
-                  outputs=[self.rhs, self.q_hat, self.vertex_energy, self.residual_sq])
-        wp.launch(g.partial_sums, self.chunks_c, device=m.device,
-                  inputs=[self.constraint_energy, m.constraint_count, REDUCTION_CHUNK, 0],
-                  outputs=[self.energy_partials])
-        wp.launch(g.partial_sums_pair, self.chunks_v, device=m.device,
-                  inputs=[self.vertex_energy, self.residual_sq, m.particle_count, REDUCTION_CHUNK, self.chunks_c],
-                  outputs=[self.energy_partials, self.residual_partials])
-        wp.launch(g.record_totals, 1, device=m.device,
-                  inputs=[self.energy_partials, self.residual_partials, k],
-                  outputs=[self.energy_history, self.gradient_history])
+        m, g = self.model, self.g
+        self._launch("residual", g.residual, m.particle_count,
+                     inputs=[q, self.s, m.mass, inv_dt2, m.pinned, control.pin_targets,
+                             self.contact_state, self.contact_target, self.contact_free,
+                             m.inc_offsets, m.inc_slot, self.slots, m.row_offsets, m.columns, m.values, m.diagonal,
+                             int(self.method in REDUCED_METHODS)],
+                     outputs=[self.rhs, self.q_hat, self.vertex_energy, self.residual_sq])
+        self._launch("constraint sums", g.partial_sums, self.chunks_c,
+                     inputs=[self.constraint_energy, m.constraint_count, REDUCTION_CHUNK, 0],
+                     outputs=[self.energy_partials])
+        self._launch("vertex sums", g.partial_sums_pair, self.chunks_v,
+                     inputs=[self.vertex_energy, self.residual_sq, m.particle_count, REDUCTION_CHUNK, self.chunks_c],
+                     outputs=[self.energy_partials, self.residual_partials])
+        self._launch("totals", g.record_totals, 1, inputs=[self.energy_partials, self.residual_partials, k],
+                     outputs=[self.energy_history, self.gradient_history])
 
     def _contact(self, q: wp.array, q_previous: wp.array, q_start: wp.array) -> None:
         m = self.model
         if m.collider_count:
-            wp.launch(self.k_contact.resolve_contacts, m.particle_count, device=m.device,
-                      inputs=[q, q_previous, q_start, m.pinned, m.collider_kinds, m.collider_positions,
-                              m.collider_rotations, m.collider_sizes, m.collider_frictions, m.collider_meshes,
-                              int(self.method not in REDUCED_METHODS), self.contact_free],
-                      outputs=[self.contact_state, self.contact_target])
+            self._launch("contact", self.k_contact.resolve_contacts, m.particle_count,
+                         inputs=[q, q_previous, q_start, m.pinned, m.collider_kinds, m.collider_positions,
+                                 m.collider_rotations, m.collider_sizes, m.collider_frictions, m.collider_meshes,
+                                 int(self.method not in REDUCED_METHODS), self.contact_free],
+                         outputs=[self.contact_state, self.contact_target])
 
     # -- linear solves of the global step -------------------------------------------------
     def _linear_system(self, dt: float) -> dict:
@@ -238,15 +255,15 @@ class PDSolver:
             self._residual(b[cur], control, inv_dt2, k)
             if k == iterations:
                 break
-            wp.launch(g.chebyshev_schedule, 1, device=m.device,
-                      inputs=[k, self.delay, self.guard_window, int(guard and chebyshev), chebyshev,
-                              self.energy_history],
-                      outputs=[self.sched])
+            self._launch("schedule", g.chebyshev_schedule, 1,
+                         inputs=[k, self.delay, self.guard_window, int(guard and chebyshev), chebyshev,
+                                 self.energy_history],
+                         outputs=[self.sched])
             if linear is not None:
                 self._global_solve(b[cur], linear)
             nxt = next(i for i in range(3) if i not in (prev, cur))
-            wp.launch(g.combine, m.particle_count, device=m.device,
-                      inputs=[b[prev], b[cur], self.q_hat, self.sched, relax], outputs=[b[nxt]])
+            self._launch("combine", g.combine, m.particle_count,
+                         inputs=[b[prev], b[cur], self.q_hat, self.sched, relax], outputs=[b[nxt]])
             self._contact(b[nxt], b[cur], state_in.q)
             prev, cur = cur, nxt
             if timers is not None:
