@@ -23,7 +23,8 @@ def resolve_device(device: str) -> str:
     """'auto' → 'cuda' when a CUDA device is present, else 'cpu'; other names are checked."""
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.quiet = True  # no start-up banner
+    wp.config.log_level = wp.LOG_WARNING  # no per-module compile/load lines
     wp.init()
     if device == "auto":
         return "cuda" if wp.is_cuda_available() else "cpu"
