@@ -17,10 +17,13 @@ PAPER_TESTS = {1: (1200, 3832, (30, 20)), 2: (1000, 3484, (25, 20)), 3: (200, 66
 SUPPORT_SAFETY = 0.9  # supports use at most 90 % of the distance to each side plane
 
 
-def solid_object(vertices: np.ndarray, tets: np.ndarray, name: str = "solid") -> PatchObject:
-    """A solid whose patches are the outward boundary faces of the tet mesh."""
+def solid_object(vertices: np.ndarray, tets: np.ndarray, name: str = "solid",
+                 triangles: np.ndarray | None = None) -> PatchObject:
+    """A solid on a tet mesh (winding made positive). Its patches are ``triangles`` (outward
+    faces, each of exactly one tetrahedron) or, by default, the mesh's outward boundary faces."""
     tets, _, _, _ = tet_rest_frames(vertices, tets, f"{name} tetrahedron")
-    triangles = boundary_faces(tets)
+    if triangles is None:
+        triangles = boundary_faces(tets)
     return PatchObject("solid", vertices, triangles, tets=tets, apex=solid_apex(triangles, tets, name), name=name)
 
 
@@ -41,8 +44,7 @@ def object_from_mesh(path: str | Path, kind: str, quality: bool = False) -> Patc
             raise FrepdInputError(f"surface '{path}' is open (not watertight), so it bounds no solid; "
                                   "make it a shell with --shell") from None
         nodes, tets = tetrahedralize(V, F, quality=quality, name=str(path))
-        tets, _, _, _ = tet_rest_frames(nodes, tets, f"{path.name} tetrahedron")
-        return PatchObject("solid", nodes, F, tets=tets, apex=solid_apex(F, tets, path.name), name=path.name)
+        return solid_object(nodes, tets, path.name, triangles=F)
     V, T = load_solid(path)
     return solid_object(V, T, path.name)
 

@@ -14,8 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
 
 from frepd.errors import FrepdInputError
-from frepd.geometry.patches import PERTURBATION_FIELDS, PatchObject, solid_apex
-from frepd.physics.builder import tet_rest_frames
+from frepd.geometry.patches import PERTURBATION_FIELDS, PatchObject
 
 FORMAT_VERSION = 1
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -108,11 +107,8 @@ def load_frep(path: str | Path) -> tuple[PatchObject, dict | None, FrepSpec]:
         V = np.asarray(mesh.vertices, dtype=np.float64)
         if spec.kind == "solid" and mesh.tetrahedra is not None:
             T = _checked_indices(path, "tetrahedra", mesh.tetrahedra, len(V))
-            obj = solid_object(V, T, path.name)
-            if mesh.triangles is not None:
-                F = _checked_indices(path, "triangles", mesh.triangles, len(V))
-                tets, *_ = tet_rest_frames(V, T, f"{path.name} tetrahedron")
-                obj = PatchObject("solid", V, F, tets=tets, apex=solid_apex(F, tets, path.name), name=path.name)
+            F = None if mesh.triangles is None else _checked_indices(path, "triangles", mesh.triangles, len(V))
+            obj = solid_object(V, T, path.name, triangles=F)
         elif spec.kind == "solid":
             raise FrepdInputError(f"{path}: an inline solid needs 'tetrahedra'")
         else:
