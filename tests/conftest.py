@@ -1,4 +1,3 @@
-import os
 from pathlib import Path
 
 import numpy as np
@@ -8,8 +7,8 @@ import warp as wp
 wp.config.quiet = True
 wp.init()
 
-SHARED = Path(os.environ.get("FREPD_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-MESHES = SHARED / "data" / "meshes"
+DATA = Path(__file__).resolve().parent / "data"  # test meshes, with their licence
+BUNDLED = Path(__file__).resolve().parents[1] / "src" / "frepd" / "data"
 
 
 def box_tets(n: int = 3, size=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
@@ -36,7 +35,23 @@ def box_tets(n: int = 3, size=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
 def spot_tets():
     from frepd.io.meshes import load_tet_mesh
 
-    path = MESHES / "spot_tets.vtk"
-    if not path.exists():
-        pytest.skip(f"{path} not found (set FREPD_SHARED)")
-    return load_tet_mesh(path)
+    return load_tet_mesh(BUNDLED / "spot_tets.vtk")
+
+
+def _cuda_available() -> bool:
+    return wp.is_cuda_available()
+
+
+def pytest_collection_modifyitems(config, items):
+    """``gpu`` tests run only where CUDA is usable; ``slow`` ones only with FREPD_SLOW=1."""
+    import os
+
+    skip_gpu = pytest.mark.skip(reason="needs a CUDA device (run on the device machine)")
+    skip_slow = pytest.mark.skip(reason="slow soak; set FREPD_SLOW=1 to run")
+    cuda = _cuda_available()
+    slow = os.environ.get("FREPD_SLOW") == "1"
+    for item in items:
+        if "gpu" in item.keywords and not cuda:
+            item.add_marker(skip_gpu)
+        if "slow" in item.keywords and not slow:
+            item.add_marker(skip_slow)

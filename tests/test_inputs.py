@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import MESHES, box_tets
+from conftest import DATA, box_tets
 
 import frepd
 from frepd.errors import FrepdInputError
@@ -85,9 +85,7 @@ def test_solver_parameters_are_checked():
 
 
 def test_open_surface_refused_as_solid():
-    path = MESHES / "suzanne.obj"
-    if not path.exists():
-        pytest.skip("shared meshes missing")
+    path = DATA / "spot_open.obj"
     with pytest.raises(FrepdInputError) as e:
         load_solid(path)
     msg = one_sentence(e)

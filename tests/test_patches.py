@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from conftest import MESHES
+from conftest import BUNDLED, DATA
 from reference import free_form
 from typer.testing import CliRunner
 
@@ -120,12 +120,9 @@ def large_deformation(obj, material, steps=8):
     return q
 
 
-@pytest.mark.parametrize("mesh, kind", [("spot.obj", "solid"), ("cow.obj", "shell")])
-def test_tessellation_is_watertight_at_rest_and_deformed(mesh, kind):
-    path = MESHES / mesh
-    if not path.exists():
-        pytest.skip("shared meshes missing")
-    obj = object_from_mesh(path, kind)  # cow.obj self-intersects, so TetGen refuses it as a solid
+@pytest.mark.parametrize("path, kind", [(BUNDLED / "spot.obj", "solid"), (BUNDLED / "spot.obj", "shell")])
+def test_tessellation_is_watertight_at_rest_and_deformed(path, kind):
+    obj = object_from_mesh(path, kind)
     obj.perturbations = random_perturbations(obj, per_patch=1, amplitude=0.5, seed=4)
     tess = Tessellator(PatchField(obj, "cpu", "float32"), 3)
     V, F, _ = tess.mesh()
@@ -167,11 +164,10 @@ def test_make_is_seeded_and_refuses_open_solids(tmp_path):
     assert (tmp_path / "a.frep").read_text() == (tmp_path / "b.frep").read_text()
     obj, _, _ = load_frep(tmp_path / "a.frep")
     assert obj.perturbation_count == 500 and obj.support_margin().min() > 0
-    suzanne = MESHES / "suzanne.obj"
-    if suzanne.exists():
-        result = runner.invoke(app, ["make", str(suzanne), "--solid", "-o", str(tmp_path / "x.frep")])
-        assert result.exit_code == 2 and "open" in result.output and "--shell" in result.output
-        assert runner.invoke(app, ["make", str(suzanne), "--shell", "-o", str(tmp_path / "x.frep")]).exit_code == 0
+    open_surface = DATA / "spot_open.obj"
+    result = runner.invoke(app, ["make", str(open_surface), "--solid", "-o", str(tmp_path / "x.frep")])
+    assert result.exit_code == 2 and "open" in result.output and "--shell" in result.output
+    assert runner.invoke(app, ["make", str(open_surface), "--shell", "-o", str(tmp_path / "x.frep")]).exit_code == 0
 
 
 @pytest.mark.parametrize("test", [1, 2, 3])

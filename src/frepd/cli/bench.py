@@ -1,0 +1,111 @@
+"""``frepd bench ...``: benchmarks that print numbers and write JSON."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from frepd.cli.app import bench_app, console, fail, guard, resolve_device
+from frepd.errors import FrepdInputError
+
+
+def _floats(values: list[float], extra: list[str], option: str) -> list[float]:
+    out = list(values)
+    for token in extra:
+        try:
+            out.append(float(token))
+        except ValueError:
+            fail(f"unexpected argument '{token}' (after {option} give numbers only)")
+    return out
+
+
+@bench_app.command(
+    "convergence",
+    context_settings={"allow_extra_args": True, "ignore_unknown_options": False},
+)
+def bench_convergence(
+    ctx: typer.Context,
+    mesh: Path = typer.Option(..., help="Closed surface (tetrahedralized) or tet-mesh file, used as is."),
+    stiffness: list[float] = typer.Option([1e4, 1e5, 1e6], help="Stiffness s in Pa (several values allowed)."),
+    solvers: str = typer.Option("jacobi,chebyshev,direct,direct+chebyshev,cg", help="Comma-separated global steps."),
+    iterations: int = typer.Option(400, min=2, help="Iterations of the one step."),
+    device: str = typer.Option("cpu", help="cpu, cuda or auto."),
+    precision: str = typer.Option("float32", help="float32 or float64."),
+    sweep: bool = typer.Option(False, help="Also run Chebyshev with hand-picked ρ (best_hand_picked)."),
+    quality: bool = typer.Option(False, help="TetGen quality refinement when tetrahedralizing a surface."),
+    mesher: str = typer.Option("tetgen", help="tetgen (keeps boundary faces) or ftetwild (repairs, remeshes)."),
+    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
+    plot: Path | None = typer.Option(None, help="Where to write a convergence plot (PNG)."),
+) -> None:
+    """The standard stretched-and-twisted one-step test (DESIGN §5)."""
+    from frepd.bench.convergence import plot_convergence, run_convergence
+    from frepd.solvers.pd import METHODS
+
+    stiffnesses = _floats(stiffness, ctx.args, "--stiffness")
+    names = [s.strip() for s in solvers.split(",") if s.strip()]
+    unknown = [n for n in names if n not in METHODS]
+    if unknown:
+        fail(f"unknown solver '{unknown[0]}' in --solvers; choose from {', '.join(METHODS)}")
+    if any(s <= 0 for s in stiffnesses):
+        fail("--stiffness values must be positive (Pa)")
+    try:
+        dev = resolve_device(device)
+        with console.status("benchmarking") as status:
+            result = run_convergence(mesh, stiffnesses, names, iterations, dev, precision, sweep, quality,
+                                     mesher, progress=lambda msg: status.update(msg))
+    except FrepdInputError as exc:
+        fail(str(exc))
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(result, indent=1))
+    if plot is not None:
+        plot_convergence(result, plot)
+    table = Table(title=f"{mesh.name}: {result['vertices']} vertices, {result['tets']} tets, {result['device']}")
+    for col in ("s (Pa)", "solver", "it→1e-2", "it→1e-3", "it→1e-4", "ms/it", "µs/tet/it", "ρ", "restarts"):
+        table.add_column(col, justify="right")
+    for case in result["cases"]:
+        for name, run in case["solvers"].items():
+            its = run["iterations_to"]
+            counts = [str(its[t]) if its[t] is not None else "—" for t in its]
+            table.add_row(f"{case['stiffness']:g}", escape(name), *counts,
+                          f"{run['ms_per_iteration']:.3f}", f"{run['us_per_tet_iteration']:.3f}",
+                          "" if run["rho"] is None else f"{run['rho']:.6f}", str(run["restarts"]))
+        if "best_hand_picked" in case:
+            b = case["best_hand_picked"]
+            table.add_row(f"{case['stiffness']:g}", "best hand-picked ρ", *[str(b[t]) for t in b], "", "", "", "")
+    console.print(table)
+    console.print(f"wrote {json_path}" + (f" and {plot}" if plot else ""))
+
+
+@bench_app.command("render")
+def bench_render(
+    obj: Path = typer.Option(..., "--object", help="OBJECT.frep (e.g. src/frepd/data/paper_test1.frep)."),
+    sizes: str = typer.Option("640x480,1280x720", help="Comma-separated image sizes WxH."),
+    level: int = typer.Option(8, help="Tessellation level for the mesh path and its timing."),
+    device: str = typer.Option("cpu", help="cpu, cuda or auto."),
+    repeats: int = typer.Option(3, min=1, help="Timed repeats (median reported)."),
+    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
+    images: Path | None = typer.Option(None, help="Folder for the rendered pictures."),
+) -> None:
+    """Tessellation and exact / mesh ray-casting times of a deformed free-form object."""
+    from frepd.bench.render import run_render_bench
+
+    def action():
+        try:
+            parsed = [tuple(int(v) for v in s.lower().split("x")) for s in sizes.split(",")]
+        except ValueError:
+            raise FrepdInputError(f"--sizes must look like 640x480,1280x720, got {sizes!r}") from None
+        result = run_render_bench(obj, parsed, level, resolve_device(device), repeats, images)
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result, indent=1))
+        t = result["tessellation"]
+        console.print(f"{obj.name}: {result['patches']} patches, {result['perturbations']} perturbations, "
+                      f"{result['device']}")
+        console.print(f"tessellation L={t['level']}: {t['triangles']} triangles in {t['ms']:.1f} ms")
+        for r in result["renders"]:
+            console.print(f"{r['width']}×{r['height']}: exact {r['exact_ms']:.1f} ms, mesh {r['mesh_ms']:.1f} ms")
+
+    guard(action)

@@ -1,0 +1,67 @@
+"""Output files that are either complete or absent: checked before any work starts, written to
+a temporary file in the same folder and renamed into place (``os.replace`` is atomic)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from frepd.errors import FrepdInputError
+
+
+def check_output_path(path: str | Path, suffixes: tuple[str, ...] | None = None,
+                      option: str = "--output", directory: bool = False) -> Path:
+    """Check that ``path`` can be written before any work starts; returns it as a Path.
+
+    ``suffixes`` (lower case, with the dot) are the accepted file types; ``directory`` asks for
+    a folder (created later by the caller). Missing parent folders are fine (they are made when
+    the file is written). Raises FrepdInputError naming the option, the path and what to do."""
+    p = Path(path)
+    if directory:
+        if p.exists() and not p.is_dir():
+            raise FrepdInputError(f"{option} {p} is a file, not a folder; give a folder path")
+    else:
+        if suffixes is not None and p.suffix.lower() not in suffixes:
+            raise FrepdInputError(f"{option} {p}: unsupported file type '{p.suffix}'; use one of {', '.join(suffixes)}")
+        if p.is_dir():
+            raise FrepdInputError(f"{option} {p} is an existing folder; give a file name")
+    parent = p if directory else p.parent
+    while not parent.exists():  # the nearest existing ancestor must be a writable folder
+        parent = parent.parent
+    if not parent.is_dir():
+        raise FrepdInputError(f"{option} {p}: {parent} is a file, so nothing can be written under it")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise FrepdInputError(f"{option} {p}: the folder {parent} is not writable; choose another path")
+    return p
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path next to ``path`` (same suffix); on success it replaces ``path``,
+    on any exception it is removed and ``path`` is left untouched."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".part{target.suffix}", dir=target.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, target)
+    finally:
+        tmp_path.unlink(missing_ok=True)
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def write_json_atomic(path: str | Path, data, indent: int | None = None) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (compact unless ``indent`` is given)."""
+    separators = (",", ":") if indent is None else None
+    write_text_atomic(path, json.dumps(data, indent=indent, separators=separators) + "\n")
