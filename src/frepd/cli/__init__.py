@@ -1,7 +1,13 @@
-"""The ``frepd`` command line: a thin layer over the library API, one module per group of
-commands (each registers itself on :data:`frepd.cli.app.app`)."""
+"""The ``frepd`` command line: a thin layer over the library API. Every module of this package
+is one command or one group of commands and registers itself on the Typer apps of
+:mod:`frepd.cli.app` when imported; importing the package imports them all."""
 
-from frepd.cli import bench, demo, objects  # noqa: F401  (register the commands)
+import importlib
+import pkgutil
+
 from frepd.cli.app import app
+
+for _module in pkgutil.iter_modules(__path__):
+    importlib.import_module(f"{__name__}.{_module.name}")
 
 __all__ = ["app"]

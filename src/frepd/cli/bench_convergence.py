@@ -1,4 +1,4 @@
-"""``frepd bench ...``: benchmarks that print numbers and write JSON."""
+"""``frepd bench convergence``: the standard one-step convergence test of the global steps."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from frepd.cli.app import bench_app, console, fail, guard, resolve_device
+from frepd.cli.app import bench_app, console, fail, resolve_device
 from frepd.errors import FrepdInputError
 
 
@@ -78,34 +78,3 @@ def bench_convergence(
             table.add_row(f"{case['stiffness']:g}", "best hand-picked ρ", *[str(b[t]) for t in b], "", "", "", "")
     console.print(table)
     console.print(f"wrote {json_path}" + (f" and {plot}" if plot else ""))
-
-
-@bench_app.command("render")
-def bench_render(
-    obj: Path = typer.Option(..., "--object", help="OBJECT.frep (e.g. src/frepd/data/paper_test1.frep)."),
-    sizes: str = typer.Option("640x480,1280x720", help="Comma-separated image sizes WxH."),
-    level: int = typer.Option(8, help="Tessellation level for the mesh path and its timing."),
-    device: str = typer.Option("cpu", help="cpu, cuda or auto."),
-    repeats: int = typer.Option(3, min=1, help="Timed repeats (median reported)."),
-    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
-    images: Path | None = typer.Option(None, help="Folder for the rendered pictures."),
-) -> None:
-    """Tessellation and exact / mesh ray-casting times of a deformed free-form object."""
-    from frepd.bench.render import run_render_bench
-
-    def action():
-        try:
-            parsed = [tuple(int(v) for v in s.lower().split("x")) for s in sizes.split(",")]
-        except ValueError:
-            raise FrepdInputError(f"--sizes must look like 640x480,1280x720, got {sizes!r}") from None
-        result = run_render_bench(obj, parsed, level, resolve_device(device), repeats, images)
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(result, indent=1))
-        t = result["tessellation"]
-        console.print(f"{obj.name}: {result['patches']} patches, {result['perturbations']} perturbations, "
-                      f"{result['device']}")
-        console.print(f"tessellation L={t['level']}: {t['triangles']} triangles in {t['ms']:.1f} ms")
-        for r in result["renders"]:
-            console.print(f"{r['width']}×{r['height']}: exact {r['exact_ms']:.1f} ms, mesh {r['mesh_ms']:.1f} ms")
-
-    guard(action)
