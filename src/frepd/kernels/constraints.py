@@ -8,6 +8,7 @@ contribution ``w_c p_c c_j`` to each of its vertices j, and ``energy[offset + c]
 so results are deterministic.
 """
 
+import numpy as np
 import warp as wp
 
 from frepd.precision import kernel_module, precision_of, scalar_types
@@ -18,6 +19,10 @@ polar = kernel_module("polar", precision_of(__name__))
 
 STRAIN = wp.constant(0)
 VOLUME = wp.constant(1)
+INVARIANTS_MIN_RATIO = polar.INVARIANTS_MIN_RATIO
+NEWTON_STEPS = polar.VOLUME_PROJECTION_NEWTON_STEPS
+NEWTON_LOW, NEWTON_HIGH = polar.VOLUME_NEWTON_LOW, polar.VOLUME_NEWTON_HIGH
+NEWTON_TOLERANCE = polar.VOLUME_TOLERANCE
 
 
 @wp.func
@@ -26,6 +31,27 @@ def tet_gradient(q: wp.array(dtype=Vec3), tet: wp.vec4i, dm_inv: Mat33) -> Mat33
     x0 = q[tet[0]]
     ds = wp.matrix_from_cols(q[tet[1]] - x0, q[tet[2]] - x0, q[tet[3]] - x0)
     return ds * dm_inv
+
+
+@wp.func
+def write_tet_slots(B: Mat33, P: Mat33, w: Real, base: int, slots: wp.array(dtype=Vec3)):
+    """Right-hand-side contributions w P c_j of one tetrahedron's projection P to its 4 slots."""
+    # c_{k+1} = row k of Dm⁻¹ and c_0 = -Σ rows: row k of w Dm⁻¹ Pᵀ is the contribution
+    # w P c_{k+1} to vertex k+1, and vertex 0 gets minus their sum.
+    F = B * wp.transpose(P) * w
+    f1 = F[0]
+    f2 = F[1]
+    f3 = F[2]
+    slots[base + 0] = -(f1 + f2 + f3)
+    slots[base + 1] = f1
+    slots[base + 2] = f2
+    slots[base + 3] = f3
+
+
+@wp.func
+def half_squared_distance(G: Mat33, P: Mat33, w: Real) -> Real:
+    d = G - P
+    return Real(0.5) * w * wp.ddot(d, d)
 
 
 @wp.kernel
@@ -51,19 +77,110 @@ def project_tets(
     else:
         P = polar.project_volume(G, lim[0], lim[1])
     w = weights[c]
-    # c_{k+1} = row k of Dm⁻¹ and c_0 = -Σ rows: row k of w Dm⁻¹ Pᵀ is the contribution
-    # w P c_{k+1} to vertex k+1, and vertex 0 gets minus their sum.
-    F = B * wp.transpose(P) * w
-    f1 = F[0]
-    f2 = F[1]
-    f3 = F[2]
-    base = slot_offset + 4 * c
-    slots[base + 0] = -(f1 + f2 + f3)
-    slots[base + 1] = f1
-    slots[base + 2] = f2
-    slots[base + 3] = f3
-    d = G - P
-    energy[offset + c] = Real(0.5) * w * wp.ddot(d, d)
+    write_tet_slots(B, P, w, slot_offset + 4 * c, slots)
+    energy[offset + c] = half_squared_distance(G, P, w)
+
+
+@wp.func
+def rotation_of(G: Mat33, C: Mat33, lam: Vec3, volume: Real) -> Mat33:
+    """polar.polar_rotation(G) from C = GᵀG, its eigenvalues lam and det G computed once."""
+    if volume > Real(0.0) and lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
+        return polar.rotation_from_invariants(G, C, lam)
+    U, s, V = polar.svd_proper(G)
+    return U * wp.transpose(V)
+
+
+@wp.func
+def volume_projection_from(G: Mat33, C: Mat33, lam: Vec3, volume: Real, R: Mat33, vmin: Real, vmax: Real) -> Mat33:
+    """polar.project_volume(G, vmin, vmax), re-using C, lam, det G and the rotation R of G.
+
+    Where the volume projection uses the rotation (far from the set, or near it and well
+    conditioned) det G > 0 or the far branch holds, so R is the rotation it would compute."""
+    target = wp.clamp(volume, vmin, vmax)
+    if volume == target:
+        return G
+    if volume < Real(NEWTON_LOW) * target or volume > Real(NEWTON_HIGH) * target:
+        return R * wp.pow(target, Real(1.0 / 3.0))
+    if lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
+        U = wp.transpose(R) * G
+        U = (U + wp.transpose(U)) * Real(0.5)
+        s = Vec3(wp.sqrt(lam[0]), wp.sqrt(lam[1]), wp.sqrt(lam[2]))
+        for _ in range(NEWTON_STEPS):
+            product = s[0] * s[1] * s[2]
+            excess = product - target
+            if wp.abs(excess) <= Real(NEWTON_TOLERANCE) * target:
+                break
+            grad = Vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])
+            step = -excess * product / wp.dot(grad, grad)
+            s = s + Vec3(step / s[0], step / s[1], step / s[2])
+            U = U + wp.inverse(U) * step
+        return R * U
+    return polar.project_volume(G, vmin, vmax)  # badly conditioned: the SVD path
+
+
+@wp.kernel
+def project_strain_volume(
+    q: wp.array(dtype=Vec3),
+    tets: wp.array(dtype=wp.vec4i),
+    dm_inv: wp.array(dtype=Mat33),
+    strain_weights: wp.array(dtype=Real),
+    strain_limits: wp.array(dtype=Vec2),
+    volume_index: wp.array(dtype=wp.int32),
+    volume_weights: wp.array(dtype=Real),
+    volume_limits: wp.array(dtype=Vec2),
+    strain_offset: int,
+    strain_slot_offset: int,
+    volume_offset: int,
+    volume_slot_offset: int,
+    slots: wp.array(dtype=Vec3),
+    energy: wp.array(dtype=Real),
+):
+    """Strain constraint c and, where volume_index[c] = v >= 0, volume constraint v of the
+    same tetrahedron, from one G and one rotation: writes exactly what ``project_tets`` with
+    STRAIN (over the strain group) and with VOLUME (over the volume group) write."""
+    c = wp.tid()
+    B = dm_inv[c]
+    G = tet_gradient(q, tets[c], B)
+    C = wp.transpose(G) * G
+    lam = polar.sym_eigenvalues(C)
+    volume = wp.determinant(G)
+    R = rotation_of(G, C, lam, volume)
+    lim = strain_limits[c]
+    P = R
+    if lim[0] < Real(1.0) or lim[1] > Real(1.0):
+        P = polar.project_strain(G, lim[0], lim[1])
+    w = strain_weights[c]
+    write_tet_slots(B, P, w, strain_slot_offset + 4 * c, slots)
+    energy[strain_offset + c] = half_squared_distance(G, P, w)
+    v = volume_index[c]
+    if v >= 0:
+        vlim = volume_limits[v]
+        Pv = volume_projection_from(G, C, lam, volume, R, vlim[0], vlim[1])
+        wv = volume_weights[v]
+        write_tet_slots(B, Pv, wv, volume_slot_offset + 4 * v, slots)
+        energy[volume_offset + v] = half_squared_distance(G, Pv, wv)
+
+
+def volume_index_of(strain_tets: np.ndarray, volume_tets: np.ndarray) -> np.ndarray:
+    """For each strain constraint (row of ``strain_tets``, M×4) the index of the volume
+    constraint on the same tetrahedron in ``volume_tets`` (V×4), or -1: the ``volume_index``
+    argument of :func:`project_strain_volume`. Raises ValueError if some volume constraint's
+    tetrahedron has no strain constraint (the fused kernel could not reach it)."""
+    strain_tets = np.asarray(strain_tets, dtype=np.int64)
+    volume_tets = np.asarray(volume_tets, dtype=np.int64)
+    index = np.full(len(strain_tets), -1, dtype=np.int32)
+    if strain_tets.shape == volume_tets.shape and np.array_equal(strain_tets, volume_tets):
+        index[:] = np.arange(len(strain_tets), dtype=np.int32)
+        return index
+    key = lambda t: np.ascontiguousarray(t).view(np.dtype((np.void, 32))).ravel()  # noqa: E731
+    strain_keys, volume_keys = key(strain_tets), key(volume_tets)
+    order = np.argsort(strain_keys)
+    position = np.searchsorted(strain_keys[order], volume_keys).clip(0, max(len(order) - 1, 0))
+    found = order[position] if len(order) else np.zeros(0, dtype=np.int64)
+    if len(volume_tets) and not np.all(strain_keys[found] == volume_keys):
+        raise ValueError("a volume constraint's tetrahedron has no strain constraint; launch project_tets twice")
+    index[found] = np.arange(len(volume_tets), dtype=np.int32)
+    return index
 
 
 @wp.kernel

@@ -1,0 +1,286 @@
+"""``frepd bench scale``: cost of one local/global iteration from ~1K tets up.
+
+Boxes of n³ cubes (6 tets each, Kuhn subdivision, side 1 m) stretched and twisted as in the
+convergence test (DESIGN §5), no gravity, no contact, h = 1/30 s, float32, Chebyshev with
+fixed ρ = 0.99, γ = 0.9 (the step's parameters do not change its cost). Each row is one
+material (raw strain stiffness, or E/ν with a strain and a volume constraint per tet) and one
+vertex order; its time per iteration is the median of ``repeats`` steps after a warm-up step.
+
+Bytes per iteration are read from the data layout: every array each kernel of one iteration
+reads or writes, counted once per launch (an ideal cache), over the copy bandwidth of a Warp
+copy kernel measured in the same run on the same device: the roofline fraction.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from frepd.bench import machine_description
+from frepd.bench.convergence import normalize, stretch_and_twist
+from frepd.errors import FrepdInputError
+from frepd.physics.builder import ModelBuilder
+from frepd.physics.materials import Material
+from frepd.precision import kernel_module
+from frepd.reorder import reorder_mesh
+from frepd.solvers.pd import PDSolver
+
+DT = 1.0 / 30.0
+RHO, GAMMA = 0.99, 0.9
+MATERIALS = {"strain": Material(stiffness=1e5), "E/nu": Material(youngs_modulus=1e5, poisson_ratio=0.3)}
+ORDERS = ("as-built", "shuffled", "morton", "rcm")
+DEFAULT_MAX_TETS = 110_000
+DEFAULT_TUNE_MAX_TETS = 12_000
+COPY_ELEMENTS = 1 << 23  # 8M vec3 (96 MB in float32) per buffer: far beyond any cache
+
+
+def software_versions() -> dict:
+    """Versions of frepd and Warp, for benchmark records."""
+    import warp as wp
+
+    import frepd
+
+    return {"frepd": frepd.__version__, "warp": wp.config.version}
+
+
+def box_mesh(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A unit box of n³ cubes, each split into 6 positively oriented tets: ((n+1)³×3, 6n³×4)."""
+    g = np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, n + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    ijk = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    index = lambda c: (c[:, 0] * (n + 1) + c[:, 1]) * (n + 1) + c[:, 2]  # noqa: E731
+    tets = []
+    for p in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
+        corner = ijk.copy()
+        path = [index(corner)]
+        for axis in p:
+            corner = corner.copy()
+            corner[:, axis] += 1
+            path.append(index(corner))
+        tets.append(np.stack(path, axis=1))
+    return g, np.stack(tets, axis=1).reshape(-1, 4)
+
+
+def box_sizes(max_tets: int) -> list[int]:
+    """Box resolutions n with 6n³ from ~1.3K tets up to ``max_tets`` (about ×3 apart)."""
+    sizes = [n for n in (6, 9, 12, 18, 26, 38, 55, 80) if 6 * n**3 <= max_tets]
+    if not sizes:
+        raise FrepdInputError(f"--max-tets must be at least {6 * 6**3} (the smallest box), got {max_tets}")
+    return sizes
+
+
+def ordered(vertices: np.ndarray, tets: np.ndarray, order: str, seed: int = 0):
+    """The mesh in vertex/element order ``order`` (see ORDERS); Morton and RCM start from the
+    shuffled mesh, so they show what the reordering recovers from a bad input order."""
+    if order not in ORDERS:
+        raise FrepdInputError(f"unknown order '{order}' in --orders; choose from {', '.join(ORDERS)}")
+    if order == "as-built":
+        return vertices, tets
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(len(vertices))
+    rank = np.empty_like(perm)
+    rank[perm] = np.arange(len(perm))
+    X, T = vertices[perm], rank[tets][rng.permutation(len(tets))]
+    if order == "shuffled":
+        return X, T
+    X, T, _, _ = reorder_mesh(X, T, order)
+    return X, T
+
+
+def copy_bandwidth(device: str, precision: str, repeats: int = 5) -> float:
+    """Bytes per second (read + write) of Warp's copy kernel on ``device``, median of repeats."""
+    import warp as wp
+
+    g = kernel_module("global_step", precision)
+    vec3 = wp.vec3f if precision == "float32" else wp.vec3d
+    src = wp.ones(COPY_ELEMENTS, dtype=vec3, device=device)
+    dst = wp.zeros_like(src)
+    times = []
+    for k in range(repeats + 1):
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        wp.launch(g.copy_vec3, COPY_ELEMENTS, inputs=[src], outputs=[dst], device=device)
+        wp.synchronize_device(device)
+        if k:
+            times.append(time.perf_counter() - t0)
+    return 2 * src.capacity / float(np.median(times))
+
+
+def bytes_per_iteration(model, fused: bool = False) -> int:
+    """Bytes one Chebyshev iteration moves (no contact, no pins): the arrays each kernel reads
+    or writes, once per launch. ``fused``: strain and volume share one kernel (one read of q,
+    the tets and Dm⁻¹)."""
+    s = np.dtype(model.precision).itemsize
+    n, vec3 = model.particle_count, 3 * s
+    total = 0
+    tet_groups = [g for g in model.groups if g.kind in ("strain", "volume")]
+    for g in model.groups:
+        per = {"strain": 16 + 9 * s, "volume": 16 + 9 * s, "membrane": 12 + 4 * s, "bending": 16 + 5 * s,
+               "attachment": 4 + vec3}[g.kind]
+        shared = fused and g.kind == "volume" and len(tet_groups) == 2
+        per = per - (16 + 9 * s) if shared else per
+        nv = g.vertices.shape[1]
+        # weights, limits (tets, triangles), slot writes, energy write, plus q read per launch
+        per += s + (2 * s if g.kind in ("strain", "volume", "membrane") else 0) + nv * vec3 + s
+        total += g.count * per + (0 if shared else n * vec3)
+    slots = model.slot_count
+    nnz = int(model.stiffness_matrix.nnz)
+    # residual: q, s, mass, pinned, contact state, incidence offsets + slots, CSR, diagonal;
+    # writes Jacobi point, vertex energy, squared residual
+    total += n * (2 * vec3 + s + 4 + 4 + 4 + 4 + s + vec3 + 2 * s) + slots * (4 + vec3) + nnz * (4 + s)
+    total += model.constraint_count * s + 2 * n * s  # energy and residual reductions
+    total += 4 * n * vec3  # Chebyshev combine: three reads, one write
+    return int(total)
+
+
+def _local_kernel_times(model, q, repeats: int) -> dict:
+    """Median ms of the strain + volume projections: two project_tets launches, and the fused kernel."""
+    import warp as wp
+
+    c = kernel_module("constraints", model.precision)
+    strain, volume = model.group("strain"), model.group("volume")
+    s, v = model.device_groups["strain"], model.device_groups["volume"]
+    slots = wp.zeros(model.slot_count, dtype=model.types.Vec3, device=model.device)
+    energy = wp.zeros(model.constraint_count, dtype=model.types.Real, device=model.device)
+    index = wp.array(c.volume_index_of(strain.vertices, volume.vertices), dtype=wp.int32, device=model.device)
+
+    def separate():
+        for k, (g, d) in enumerate(((strain, s), (volume, v))):
+            wp.launch(c.project_tets, g.count, device=model.device, outputs=[slots, energy],
+                      inputs=[q, d["tets"], d["dm_inv"], d["weights"], d["limits"], (c.STRAIN, c.VOLUME)[k],
+                              k * strain.count, model.slot_offsets[g.kind]])
+
+    def fused():
+        wp.launch(c.project_strain_volume, strain.count, device=model.device, outputs=[slots, energy],
+                  inputs=[q, s["tets"], s["dm_inv"], s["weights"], s["limits"], index, v["weights"], v["limits"],
+                          0, model.slot_offsets["strain"], strain.count, model.slot_offsets["volume"]])
+
+    out = {}
+    for name, action in (("separate_ms", separate), ("fused_ms", fused)):
+        times = []
+        for k in range(repeats + 1):
+            wp.synchronize_device(model.device)
+            t0 = time.perf_counter()
+            action()
+            wp.synchronize_device(model.device)
+            if k:
+                times.append(1e3 * (time.perf_counter() - t0))
+        out[name] = float(np.median(times))
+    out["speedup"] = out["separate_ms"] / out["fused_ms"]
+    return out
+
+
+def measure(vertices, tets, material: str, device: str, precision: str, iterations: int, repeats: int,
+            tune: bool) -> dict:
+    """One row: build, (tune), time ``repeats`` steps of ``iterations`` iterations."""
+    t0 = time.perf_counter()
+    rest = normalize(vertices)
+    builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    builder.add_solid(rest, tets, MATERIALS[material])
+    model = builder.finalize(device=device, precision=precision)
+    build_ms = 1e3 * (time.perf_counter() - t0)
+    tuning_ms = None
+    if tune:
+        tuner = PDSolver(model, "chebyshev", iterations=iterations)
+        t0 = time.perf_counter()
+        tuner.parameters(DT)
+        tuning_ms = 1e3 * (time.perf_counter() - t0)
+    solver = PDSolver(model, "chebyshev", iterations=iterations, rho=RHO, gamma=GAMMA)
+    start = model.state(stretch_and_twist(rest))
+    out = model.state()
+    t0 = time.perf_counter()
+    solver.step(start, out, None, DT)
+    warmup_ms = 1e3 * (time.perf_counter() - t0)
+    runs = [solver.step(start, out, None, DT) for _ in range(repeats)]
+    best = int(np.argsort([r.total_ms for r in runs])[len(runs) // 2])
+    median = runs[best]
+    ms = median.total_ms / iterations
+    nbytes = bytes_per_iteration(model)
+    row = {
+        "material": material, "vertices": int(model.particle_count), "tets": int(len(model.tets)),
+        "constraints": int(model.constraint_count), "ms_per_iteration": ms,
+        "ns_per_tet_iteration": 1e6 * ms / len(model.tets),
+        "local_ms_per_iteration": None if median.local_ms is None else median.local_ms / iterations,
+        "global_ms_per_iteration": None if median.global_ms is None else median.global_ms / iterations,
+        "local_fraction": None if median.local_ms is None else median.local_ms / (median.local_ms + median.global_ms),
+        "build_ms": build_ms, "warmup_ms": warmup_ms, "tuning_ms": tuning_ms,
+        "bytes_per_iteration": nbytes, "GB_per_s": nbytes / ms * 1e-6,
+    }
+    if model.group("volume") is not None:
+        row["local_kernels"] = _local_kernel_times(model, start.q, repeats)
+        row["bytes_per_iteration_fused"] = bytes_per_iteration(model, fused=True)
+    return row
+
+
+def run_scale(device: str = "cpu", precision: str = "float32", max_tets: int = DEFAULT_MAX_TETS,
+              materials=("strain", "E/nu"), orders=("as-built",), mesh: str | Path | None = None,
+              iterations: int = 32, repeats: int = 3, tune_max_tets: int = DEFAULT_TUNE_MAX_TETS,
+              time_limit: float = 600.0, progress=None) -> dict:
+    """Rows for every box size up to ``max_tets`` (and ``mesh``, if given) × material × order.
+
+    Larger boxes are skipped once ``time_limit`` seconds have passed (``skipped`` lists them);
+    the automatic ρ/γ is timed only up to ``tune_max_tets`` tets. Returns the JSON document."""
+    import warp as wp
+
+    for m in materials:
+        if m not in MATERIALS:
+            raise FrepdInputError(f"unknown material '{m}' in --materials; choose from {', '.join(MATERIALS)}")
+    for o in orders:
+        if o not in ORDERS:
+            raise FrepdInputError(f"unknown order '{o}' in --orders; choose from {', '.join(ORDERS)}")
+    if iterations < 1 or repeats < 1:
+        raise FrepdInputError("--iterations and --repeats must be at least 1")
+    meshes = [(f"box n={n}", *box_mesh(n)) for n in box_sizes(max_tets)]
+    if mesh is not None:
+        from frepd.io.meshes import load_solid
+
+        meshes.append((Path(mesh).name, *load_solid(mesh)))
+    started = time.perf_counter()
+    result = {"benchmark": "scale", "device": str(wp.get_device(device)), "precision": precision,
+              "machine": machine_description(), **software_versions(), "dt": DT, "rho": RHO, "gamma": GAMMA,
+              "iterations": iterations, "repeats": repeats, "tune_max_tets": tune_max_tets,
+              "time_limit_s": time_limit, "rows": [], "skipped": []}
+    if progress:
+        progress("copy bandwidth")
+    result["copy_bandwidth_GB_per_s"] = copy_bandwidth(device, precision) * 1e-9
+    for name, vertices, tets in meshes:
+        if time.perf_counter() - started > time_limit:
+            result["skipped"].append(name)
+            continue
+        for order in orders:
+            X, T = ordered(vertices, tets, order)
+            for material in materials:
+                if progress:
+                    progress(f"{name}, {order}, {material}")
+                row = measure(X, T, material, device, precision, iterations, repeats, len(T) <= tune_max_tets)
+                row["roofline_fraction"] = row["GB_per_s"] / result["copy_bandwidth_GB_per_s"]
+                result["rows"].append({"mesh": name, "order": order, **row})
+    result["seconds"] = time.perf_counter() - started
+    return result
+
+
+def plot_scale(result: dict, path: str | Path) -> None:
+    """ns per tet-iteration against tets, one line per material and order (log x)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    series: dict = {}
+    for row in result["rows"]:
+        if row["mesh"].startswith("box"):
+            series.setdefault((row["material"], row["order"]), []).append(row)
+    for (material, order), rows in sorted(series.items()):
+        ax.semilogx([r["tets"] for r in rows], [r["ns_per_tet_iteration"] for r in rows], "o-",
+                    label=f"{material}, {order}")
+    ax.set_xlabel("tetrahedra")
+    ax.set_ylabel("ns per tet-iteration")
+    ax.set_ylim(bottom=0)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"one Chebyshev iteration, {result['device']}, {result['precision']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

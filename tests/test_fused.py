@@ -1,0 +1,100 @@
+"""The fused strain + volume kernel writes exactly what the two separate projections write."""
+
+import numpy as np
+import pytest
+import warp as wp
+from conftest import box_tets
+
+from frepd.physics.builder import ModelBuilder
+from frepd.physics.materials import Material
+from frepd.precision import kernel_module
+
+
+def _model(solids, precision="float64"):
+    builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    for offset, material in solids:
+        X, T = box_tets(3)
+        builder.add_solid(X + offset, T, material)
+    return builder.finalize(device="cpu", precision=precision)
+
+
+def _deformed(model, seed: int) -> np.ndarray:
+    """A large random deformation: most tets stretched or squeezed, some inverted."""
+    rng = np.random.default_rng(seed)
+    X = model.rest_positions
+    A = np.eye(3) + 0.3 * rng.standard_normal((3, 3))
+    return X @ A.T + 0.12 * rng.standard_normal(X.shape)
+
+
+def _inverted_count(model, q: np.ndarray) -> int:
+    T = model.tets
+    d = np.linalg.det(np.stack([q[T[:, k]] - q[T[:, 0]] for k in (1, 2, 3)], axis=2))
+    return int((d < 0).sum())
+
+
+def _separate(model, q, c):
+    slots = wp.zeros(model.slot_count, dtype=model.types.Vec3)
+    energy = wp.zeros(model.constraint_count, dtype=model.types.Real)
+    offset = 0
+    for group in model.groups:
+        d = model.device_groups[group.kind]
+        mode = c.STRAIN if group.kind == "strain" else c.VOLUME
+        wp.launch(c.project_tets, group.count, device=model.device,
+                  inputs=[q, d["tets"], d["dm_inv"], d["weights"], d["limits"], mode, offset,
+                          model.slot_offsets[group.kind]], outputs=[slots, energy])
+        offset += group.count
+    return slots.numpy(), energy.numpy()
+
+
+def _fused(model, q, c):
+    strain, volume = model.group("strain"), model.group("volume")
+    s, v = model.device_groups["strain"], model.device_groups["volume"]
+    index = wp.array(c.volume_index_of(strain.vertices, volume.vertices), dtype=wp.int32, device=model.device)
+    slots = wp.zeros(model.slot_count, dtype=model.types.Vec3)
+    energy = wp.zeros(model.constraint_count, dtype=model.types.Real)
+    wp.launch(c.project_strain_volume, strain.count, device=model.device,
+              inputs=[q, s["tets"], s["dm_inv"], s["weights"], s["limits"], index, v["weights"], v["limits"],
+                      0, model.slot_offsets["strain"], strain.count, model.slot_offsets["volume"]],
+              outputs=[slots, energy])
+    return slots.numpy(), energy.numpy()
+
+
+@pytest.mark.parametrize("limits", [((1.0, 1.0), (1.0, 1.0)), ((0.9, 1.1), (0.95, 1.05))])
+def test_fused_equals_separate_projections(limits):
+    strain_limits, volume_limits = limits
+    material = Material(youngs_modulus=1e5, poisson_ratio=0.3, strain_limits=strain_limits,
+                        volume_limits=volume_limits)
+    model = _model([(np.zeros(3), material)])
+    c = kernel_module("constraints", "float64")
+    for seed in range(3):
+        q_host = _deformed(model, seed)
+        assert _inverted_count(model, q_host) > 0
+        q = wp.array(q_host, dtype=model.types.Vec3)
+        slots, energy = _separate(model, q, c)
+        fused_slots, fused_energy = _fused(model, q, c)
+        assert np.all(np.isfinite(slots)) and energy.min() >= 0 and energy.max() > 0
+        np.testing.assert_allclose(fused_slots, slots, rtol=1e-12, atol=1e-12 * np.abs(slots).max())
+        np.testing.assert_allclose(fused_energy, energy, rtol=1e-12, atol=1e-12 * energy.max())
+
+
+def test_fused_with_solids_without_volume_constraints():
+    """A raw-stiffness solid between two E/ν solids: only their tets get volume constraints."""
+    elastic = Material(youngs_modulus=1e5, poisson_ratio=0.45)
+    raw = Material(stiffness=1e5)
+    model = _model([(np.zeros(3), elastic), (np.array([2.0, 0, 0]), raw), (np.array([4.0, 0, 0]), elastic)])
+    c = kernel_module("constraints", "float64")
+    index = c.volume_index_of(model.group("strain").vertices, model.group("volume").vertices)
+    per_box = len(model.tets) // 3
+    assert np.array_equal(index[per_box:2 * per_box], np.full(per_box, -1))
+    assert np.array_equal(np.sort(index[index >= 0]), np.arange(2 * per_box))
+    q = wp.array(_deformed(model, 7), dtype=model.types.Vec3)
+    slots, energy = _separate(model, q, c)
+    fused_slots, fused_energy = _fused(model, q, c)
+    np.testing.assert_allclose(fused_slots, slots, rtol=1e-12, atol=1e-12 * np.abs(slots).max())
+    np.testing.assert_allclose(fused_energy, energy, rtol=1e-12, atol=1e-12 * energy.max())
+
+
+def test_volume_index_refuses_a_volume_tet_without_strain():
+    c = kernel_module("constraints", "float64")
+    with pytest.raises(ValueError, match="no strain constraint"):
+        c.volume_index_of(np.array([[0, 1, 2, 3]]), np.array([[0, 1, 2, 4]]))
