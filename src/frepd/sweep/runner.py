@@ -23,8 +23,9 @@ from frepd.io.atomic import write_json_atomic
 from frepd.sweep.results import make_row, read_results, write_results
 from frepd.sweep.spec import SweepSpec, Variant, expand
 
-# work(overrides, run_dir, device) -> summary dict of frepd run ("status", "reason", figures).
-Work = Callable[[dict[str, Any], Path, str], dict[str, Any]]
+# work(variant, run_dir, device) -> summary dict of frepd run ("status", "reason", figures); it runs
+# on a Ray worker and writes the variant's run directory into run_dir (an empty folder).
+Work = Callable[[Variant, Path, str], dict[str, Any]]
 # progress(done, running, failed, total): done counts finished, failed and skipped variants.
 Progress = Callable[[int, int, int, int], None]
 
@@ -133,7 +134,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, work: Work, *, device: str =
         while queue or pending:
             while queue and len(pending) < limit:
                 variant = queue.pop(0)
-                pending[task.remote(work_ref, variant.overrides, device)] = variant
+                pending[task.remote(work_ref, variant, device)] = variant
             report()
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.5)
             for ref in ready:
@@ -157,7 +158,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, work: Work, *, device: str =
     return SweepOutcome(len(variants), finished, failed, skipped, interrupted, table)
 
 
-def _variant_task(work: Work, overrides: dict[str, Any], device: str) -> tuple[dict[str, Any], dict[str, bytes]]:
+def _variant_task(work: Work, variant: Variant, device: str) -> tuple[dict[str, Any], dict[str, bytes]]:
     """Runs on a Ray worker: ``work`` in a fresh temporary run directory; returns the summary
     (with the task's wall time) and the run directory's files (relative path -> bytes). An
     exception becomes a "failed" summary whose reason is its message."""
@@ -166,7 +167,7 @@ def _variant_task(work: Work, overrides: dict[str, Any], device: str) -> tuple[d
         run_dir = Path(tmp) / "run"
         run_dir.mkdir()
         try:
-            summary = dict(work(overrides, run_dir, device))
+            summary = dict(work(variant, run_dir, device))
         except Exception as exc:
             logging.getLogger("frepd.sweep").warning("variant failed:\n%s", traceback.format_exc())
             summary = {"status": "failed", "reason": _one_line(exc)}

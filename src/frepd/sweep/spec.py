@@ -88,6 +88,12 @@ class SweepSpec(BaseModel):
             kinds = {_kind(v) for v in values}
             if len(kinds) > 1:
                 raise ValueError(f"'{key}' mixes {' and '.join(sorted(kinds))} values; use one type per key")
+        return table
+
+    @field_validator("product", mode="after")
+    @classmethod
+    def _check_unique(cls, table: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for key, values in table.items():
             if len({_canonical(v) for v in values}) < len(values):
                 raise ValueError(f"'{key}' repeats a value; list every value once")
         return table
@@ -117,9 +123,9 @@ class SweepSpec(BaseModel):
         return [*self.product, *self.zipped]
 
     def scene_source(self) -> str | Path:
-        """The base scene: a Path (relative to the sweep file) when ``scene`` names a .toml file,
-        else the bundled scene name."""
-        if not self.scene.endswith(".toml"):
+        """The base scene: a bundled scene name (no folder, no suffix) as it is, else a Path
+        relative to the sweep file."""
+        if "/" not in self.scene and "\\" not in self.scene and not Path(self.scene).suffix:
             return self.scene
         path = Path(self.scene)
         if not path.is_absolute() and self._path is not None:
