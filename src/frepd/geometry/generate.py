@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from frepd.errors import FrepdInputError
-from frepd.geometry.patches import PatchObject, solid_apex
-from frepd.io.meshes import SURFACE_SUFFIXES, check_closed, load_solid, load_surface, tetrahedralize
-from frepd.physics.builder import boundary_faces, tet_rest_frames
+from frepd.geometry.patches import PatchObject
+from frepd.io.checks import check_closed
+from frepd.io.meshes import MESHERS, SURFACE_SUFFIXES, load_solid, load_surface, tetrahedralize
+from frepd.topology import boundary_faces, face_apex, tet_rest_frames
 
 # The paper's test objects (Vyatkin & Dolgovesov 2023, §tests): patches, perturbations, grid.
 PAPER_TESTS = {1: (1200, 3832, (30, 20)), 2: (1000, 3484, (25, 20)), 3: (200, 664, (10, 10))}
@@ -24,27 +25,25 @@ def solid_object(vertices: np.ndarray, tets: np.ndarray, name: str = "solid",
     tets, _, _, _ = tet_rest_frames(vertices, tets, f"{name} tetrahedron")
     if triangles is None:
         triangles = boundary_faces(tets)
-    return PatchObject("solid", vertices, triangles, tets=tets, apex=solid_apex(triangles, tets, name), name=name)
+    return PatchObject("solid", vertices, triangles, tets=tets, apex=face_apex(triangles, tets, name), name=name)
 
 
-def object_from_mesh(path: str | Path, kind: str, quality: bool = False) -> PatchObject:
+def object_from_mesh(path: str | Path, kind: str, quality: bool = False, mesher: str = "tetgen") -> PatchObject:
     """A perturbation-free object on the mesh at ``path``: a shell on a surface, or a solid on a
-    closed surface (tetrahedralized keeping every face as a patch) or on a tet mesh."""
+    tet mesh or on a closed surface, tetrahedralized by ``mesher`` ("tetgen" keeps every face
+    as a patch; "ftetwild" remeshes the surface and its boundary faces become the patches)."""
     path = Path(path)
     if kind not in ("solid", "shell"):
         raise FrepdInputError(f"object kind must be 'solid' or 'shell', got {kind!r}")
+    if mesher not in MESHERS:
+        raise FrepdInputError(f"unknown mesher '{mesher}'; choose one of {', '.join(MESHERS)}")
     if kind == "shell":
         V, F = load_surface(path)
         return PatchObject("shell", V, F, name=path.name)
     if path.suffix.lower() in SURFACE_SUFFIXES:
-        V, F = load_surface(path)
-        try:
-            V, F = check_closed(V, F, str(path))
-        except FrepdInputError:
-            raise FrepdInputError(f"surface '{path}' is open (not watertight), so it bounds no solid; "
-                                  "make it a shell with --shell") from None
-        nodes, tets = tetrahedralize(V, F, quality=quality, name=str(path))
-        return solid_object(nodes, tets, path.name, triangles=F)
+        V, F = check_closed(*load_surface(path), str(path))
+        nodes, tets = tetrahedralize(V, F, quality=quality, name=str(path), mesher=mesher)
+        return solid_object(nodes, tets, path.name, triangles=F if mesher == "tetgen" else None)
     V, T = load_solid(path)
     return solid_object(V, T, path.name)
 

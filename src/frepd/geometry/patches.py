@@ -17,6 +17,9 @@ from frepd.errors import FrepdInputError
 PERTURBATION_FIELDS = ("patch", "barycentric", "height", "radii", "angle", "amplitude")
 # Supports must clear the prism's side planes by this fraction of the patch's inradius.
 SUPPORT_CLEARANCE = 1e-9
+# Heights, radii and amplitudes larger than this many times the object's size are refused: they
+# are unit mix-ups, and float32 kernels lose the object's detail under them.
+MAX_RELATIVE_SIZE = 10.0
 
 
 def empty_perturbations() -> dict[str, np.ndarray]:
@@ -122,6 +125,14 @@ class PatchObject:
             bad = np.flatnonzero(~np.isfinite(pert[key].reshape(k, -1)).all(axis=1))
             if bad.size:
                 raise FrepdInputError(self._where(int(bad[0])) + f" has a non-finite '{key}'; give finite numbers")
+        size = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+        for key in ("height", "radii", "amplitude"):
+            bad = np.flatnonzero((np.abs(pert[key].reshape(k, -1)) > MAX_RELATIVE_SIZE * size).any(axis=1))
+            if bad.size:
+                value = float(np.abs(pert[key].reshape(k, -1)[bad[0]]).max())
+                raise FrepdInputError(self._where(int(bad[0])) + f" has a '{key}' of {value:.3g} m, more than "
+                                      f"{MAX_RELATIVE_SIZE:g} times the object's size ({size:.3g} m); "
+                                      "give lengths in metres at the object's scale")
         out = np.flatnonzero((pert["patch"] < 0) | (pert["patch"] >= self.patch_count))
         if out.size:
             i = int(out[0])
@@ -193,19 +204,3 @@ class PatchObject:
             return builder.add_solid(self.vertices, self.tets, material, name=self.name)
         return builder.add_shell(self.vertices, self.triangles, material, name=self.name)
 
-
-def solid_apex(triangles: np.ndarray, tets: np.ndarray, name: str) -> np.ndarray:
-    """For each boundary triangle the fourth vertex of the one tetrahedron that has it as a face."""
-    fourth = {}
-    for t in tets:
-        for k in range(4):
-            face = tuple(sorted(int(v) for j, v in enumerate(t) if j != k))
-            fourth.setdefault(face, []).append(int(t[k]))
-    apex = np.empty(len(triangles), dtype=np.int64)
-    for p, tri in enumerate(triangles):
-        owners = fourth.get(tuple(sorted(int(v) for v in tri)))
-        if not owners or len(owners) != 1:
-            raise FrepdInputError(f"{name}: patch {p} is not the face of exactly one tetrahedron; "
-                                  "the tetrahedralization must keep every boundary face")
-        apex[p] = owners[0]
-    return apex

@@ -8,16 +8,21 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from frepd.errors import FrepdInputError
+from frepd.geometry.generate import object_from_mesh, solid_object
 from frepd.geometry.patches import PERTURBATION_FIELDS, PatchObject
+from frepd.io.atomic import write_text_atomic
+from frepd.io.checks import check_indices, check_surface, check_vertices
+from frepd.io.meshes import existing_file
 
 FORMAT_VERSION = 1
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
+Index = Annotated[int, Field(ge=0, lt=2**31)]  # a vertex or patch index: the kernels use int32
 
 
 class BaseMeshSpec(BaseModel):
@@ -26,8 +31,8 @@ class BaseMeshSpec(BaseModel):
     model_config = _STRICT
     path: str | None = None
     vertices: list[tuple[float, float, float]] | None = None
-    triangles: list[tuple[int, int, int]] | None = None
-    tetrahedra: list[tuple[int, int, int, int]] | None = None
+    triangles: list[tuple[Index, Index, Index]] | None = None
+    tetrahedra: list[tuple[Index, Index, Index, Index]] | None = None
 
     @model_validator(mode="after")
     def _one_source(self):
@@ -42,7 +47,7 @@ class PerturbationSpec(BaseModel):
     """Columns of equal length; units m and rad."""
 
     model_config = _STRICT
-    patch: list[int] = []
+    patch: list[Index] = []
     barycentric: list[tuple[float, float, float]] = []
     height: list[float] = []
     radii: list[tuple[float, float, float]] = []
@@ -77,20 +82,18 @@ class FrepSpec(BaseModel):
 def _describe(exc: ValidationError) -> str:
     err = exc.errors()[0]
     loc = ".".join(str(x) for x in err["loc"]) or "file"
-    return f"field '{loc}': {err['msg']}"
+    return f"field '{loc}': {err['msg'][:160]}"
 
 
 def load_frep(path: str | Path) -> tuple[PatchObject, dict | None, FrepSpec]:
     """Read and validate a .frep file. Returns (object, material dict or None, the parsed spec)."""
-    from frepd.geometry.generate import object_from_mesh, solid_object
-
-    path = Path(path)
-    if not path.is_file():
-        raise FrepdInputError(f"object file '{path}' does not exist; check the path")
+    path = existing_file(path, "object file")
     try:
-        raw = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FrepdInputError(f"'{path}' is not a JSON .frep file ({type(exc).__name__}: {exc})") from None
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise FrepdInputError(f"object file '{path}' cannot be read ({exc.strerror}); check its permissions") from None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise FrepdInputError(f"'{path}' is not a JSON .frep file ({type(exc).__name__}: {str(exc)[:100]})") from None
     if not isinstance(raw, dict):
         raise FrepdInputError(f"'{path}' must hold a JSON object with 'format': 'frep'")
     try:
@@ -99,20 +102,24 @@ def load_frep(path: str | Path) -> tuple[PatchObject, dict | None, FrepSpec]:
         raise FrepdInputError(f"{path}: {_describe(exc)}") from None
     mesh = spec.base_mesh
     if mesh.path is not None:
-        mesh_path = (path.parent / mesh.path)
+        mesh_path = path.parent / mesh.path
         if not mesh_path.is_file():
-            raise FrepdInputError(f"{path}: base mesh '{mesh.path}' (resolved to '{mesh_path}') does not exist")
+            state = "is a folder" if mesh_path.is_dir() else "does not exist"
+            raise FrepdInputError(f"{path}: base mesh '{mesh.path}' (resolved to '{mesh_path}') {state}; "
+                                  "give the path of a mesh file relative to the .frep file")
         obj = object_from_mesh(mesh_path, spec.kind)
     else:
-        V = np.asarray(mesh.vertices, dtype=np.float64)
+        name = f"{path} base_mesh"
+        V = check_vertices(np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3), name)
         if spec.kind == "solid" and mesh.tetrahedra is not None:
-            T = _checked_indices(path, "tetrahedra", mesh.tetrahedra, len(V))
-            F = None if mesh.triangles is None else _checked_indices(path, "triangles", mesh.triangles, len(V))
-            obj = solid_object(V, T, path.name, triangles=F)
+            T = check_indices(np.asarray(mesh.tetrahedra, dtype=np.int64).reshape(-1, 4), len(V), name,
+                              "tetrahedron", 4)
+            F = None if mesh.triangles is None else check_surface(V, _rows(mesh.triangles), name, merge=False)[1]
+            obj = solid_object(V, T, f"{path} base_mesh", triangles=F)
         elif spec.kind == "solid":
             raise FrepdInputError(f"{path}: an inline solid needs 'tetrahedra'")
         else:
-            F = _checked_indices(path, "triangles", mesh.triangles, len(V))
+            V, F = check_surface(V, _rows(mesh.triangles), name, merge=False)
             obj = PatchObject("shell", V, F, name=path.name)
     obj.name = path.name
     pert = spec.perturbations
@@ -128,12 +135,8 @@ def load_frep(path: str | Path) -> tuple[PatchObject, dict | None, FrepSpec]:
     return obj, spec.material, spec
 
 
-def _checked_indices(path: Path, name: str, rows, count: int) -> np.ndarray:
-    a = np.asarray(rows, dtype=np.int64)
-    bad = np.flatnonzero((a < 0).any(axis=1) | (a >= count).any(axis=1)) if a.size else []
-    if len(bad):
-        raise FrepdInputError(f"{path}: base_mesh {name} row {int(bad[0])} refers to a vertex outside [0, {count})")
-    return a
+def _rows(triangles) -> np.ndarray:
+    return np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
 
 
 def frep_document(obj: PatchObject, mesh_path: str | None = None, material: dict | None = None) -> dict:
@@ -158,5 +161,4 @@ def save_frep(obj: PatchObject, path: str | Path, mesh_file: str | Path | None =
     obj.validate()
     path = Path(path)
     rel = None if mesh_file is None else os.path.relpath(Path(mesh_file).resolve(), path.resolve().parent)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(frep_document(obj, rel, material)))
+    write_text_atomic(path, json.dumps(frep_document(obj, rel, material)))

@@ -11,9 +11,9 @@ from frepd.errors import FrepdInputError
 from frepd.physics.materials import Material
 from frepd.physics.model import AttachmentTrack, ConstraintGroup, Model
 from frepd.precision import check_precision
+from frepd.topology import boundary_faces, degenerate_triangles, tet_rest_frames
 
 COLLIDER_KINDS = {"plane": 0, "sphere": 1, "box": 2, "capsule": 3, "mesh": 4}
-DEGENERATE_VOLUME = 1e-14  # relative to the element's longest edge cubed
 
 
 def _finite(name: str, array: np.ndarray) -> np.ndarray:
@@ -33,27 +33,6 @@ def _indices(name: str, elements, width: int, count: int) -> np.ndarray:
     return e.astype(np.int64)
 
 
-def tet_rest_frames(X: np.ndarray, tets: np.ndarray, name: str = "tetrahedron"):
-    """Positive winding, rest volumes and Dm⁻¹ of tetrahedra; degenerate elements are refused.
-
-    Returns (tets with positive orientation, volumes (M,) m³, Dm⁻¹ (M,3,3), number flipped)."""
-    tets = tets.copy()
-    Dm = np.stack([X[tets[:, k]] - X[tets[:, 0]] for k in (1, 2, 3)], axis=2)
-    det = np.linalg.det(Dm)
-    flipped = det < 0
-    tets[flipped, 1], tets[flipped, 2] = tets[flipped, 2].copy(), tets[flipped, 1].copy()
-    Dm[flipped] = Dm[flipped][:, :, [1, 0, 2]]
-    volume = np.abs(det) / 6.0
-    edge = np.max(np.linalg.norm(Dm, axis=1), axis=1)
-    bad = np.flatnonzero(volume <= DEGENERATE_VOLUME * np.maximum(edge, 1e-300) ** 3)
-    if bad.size:
-        raise FrepdInputError(
-            f"{name} {int(bad[0])} (vertices {tets[bad[0]].tolist()}) has zero volume; "
-            "remove degenerate elements or re-mesh"
-        )
-    return tets, volume, np.linalg.inv(Dm), int(flipped.sum())
-
-
 def tet_coefficients(dm_inv: np.ndarray) -> np.ndarray:
     """c_j of G = Σ_j x_j c_jᵀ for a tetrahedron: rows of Dm⁻¹, c_0 = -Σ rows. (M,4,3)."""
     c = np.empty((len(dm_inv), 4, 3))
@@ -68,8 +47,7 @@ def triangle_rest_frames(X: np.ndarray, tris: np.ndarray):
     e2 = X[tris[:, 2]] - X[tris[:, 0]]
     n = np.cross(e1, e2)
     area = 0.5 * np.linalg.norm(n, axis=1)
-    scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
-    bad = np.flatnonzero(area <= 1e-12 * np.maximum(scale, 1e-300) ** 2)
+    bad = degenerate_triangles(X, tris)
     if bad.size:
         raise FrepdInputError(
             f"triangle {int(bad[0])} (vertices {tris[bad[0]].tolist()}) has zero area; remove degenerate faces"
@@ -361,10 +339,3 @@ def _require_positive(name: str, value: float) -> None:
     if not np.isfinite(value) or value <= 0:
         raise FrepdInputError(f"{name} must be a positive finite number, got {value!r}")
 
-
-def boundary_faces(tets: np.ndarray) -> np.ndarray:
-    """Faces used by exactly one tetrahedron, oriented outwards (positively wound tets)."""
-    faces = np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 3, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 1]]])
-    key = np.sort(faces, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return faces[counts[inverse.reshape(-1)] == 1]
