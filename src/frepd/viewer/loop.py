@@ -1,0 +1,314 @@
+"""The viewer's two worker threads and what they hand over.
+
+The simulation thread steps a scene simulation (the :class:`frepd.scene.SceneSim` interface:
+``step_frame()``, ``positions()``, ``objects``, ``object_ranges``, ``grab/move_grab/release``,
+``nearest_surface_vertex``, ``reset()``, ``model``, ``solver``, ``control``) at its own rate and
+publishes every frame into a lock-protected latest-frame slot. Everything that changes the
+simulation (grabs, controls, reset) is queued as a command and run on that thread between
+frames, so the simulation is never touched by two threads at once and the viewer never waits
+for it. The tessellation thread takes the latest frame, tessellates every object at the level
+the user picked (normals from the exact field) and publishes the meshes into a second slot.
+Warp releases the GIL inside its kernels, so the two threads use both CPU cores."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from frepd.geometry.field import PatchField
+from frepd.geometry.tessellate import Tessellator
+
+# A moving average over this many seconds gives the rates shown in the overlay.
+RATE_WINDOW_S = 1.0
+
+
+class LatestSlot:
+    """Holds the latest value put into it, with a version that counts the puts; readers never
+    see a half-written value and never block the writer for longer than a reference swap."""
+
+    def __init__(self, value=None):
+        self._cond = threading.Condition()
+        self._value = value
+        self._version = 0
+
+    def put(self, value) -> None:
+        with self._cond:
+            self._value = value
+            self._version += 1
+            self._cond.notify_all()
+
+    def get(self) -> tuple[int, object]:
+        """(version, value)."""
+        with self._cond:
+            return self._version, self._value
+
+    def wait_newer(self, version: int, timeout: float) -> tuple[int, object]:
+        """(version, value) once the version exceeds ``version``, or the current pair after
+        ``timeout`` seconds."""
+        with self._cond:
+            self._cond.wait_for(lambda: self._version > version, timeout)
+            return self._version, self._value
+
+
+class RateMeter:
+    """Events per second over the last :data:`RATE_WINDOW_S` seconds."""
+
+    def __init__(self):
+        self._times: list[float] = []
+
+    def tick(self, now: float) -> None:
+        self._times.append(now)
+        while self._times and self._times[0] < now - RATE_WINDOW_S:
+            self._times.pop(0)
+
+    def rate(self, now: float) -> float:
+        recent = [t for t in self._times if t >= now - RATE_WINDOW_S]
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-9)
+
+
+@dataclass
+class SimFrame:
+    """One simulated frame: ``positions`` (N×3, m) after it, the frame's step statistics
+    (``frepd.solvers.pd.StepStats``), its wall time ``sim_ms``, the pinned positions (P×3), the
+    active soft attachments (vertex positions A×3 and targets A×3, m) and the collider poses
+    (positions C×3, rotations C×3×3)."""
+
+    number: int
+    time: float
+    positions: np.ndarray
+    stats: list = field(default_factory=list)
+    sim_ms: float = 0.0
+    pins: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    attached: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    attachment_targets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    collider_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    collider_rotations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+
+
+def capture_frame(sim, number: int, stats: list, sim_ms: float) -> SimFrame:
+    """A :class:`SimFrame` of ``sim``'s current state (call on the simulation thread)."""
+    model = sim.model
+    q = sim.positions()
+    attached = targets = np.zeros((0, 3))
+    group = model.group("attachment")
+    if group is not None:
+        active = group.weights > 0
+        attached = q[group.vertices[active, 0]]
+        targets = sim.control.attachment_targets.numpy().astype(np.float64).reshape(-1, 3)[active]
+    return SimFrame(
+        number=number, time=float(sim.time), positions=q, stats=stats, sim_ms=sim_ms,
+        pins=q[model.pinned_mask], attached=attached, attachment_targets=targets,
+        collider_positions=model.collider_positions.numpy().astype(np.float64).reshape(-1, 3),
+        collider_rotations=model.collider_rotations.numpy().astype(np.float64).reshape(-1, 3, 3),
+    )
+
+
+class SimulationLoop:
+    """Runs ``sim`` on its own thread. ``realtime`` paces frames to the simulated time (one
+    frame per frame duration); off, it steps as fast as it can. Commands submitted with
+    :meth:`call` run on the thread before the next frame, in order."""
+
+    def __init__(self, sim, realtime: bool = True, paused: bool = False):
+        self.sim = sim
+        self.realtime = realtime
+        self.paused = paused
+        self.frames = LatestSlot()
+        self.error: str | None = None  # why the simulation stopped itself, one sentence
+        self._commands: list[tuple[Callable, Future]] = []
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._steps_requested = 0
+        self._rate = RateMeter()
+        self._thread: threading.Thread | None = None
+
+    # -- control from any thread ----------------------------------------------------------
+    def call(self, action: Callable[[], object]) -> Future:
+        """Run ``action()`` on the simulation thread before its next frame; the Future holds
+        its result or exception."""
+        future: Future = Future()
+        with self._lock:
+            self._commands.append((action, future))
+        self._wake.set()
+        if self._thread is None or not self._thread.is_alive():  # not started: run now
+            self._drain()
+        return future
+
+    def step_once(self) -> None:
+        """Advance one frame while paused."""
+        with self._lock:
+            self._steps_requested += 1
+        self._wake.set()
+
+    def set_paused(self, paused: bool) -> None:
+        self.paused = paused
+        if not paused:
+            self.error = None
+        self._wake.set()
+
+    def rate(self) -> float:
+        """Simulated frames per second over the last second."""
+        return self._rate.rate(time.perf_counter())
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="frepd-simulation", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop the thread after its current frame (waits at most ``timeout`` s)."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    # -- the thread -----------------------------------------------------------------------
+    def _drain(self) -> None:
+        with self._lock:
+            commands, self._commands = self._commands, []
+        for action, future in commands:
+            if future.set_running_or_notify_cancel():
+                try:
+                    future.set_result(action())
+                except Exception as exc:  # the viewer shows it; the simulation goes on
+                    future.set_exception(exc)
+
+    def publish(self, stats: list | None = None, sim_ms: float = 0.0) -> None:
+        """Put the simulation's current state into :attr:`frames` (simulation thread only)."""
+        self.frames.put(capture_frame(self.sim, int(self.sim.frame), stats or [], sim_ms))
+
+    def _run(self) -> None:
+        self.publish()
+        while not self._stop.is_set():
+            self._drain()
+            with self._lock:
+                stepping = self._steps_requested > 0
+                self._steps_requested = max(self._steps_requested - 1, 0)
+            if self.paused and not stepping:
+                self._wake.wait(0.05)
+                self._wake.clear()
+                continue
+            start, sim_time = time.perf_counter(), float(self.sim.time)
+            try:
+                stats = self.sim.step_frame()
+            except Exception as exc:  # e.g. frepd.scene.StepFailed: pause and say why
+                self.error = str(exc) or type(exc).__name__
+                self.paused = True
+                continue
+            elapsed = time.perf_counter() - start
+            self._rate.tick(time.perf_counter())
+            self.publish(stats, 1e3 * elapsed)
+            if self.realtime:
+                self._wake.wait(max(float(self.sim.time) - sim_time - elapsed, 0.0))
+                self._wake.clear()
+
+
+@dataclass
+class SurfaceMesh:
+    """Tessellated surfaces of one frame: per object (vertices V×3, faces F×3, normals V×3)."""
+
+    frame: int
+    level: int
+    meshes: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
+    tessellation_ms: float
+
+
+class SurfaceMesher:
+    """Tessellates the latest frame of ``frames`` on its own thread at :attr:`level`."""
+
+    def __init__(self, objects, object_ranges, frames: LatestSlot, level: int, device: str = "cpu"):
+        self.fields = [PatchField(obj, device) for obj in objects]
+        self.ranges = [range(r.start, r.stop) for r in object_ranges]
+        self.frames = frames
+        self.meshes = LatestSlot()
+        self.level = level
+        self._tessellators = [Tessellator(f, level) for f in self.fields]  # checks the level
+        self._stop = threading.Event()
+        self._rate = RateMeter()
+        self._thread: threading.Thread | None = None
+
+    def set_level(self, level: int) -> None:
+        """Tessellate at ``level`` (1 to 64) from the next frame on: the layouts are built here,
+        then swapped in whole, so the thread never sees a mix of levels."""
+        tessellators = [Tessellator(f, int(level)) for f in self.fields]
+        self._tessellators = tessellators
+        self.level = int(level)
+
+    def rate(self) -> float:
+        """Tessellated frames per second over the last second."""
+        return self._rate.rate(time.perf_counter())
+
+    def tessellate(self, frame: SimFrame) -> SurfaceMesh:
+        """Meshes of every object at the frame's positions."""
+        tessellators = self._tessellators
+        start = time.perf_counter()
+        meshes = [t.mesh(frame.positions[r]) for t, r in zip(tessellators, self.ranges, strict=True)]
+        return SurfaceMesh(frame.number, tessellators[0].level, meshes, 1e3 * (time.perf_counter() - start))
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="frepd-tessellation", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    def _run(self) -> None:
+        seen, level = 0, self.level
+        while not self._stop.is_set():
+            version, frame = self.frames.wait_newer(seen, 0.05)
+            if frame is None or (version == seen and level == self.level):
+                continue  # nothing new: no frame, and the level did not change
+            seen, level = version, self.level
+            self.meshes.put(self.tessellate(frame))
+            self._rate.tick(time.perf_counter())
+
+
+def measure_rate(sim, level: int, seconds: float, device: str = "cpu") -> dict:
+    """Run ``sim`` unpaced on the simulation thread with tessellation at ``level`` on its own
+    thread for ``seconds`` (after one warm-up frame) and return frames per second of both and
+    their mean milliseconds (simulation per frame and per step, tessellation per frame)."""
+    loop = SimulationLoop(sim, realtime=False, paused=True)
+    mesher = SurfaceMesher(sim.objects, sim.object_ranges, loop.frames, level, device)
+    loop.publish(sim.step_frame())  # warm-up: kernels load, ρ/γ are tuned
+    mesher.tessellate(loop.frames.get()[1])
+    frames_before = loop.frames.get()[0]
+    sim_ms, step_ms, tess_ms, iterations = [], [], [], []
+    mesher.start()
+    loop.start()
+    start = time.perf_counter()
+    loop.set_paused(False)
+    seen_frame, seen_mesh = frames_before, 0
+    while time.perf_counter() - start < seconds:
+        version, frame = loop.frames.wait_newer(seen_frame, 0.1)
+        if version > seen_frame and frame.stats:
+            sim_ms.append(frame.sim_ms)
+            step_ms.extend(s.total_ms for s in frame.stats)
+            iterations.extend(s.iterations for s in frame.stats)
+        seen_frame = version
+        mesh_version, mesh = mesher.meshes.get()
+        if mesh_version > seen_mesh:
+            tess_ms.append(mesh.tessellation_ms)
+            seen_mesh = mesh_version
+    elapsed = time.perf_counter() - start
+    frames_done = loop.frames.get()[0] - frames_before
+    meshes_done = mesher.meshes.get()[0]
+    loop.stop()
+    mesher.stop()
+    vertices = sum(len(m[0]) for m in mesher.meshes.get()[1].meshes)
+    return {
+        "level": level, "seconds": elapsed, "vertices": vertices,
+        "simulation_fps": frames_done / elapsed, "tessellation_fps": meshes_done / elapsed,
+        "rate_fps": min(frames_done, meshes_done) / elapsed,
+        "sim_ms_per_frame": float(np.mean(sim_ms)) if sim_ms else None,
+        "ms_per_step": float(np.mean(step_ms)) if step_ms else None,
+        "iterations_per_step": float(np.mean(iterations)) if iterations else None,
+        "tessellation_ms": float(np.mean(tess_ms)) if tess_ms else None,
+    }

@@ -1,0 +1,443 @@
+"""The browser viewer on viser: the live surface, colliders, pins and handles, grabbing by
+click (a gizmo per grab) and by pointer drag, and live solver controls with a statistics overlay.
+
+Threads: the simulation and tessellation threads of :mod:`frepd.viewer.loop`, viser's server
+thread and callback pool, and one display thread that moves the latest meshes and markers to
+the browser. None of them waits for the simulation: they read latest-frame slots and queue
+commands."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from frepd.physics.builder import COLLIDER_KINDS
+from frepd.solvers.pd import METHODS, PDSolver
+from frepd.viewer.loop import SimulationLoop, SurfaceMesher
+from frepd.viewer.picking import ray_mesh_hit
+
+SURFACE_COLOR = (214, 160, 110)
+COLLIDER_COLOR = (150, 165, 185)
+PIN_COLOR = (220, 40, 40)
+HANDLE_COLOR = (250, 200, 30)
+DISPLAY_HZ = 30.0  # at most this many mesh updates a second go to the browser
+OVERLAY_HZ = 4.0
+ELASTIC_KINDS = ("strain", "volume", "membrane", "bending")  # what the stiffness control scales
+MAX_LEVEL = 16
+
+
+@dataclass
+class Grab:
+    """A soft attachment made in the viewer: its slot, the vertex it holds, and its gizmo (None
+    for a pointer drag, which ends at release)."""
+
+    slot: int
+    vertex: int
+    gizmo: viser.TransformControlsHandle | None = None
+    button: viser.GuiButtonHandle | None = None
+
+
+def _wxyz(rotation: np.ndarray) -> np.ndarray:
+    return vtf.SO3.from_matrix(np.asarray(rotation, np.float64)).wxyz
+
+
+def _plane_wxyz(normal: np.ndarray) -> np.ndarray:
+    """Rotation taking +z (the normal of a viser grid in its "xy" plane) to ``normal``."""
+    z = np.array([0.0, 0.0, 1.0])
+    n = np.asarray(normal, np.float64) / np.linalg.norm(normal)
+    axis = np.cross(z, n)
+    if np.linalg.norm(axis) < 1e-12:
+        return np.array([1.0, 0.0, 0.0, 0.0]) if n[2] > 0 else np.array([0.0, 1.0, 0.0, 0.0])
+    angle = np.arccos(np.clip(z @ n, -1.0, 1.0))
+    return vtf.SO3.exp(axis / np.linalg.norm(axis) * angle).wxyz
+
+
+class Viewer:
+    """Serves ``sim`` (the :class:`frepd.scene.SceneSim` interface, built with grab slots) at
+    http://host:port. ``level`` is the initial tessellation level, ``realtime`` paces the
+    simulation to simulated time. :meth:`start` returns at once; :meth:`stop` ends every thread."""
+
+    def __init__(self, sim, *, host: str = "127.0.0.1", port: int = 8080, level: int = 6,
+                 realtime: bool = True, device: str = "cpu"):
+        self.sim = sim
+        self.loop = SimulationLoop(sim, realtime=realtime)
+        self.mesher = SurfaceMesher(sim.objects, sim.object_ranges, self.loop.frames, level, device)
+        self.grabs: dict[int, Grab] = {}
+        self.drags: dict[int, Grab] = {}  # client id -> the grab its pointer drag holds
+        self._drag_origin: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # client id -> (vertex, pointer) at start
+        self._grabs_lock = threading.Lock()
+        self._base_weights = {k: sim.model.group(k).weights.copy() for k in ELASTIC_KINDS if sim.model.group(k)}
+        self._stop = threading.Event()
+        self._display_thread: threading.Thread | None = None
+        self._last_mesh: tuple[np.ndarray, np.ndarray] | None = None  # for picking (world space)
+        self._status = ""
+        self.server = viser.ViserServer(host=host, port=port, label="frepd", verbose=False)
+        self.server.scene.set_up_direction("+y")
+        self._surfaces: list[viser.MeshHandle] = []
+        self._surface_level: int | None = None
+        self._collider_nodes: list = []
+        self._build_gui()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start simulating, tessellating and serving; returns once the first mesh is shown."""
+        frame = self.loop.frames.get()[1]
+        if frame is None:
+            self.loop.publish()
+            frame = self.loop.frames.get()[1]
+        self._add_colliders()
+        self._frame_camera(frame.positions)
+        self._show(self.mesher.tessellate(frame), frame)
+        self.mesher.start()
+        self.loop.start()
+        self._display_thread = threading.Thread(target=self._display, name="frepd-display", daemon=True)
+        self._display_thread.start()
+
+    def stop(self) -> None:
+        """Stop the display, tessellation and simulation threads and the server."""
+        self._stop.set()
+        if self._display_thread is not None:
+            self._display_thread.join(10.0)
+        self.mesher.stop()
+        self.loop.stop()
+        self.server.stop()
+
+    def active_grabs(self) -> dict[int, int]:
+        """Slot -> vertex of every grab held now (gizmo grabs and pointer drags)."""
+        with self._grabs_lock:
+            return {g.slot: g.vertex for g in [*self.grabs.values(), *self.drags.values()]}
+
+    # -- scene ----------------------------------------------------------------------------
+    def _frame_camera(self, q: np.ndarray) -> None:
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        center, size = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
+        self.server.initial_camera.look_at = tuple(center)
+        self.server.initial_camera.position = tuple(center + size * np.array([0.35, 0.75, 0.9]))
+        self.server.initial_camera.up = (0.0, 1.0, 0.0)
+
+    def _add_colliders(self) -> None:
+        """One node per collider of the model, in the model's order, posed from each frame."""
+        model, scene = self.sim.model, self.server.scene
+        kinds = model.collider_kinds.numpy()
+        sizes = model.collider_sizes.numpy().astype(np.float64).reshape(-1, 3)
+        meshes = iter(model._colliders_host["meshes"])
+        lo, hi = self.sim.positions().min(axis=0), self.sim.positions().max(axis=0)
+        extent = 3.0 * float((hi - lo).max())
+        for k, (kind, size) in enumerate(zip(kinds, sizes, strict=True)):
+            name = f"/colliders/{k}"
+            if kind == COLLIDER_KINDS["plane"]:
+                node = scene.add_grid(name, width=extent, height=extent, cell_size=extent / 30,
+                                      section_size=extent / 6, plane_opacity=0.0,
+                                      wxyz=_plane_wxyz(size))
+            elif kind == COLLIDER_KINDS["sphere"]:
+                node = scene.add_icosphere(name, radius=float(size[0]), color=COLLIDER_COLOR, subdivisions=4)
+            elif kind == COLLIDER_KINDS["box"]:
+                node = scene.add_box(name, dimensions=tuple(2.0 * size), color=COLLIDER_COLOR)
+            elif kind == COLLIDER_KINDS["capsule"]:
+                node = scene.add_frame(name, show_axes=False)
+                radius, half = float(size[0]), float(size[1])
+                # viser's cylinder runs along local z; the capsule's axis is local y
+                scene.add_cylinder(f"{name}/body", radius=radius, height=2 * half, color=COLLIDER_COLOR,
+                                   wxyz=vtf.SO3.from_x_radians(-np.pi / 2).wxyz)
+                for end, sign in (("top", 1.0), ("bottom", -1.0)):
+                    scene.add_icosphere(f"{name}/{end}", radius=radius, color=COLLIDER_COLOR,
+                                        position=(0.0, sign * half, 0.0))
+            else:
+                vertices, faces = next(meshes)
+                node = scene.add_mesh_simple(name, vertices, faces, color=COLLIDER_COLOR)
+            self._collider_nodes.append((int(kind), node, None))
+
+    def _pose_colliders(self, positions: np.ndarray, rotations: np.ndarray) -> None:
+        for k, (kind, node, last) in enumerate(self._collider_nodes):
+            pose = np.concatenate([positions[k], rotations[k].reshape(-1)])
+            if last is not None and np.array_equal(pose, last):
+                continue
+            if kind != COLLIDER_KINDS["mesh"]:  # mesh colliders are given in world space
+                node.position = positions[k]
+                if kind != COLLIDER_KINDS["plane"]:
+                    node.wxyz = _wxyz(rotations[k])
+            self._collider_nodes[k] = (kind, node, pose)
+
+    def _show(self, surface, frame) -> None:
+        """Send a tessellated frame and its markers to the browser (display thread)."""
+        scene = self.server.scene
+        V_all, F_all, offset = [], [], 0
+        rebuild = surface.level != self._surface_level
+        with self.server.atomic():
+            for i, (V, F, _N) in enumerate(surface.meshes):
+                if rebuild:
+                    if len(self._surfaces) > i:
+                        self._surfaces[i].remove()
+                    handle = scene.add_mesh_simple(f"/surface/{i}", V, F, color=SURFACE_COLOR, side="double")
+                    self._wire_surface(handle)
+                    if len(self._surfaces) > i:
+                        self._surfaces[i] = handle
+                    else:
+                        self._surfaces.append(handle)
+                else:
+                    self._surfaces[i].vertices = V
+                V_all.append(V)
+                F_all.append(F + offset)
+                offset += len(V)
+            self._surface_level = surface.level
+            self._last_mesh = (np.concatenate(V_all), np.concatenate(F_all))
+            size = float(np.linalg.norm(np.ptp(self._last_mesh[0], axis=0)))
+            scene.add_point_cloud("/pins", frame.pins.astype(np.float32), colors=PIN_COLOR,
+                                  point_size=0.012 * size, point_shape="circle")
+            scene.add_point_cloud("/handles", frame.attachment_targets.astype(np.float32), colors=HANDLE_COLOR,
+                                  point_size=0.02 * size, point_shape="circle")
+            segments = np.stack([frame.attached, frame.attachment_targets], axis=1) if len(frame.attached) else None
+            if segments is not None:
+                scene.add_line_segments("/handle_lines", segments.astype(np.float32), colors=HANDLE_COLOR,
+                                        line_width=2.0)
+            else:
+                scene.remove_by_name("/handle_lines")
+            self._pose_colliders(frame.collider_positions, frame.collider_rotations)
+
+    def _display(self) -> None:
+        seen, last_overlay = 0, 0.0
+        while not self._stop.is_set():
+            version, surface = self.mesher.meshes.wait_newer(seen, 0.1)
+            now = time.perf_counter()
+            if now - last_overlay > 1.0 / OVERLAY_HZ:
+                self._update_overlay()
+                last_overlay = now
+            if version == seen or surface is None:
+                continue
+            seen = version
+            frame = self.loop.frames.get()[1]
+            self._show(surface, frame)
+            self._stop.wait(max(1.0 / DISPLAY_HZ - (time.perf_counter() - now), 0.0))
+
+    # -- grabbing -------------------------------------------------------------------------
+    def _grab_stiffness(self) -> float | None:
+        value = float(self._gui_grab_stiffness.value)
+        return value if value > 0 else None
+
+    def _wire_surface(self, handle: viser.MeshHandle) -> None:
+        handle.on_click(self._on_surface_click)
+        handle.on_drag("left")(self._on_surface_drag)
+
+    def _on_surface_click(self, event) -> None:
+        """A click on the surface: grab the nearest surface vertex and give it a gizmo."""
+        if self._last_mesh is None:
+            return
+        point = ray_mesh_hit(event.ray_origin, event.ray_direction, *self._last_mesh)
+        if point is None:
+            return
+        stiffness = self._grab_stiffness()
+
+        def grab():
+            vertex = self.sim.nearest_surface_vertex(point)
+            return vertex, self.sim.grab(vertex, point, stiffness)
+
+        try:
+            vertex, slot = self.loop.call(grab).result(timeout=30.0)
+        except Exception as exc:
+            self._status = f"grab failed: {exc}"
+            return
+        scale = 0.15 * float(np.linalg.norm(np.ptp(self._last_mesh[0], axis=0)))
+        gizmo = self.server.scene.add_transform_controls(f"/grabs/{slot}", scale=scale, position=point,
+                                                         disable_rotations=True, depth_test=False)
+        button = self._gui_grab_folder_button(slot, vertex)
+        grab_record = Grab(slot, vertex, gizmo, button)
+        with self._grabs_lock:
+            self.grabs[slot] = grab_record
+
+        @gizmo.on_update
+        def _(_event) -> None:
+            target = np.asarray(gizmo.position, np.float64)
+            self.loop.call(lambda: self.sim.move_grab(slot, target))
+
+    def _gui_grab_folder_button(self, slot: int, vertex: int) -> viser.GuiButtonHandle:
+        with self._grab_folder:
+            button = self.server.gui.add_button(f"Release grab {slot} (vertex {vertex})")
+        button.on_click(lambda _event: self.release(slot))
+        return button
+
+    def release(self, slot: int) -> None:
+        """Release the gizmo grab in ``slot``."""
+        with self._grabs_lock:
+            grab = self.grabs.pop(slot, None)
+        if grab is None:
+            return
+        self.loop.call(lambda: self.sim.release(slot))
+        grab.gizmo.remove()
+        grab.button.remove()
+
+    def release_all(self) -> None:
+        for slot in list(self.grabs):
+            self.release(slot)
+
+    async def _on_surface_drag(self, event) -> None:
+        """A pointer drag on the surface: hold the nearest vertex at the pointer until release.
+        Async, so the phases of one drag arrive in order; the work is queued, never awaited."""
+        client = event.client_id
+        if event.phase == "start":
+            start = np.asarray(event.start_position, np.float64)
+            stiffness = self._grab_stiffness()
+
+            def grab():
+                vertex = self.sim.nearest_surface_vertex(start)
+                origin = self.sim.positions()[vertex]
+                slot = self.sim.grab(vertex, origin, stiffness)
+                with self._grabs_lock:
+                    self.drags[client] = Grab(slot, vertex)
+                self._drag_origin[client] = (origin, start)
+
+            self.loop.call(grab)
+        elif event.phase == "update":
+            end = np.asarray(event.end_position, np.float64)
+
+            def move():
+                if client in self.drags:
+                    origin, start = self._drag_origin[client]
+                    self.sim.move_grab(self.drags[client].slot, origin + (end - start))
+
+            self.loop.call(move)
+        else:
+            def release():
+                with self._grabs_lock:
+                    grab = self.drags.pop(client, None)
+                if grab is not None:
+                    self.sim.release(grab.slot)
+
+            self.loop.call(release)
+
+    # -- controls -------------------------------------------------------------------------
+    def _build_gui(self) -> None:
+        gui, loop, sim = self.server.gui, self.loop, self.sim
+        with gui.add_folder("Simulation"):
+            pause = gui.add_button("Pause")
+            step = gui.add_button("Step one frame")
+            reset = gui.add_button("Reset")
+            realtime = gui.add_checkbox("Real time", initial_value=loop.realtime,
+                                        hint="Pace frames to simulated time; off: as fast as it runs.")
+
+        @pause.on_click
+        def _(_event) -> None:
+            loop.set_paused(not loop.paused)
+            pause.label = "Resume" if loop.paused else "Pause"
+
+        step.on_click(lambda _event: loop.step_once())
+
+        @reset.on_click
+        def _(_event) -> None:
+            self.release_all()
+
+            def reset_simulation():
+                sim.reset()
+                loop.publish()
+            self._report(loop.call(reset_simulation))
+
+        @realtime.on_update
+        def _(_event) -> None:
+            loop.realtime = realtime.value
+
+        with gui.add_folder("Solver"):
+            method = gui.add_dropdown("Global step", METHODS, initial_value=sim.solver.method)
+            iterations = gui.add_slider("Iterations per step", min=1, max=256, step=1,
+                                        initial_value=int(sim.solver.iterations))
+            stiffness = gui.add_slider("Stiffness ×", min=0.1, max=10.0, step=0.1, initial_value=1.0,
+                                       hint="Scales the elastic constraint weights of every object.")
+            auto = gui.add_checkbox("Auto ρ/γ", initial_value=True)
+            rho = gui.add_slider("ρ", min=0.5, max=0.9999, step=0.0001, initial_value=0.99, disabled=True)
+            gamma = gui.add_slider("γ", min=0.1, max=1.9, step=0.01, initial_value=0.9, disabled=True)
+
+        @method.on_update
+        def _(_event) -> None:
+            def switch():
+                old = sim.solver
+                sim.solver = PDSolver(sim.model, method.value, iterations=old.iterations, rho=old.rho, gamma=old.gamma)
+            self._report(loop.call(switch))
+
+        @iterations.on_update
+        def _(_event) -> None:
+            self._report(loop.call(lambda: sim.solver.set_iterations(int(iterations.value))))
+
+        @stiffness.on_update
+        def _(_event) -> None:
+            factor = float(stiffness.value)
+
+            def scale():
+                for kind, base in self._base_weights.items():
+                    sim.model.set_weights(kind, base * factor)
+            self._report(loop.call(scale))
+
+        def set_parameters(_event) -> None:
+            rho.disabled = gamma.disabled = auto.value
+            if auto.value:
+                values = {"rho": "auto", "gamma": "auto"}
+            else:
+                values = {"rho": float(rho.value), "gamma": float(gamma.value)}
+            self._report(loop.call(lambda: sim.solver.set_parameters(**values)))
+
+        @auto.on_update
+        def _(event) -> None:
+            frame = loop.frames.get()[1]
+            if not auto.value and frame is not None and frame.stats:  # start manual from the tuned values
+                rho.value = round(float(frame.stats[-1].rho), 4)
+                gamma.value = round(float(frame.stats[-1].gamma), 2)
+            set_parameters(event)
+
+        rho.on_update(lambda event: None if auto.value else set_parameters(event))
+        gamma.on_update(lambda event: None if auto.value else set_parameters(event))
+
+        with gui.add_folder("Surface"):
+            level = gui.add_slider("Tessellation level", min=1, max=MAX_LEVEL, step=1, initial_value=self.mesher.level,
+                                   hint="L² triangles per patch; normals from the exact field.")
+
+        level.on_update(lambda _event: self.mesher.set_level(int(level.value)))
+
+        with gui.add_folder("Grabbing"):
+            gui.add_markdown("Click the surface to grab it with a gizmo; drag the surface to pull it "
+                             "until you let go.")
+            self._gui_grab_stiffness = gui.add_number("Grab stiffness (N/m)", initial_value=0.0, min=0.0,
+                                                      hint="0: the scene's default.")
+            release_all = gui.add_button("Release all grabs")
+            self._grab_folder = gui.add_folder("Grabs")
+        release_all.on_click(lambda _event: self.release_all())
+
+        with gui.add_folder("Statistics"):
+            self._overlay = gui.add_markdown("starting…")
+
+    def _report(self, future) -> None:
+        """Show the error of a queued control change, if it raises, in the overlay."""
+        def done(f):
+            if f.exception() is not None:
+                self._status = f"control change failed: {f.exception()}"
+        future.add_done_callback(done)
+
+    def _update_overlay(self) -> None:
+        frame = self.loop.frames.get()[1]
+        surface = self.mesher.meshes.get()[1]
+        lines = [f"| | |\n|---|---|\n| simulation | {self.loop.rate():.1f} frames/s |"]
+        if frame is not None and frame.stats:
+            s = frame.stats[-1]
+            ms_step = np.mean([x.total_ms for x in frame.stats])
+            lines += [f"| ms per step | {ms_step:.1f} ({len(frame.stats)} per frame) |",
+                      f"| iterations | {s.iterations} |", f"| gradient ratio | {s.gradient_ratio:.2e} |",
+                      f"| guard restarts | {sum(x.restarts for x in frame.stats)} |",
+                      f"| ρ / γ | {s.rho:.5f} / {s.gamma:.3f} |"]
+        if surface is not None:
+            vertices = sum(len(m[0]) for m in surface.meshes)
+            lines.append(f"| tessellation | {self.mesher.rate():.1f} frames/s, {surface.tessellation_ms:.1f} ms, "
+                         f"L = {surface.level}, {vertices} vertices |")
+        if frame is not None:
+            lines.append(f"| frame / time | {frame.number} / {frame.time:.2f} s |")
+        state = "paused" if self.loop.paused else "running"
+        if self.loop.error:
+            state = f"stopped: {self.loop.error}"
+        lines.append(f"| state | {state} |")
+        if self._status:
+            lines.append(f"| note | {self._status} |")
+        self._overlay.content = "\n".join(lines)
