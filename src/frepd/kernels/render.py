@@ -3,8 +3,10 @@ shading, shadow rays, a ground plane and a sky gradient.
 
 Exact path: candidate patches come from a BVH over the world bounds of the deformed prisms;
 each ray is mapped into the patch's rest space by Φ⁻¹ (an affine map keeps rays rays and the
-ray parameter t), clipped by the prism's five planes, and the first outside→inside change of
-sign of F' along it is bracketed by marching and refined by bisection. Normal ∝ -G⁻ᵀ∇F'."""
+ray parameter t), clipped by the prism's five planes, and the first change of sign of F' along
+it (either way: a shell is seen from both sides) is found exactly by root isolation
+(``patches.first_root``: breakpoints of the perturbations' supports, Bernstein subdivision of
+the degree-6 polynomial between them). Normal ∝ -G⁻ᵀ∇F'."""
 
 import warp as wp
 
@@ -14,8 +16,6 @@ T = scalar_types(__name__)
 Real, Vec2, Vec3, Mat33 = T.Real, T.Vec2, T.Vec3, T.Mat33
 patches = kernel_module("patches", precision_of(__name__))
 
-MARCH_STEPS = wp.constant(24)
-BISECTION_STEPS = wp.constant(24)
 NO_HIT = wp.constant(1.0e30)
 
 
@@ -100,25 +100,11 @@ def hit_patch(
         span = clip_slab(span[0], span[1], wp.dot(inward, O - a), wp.dot(inward, D), Real(0.0), Real(1.0e30))
     if span[0] >= span[1]:
         return Real(NO_HIT)
-    start = offsets[p]
-    end = offsets[p + 1]
-    step = (span[1] - span[0]) / Real(float(MARCH_STEPS))
-    # The first change of sign of F' (either way: a shell is seen from both sides) is the hit.
-    inside = patches.free_form_value(O + D * span[0], X1, n, start, end, centers, shapes, amplitudes) >= Real(0.0)
-    for k in range(1, MARCH_STEPS + 1):
-        t = span[0] + step * Real(k)
-        if (patches.free_form_value(O + D * t, X1, n, start, end, centers, shapes, amplitudes) >= Real(0.0)) != inside:
-            lo = t - step
-            hi = t
-            for _ in range(BISECTION_STEPS):
-                mid = Real(0.5) * (lo + hi)
-                value = patches.free_form_value(O + D * mid, X1, n, start, end, centers, shapes, amplitudes)
-                if (value >= Real(0.0)) != inside:
-                    hi = mid
-                else:
-                    lo = mid
-            return Real(0.5) * (lo + hi)
-    return Real(NO_HIT)
+    u = patches.first_root(O + D * span[0], D, span[1] - span[0], X1, n, offsets[p], offsets[p + 1],
+                           centers, shapes, amplitudes)
+    if u < Real(0.0):
+        return Real(NO_HIT)
+    return span[0] + u
 
 
 @wp.func
