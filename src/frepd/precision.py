@@ -9,11 +9,14 @@ become two ordinary Warp modules: both compile ahead of time for CUDA without ov
 from __future__ import annotations
 
 import importlib.util
+import re
 import sys
 from pathlib import Path
 from types import ModuleType, SimpleNamespace
 
 import warp as wp
+
+from frepd.errors import FrepdInputError
 
 PRECISIONS = ("float32", "float64")
 KERNEL_DIR = Path(__file__).parent / "kernels"
@@ -31,10 +34,29 @@ _TYPES = {
 
 
 def check_precision(precision: str) -> str:
-    """Return ``precision`` if it is ``"float32"`` or ``"float64"``, else raise ValueError."""
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    """Return ``precision`` if it is ``"float32"`` or ``"float64"``, else raise FrepdInputError."""
+    if not isinstance(precision, str) or precision not in PRECISIONS:
+        raise FrepdInputError(f"precision {precision!r} is not supported; use 'float32' or 'float64'")
     return precision
+
+
+def check_device(device: str) -> str:
+    """Return ``device`` if kernels can run there ("cpu", "cuda", "cuda:N" of a present GPU),
+    else raise FrepdInputError saying what exists. Asks Warp whether CUDA is usable before
+    touching a CUDA device, so a GPU-less machine gets one sentence, not Warp's driver lines."""
+    if not isinstance(device, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", device):
+        raise FrepdInputError(f"device {device!r} is not a device name; use 'cpu', 'cuda' or 'cuda:N'")
+    if device == "cpu":
+        return device
+    wp.config.quiet = True  # no start-up banner around the answer
+    wp.init()
+    if not wp.is_cuda_available():
+        raise FrepdInputError(f"device '{device}' needs a CUDA GPU, and none is usable here; use device='cpu'")
+    count = wp.get_cuda_device_count()
+    if ":" in device and int(device.split(":")[1]) >= count:
+        raise FrepdInputError(f"device '{device}' does not exist: this machine has {count} CUDA device(s), "
+                              f"cuda:0 to cuda:{count - 1}")
+    return device
 
 
 def precision_of(module_name: str) -> str:

@@ -1,13 +1,33 @@
-"""``frepd make``, ``export`` and ``render``: free-form objects, their meshes and pictures."""
+"""``frepd make``, ``export`` and ``render``: free-form objects, their meshes and pictures.
+
+Every argument and the output path are checked before any work starts; outputs are written
+atomically, so a refused or failed command leaves nothing behind."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 
-from frepd.cli.app import app, console, guard, resolve_device
+from frepd.cli.app import app, console, err_console, fail, resolve_device
 from frepd.errors import FrepdInputError
+
+
+def _guard_with_warnings(action) -> None:
+    """Run ``action``: a FrepdInputError becomes one red line and exit code 2 (its text printed
+    as is, brackets included), library warnings (re-wound tetrahedra ...) yellow lines."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        try:
+            action()
+        except FrepdInputError as exc:
+            fail(escape(str(exc)))
+        finally:
+            for warning in caught:
+                err_console.print(f"[yellow]warning:[/] {escape(str(warning.message))}", soft_wrap=True,
+                                  highlight=False)
 
 
 @app.command()
@@ -17,30 +37,45 @@ def make(
     solid: bool = typer.Option(True, "--solid/--shell", help="A solid (closed surface) or a shell."),
     perturbations: int | None = typer.Option(None, "--perturbations", help="Total perturbations, spread evenly."),
     per_patch: int | None = typer.Option(None, "--per-patch", help="Perturbations on every patch."),
-    amplitude: float = typer.Option(0.3, help="Amplitude relative to the perturbation's in-plane radius."),
+    amplitude: float = typer.Option(0.3, help="Amplitude relative to the perturbation's in-plane radius (0-10)."),
     seed: int = typer.Option(0, help="Random seed (the output is reproducible)."),
     paper_test: int | None = typer.Option(None, help="Write the paper's test object 1, 2 or 3 instead."),
     inline: bool = typer.Option(False, help="Store the base mesh inside the .frep instead of by path."),
+    mesher: str = typer.Option("tetgen", help="Tetrahedralizer of a closed surface: tetgen (keeps every face as a "
+                                              "patch) or ftetwild (tolerates self-intersections, remeshes; the "
+                                              "mesh is stored inline)."),
+    quality: bool = typer.Option(False, help="Quality tetrahedra (TetGen -q): more elements, better shaped."),
 ) -> None:
     """Make a valid free-form object: seeded perturbations whose supports fit their patches."""
     from frepd.geometry.generate import object_from_mesh, paper_test_object, random_perturbations
+    from frepd.io.atomic import check_output_path
     from frepd.io.frep_format import save_frep
+    from frepd.io.meshes import MESHERS
 
     def action():
+        check_output_path(output, (".frep",))
+        if perturbations is not None and per_patch is not None:
+            raise FrepdInputError("give --perturbations N or --per-patch K, not both")
+        if mesher not in MESHERS:
+            raise FrepdInputError(f"--mesher {mesher!r}: choose one of {', '.join(MESHERS)}")
         if paper_test is not None:
+            if surface is not None:
+                raise FrepdInputError("give a SURFACE mesh or --paper-test N, not both")
             obj, mesh_file = paper_test_object(paper_test), None
         else:
             if surface is None:
                 raise FrepdInputError("give a SURFACE mesh or --paper-test N")
-            obj = object_from_mesh(surface, "solid" if solid else "shell")
+            obj = object_from_mesh(surface, "solid" if solid else "shell", quality=quality, mesher=mesher)
             count = perturbations if perturbations is not None or per_patch is not None else obj.patch_count
             obj.perturbations = random_perturbations(obj, count if per_patch is None else None, per_patch,
                                                      amplitude, seed)
-            mesh_file = None if inline else surface
+            # a remeshed or quality-refined solid is not what loading the surface again gives: store it
+            by_path = not inline and (not solid or (mesher == "tetgen" and not quality))
+            mesh_file = surface if by_path else None
         save_frep(obj, output, mesh_file)
         console.print(f"wrote {output}: {obj.kind}, {obj.patch_count} patches, {obj.perturbation_count} perturbations")
 
-    guard(action)
+    _guard_with_warnings(action)
 
 
 def _states_for(source: Path | None, vertex_count: int):
@@ -57,7 +92,7 @@ def _object_and_states(target: Path, state: Path | None):
 
     if target.is_dir():
         obj, _, _ = load_frep(target / "object.frep")
-        return obj, _states_for(target, len(obj.vertices))
+        return obj, _states_for(target if state is None else state, len(obj.vertices))
     obj, _, _ = load_frep(target)
     return obj, _states_for(state, len(obj.vertices))
 
@@ -65,31 +100,36 @@ def _object_and_states(target: Path, state: Path | None):
 @app.command("export")
 def export_cmd(
     target: Path = typer.Argument(..., help="OBJECT.frep or a run directory."),
-    output: Path = typer.Option(..., "-o", "--output", help="OUT.obj, .ply, .glb, .usd or .usda."),
+    output: Path = typer.Option(..., "-o", "--output", help="OUT.obj, .ply, .glb, .gltf, .usd, .usda or .usdc."),
     state: Path | None = typer.Option(None, help="State file (.npz with q or frames) or run directory."),
-    level: int = typer.Option(4, help="Tessellation level L (L² triangles per patch)."),
+    level: int = typer.Option(4, help="Tessellation level L (L² triangles per patch), 1 to 64."),
     frame: int = typer.Option(-1, help="Frame to export to OBJ/PLY/glTF (default: the last)."),
 ) -> None:
     """Tessellate the (deformed) free-form surface and write it; USD gets every frame, time-sampled."""
     from frepd.geometry.field import PatchField
     from frepd.geometry.tessellate import Tessellator
-    from frepd.io.export import USD_SUFFIXES, write_mesh, write_usd_animation
+    from frepd.io.atomic import check_output_path
+    from frepd.io.export import MESH_SUFFIXES, USD_SUFFIXES, write_mesh, write_usd_animation
 
     def action():
+        check_output_path(output, MESH_SUFFIXES + USD_SUFFIXES)
+        resolve_device("cpu")  # quiet Warp: tessellation runs on the CPU in float64
         obj, frames = _object_and_states(target, state)
-        tess = Tessellator(PatchField(obj, "cpu", "float64"), level)
         positions = [None] if frames is None else list(frames)
-        if output.suffix.lower() in USD_SUFFIXES:
+        usd = output.suffix.lower() in USD_SUFFIXES
+        if not usd and not -len(positions) <= frame < len(positions):
+            raise FrepdInputError(f"--frame {frame} is outside the {len(positions)} frame(s); give 0 to "
+                                  f"{len(positions) - 1}, or -1 for the last")
+        tess = Tessellator(PatchField(obj, "cpu", "float64"), level)
+        if usd:
             meshes = [tess.mesh(q) for q in positions]
             write_usd_animation(output, [m[0] for m in meshes], tess.faces, [m[2] for m in meshes])
         else:
-            if not -len(positions) <= frame < len(positions):
-                raise FrepdInputError(f"--frame {frame} is outside the {len(positions)} frames")
             V, F, N = tess.mesh(positions[frame])
             write_mesh(output, V, F, N)
-        console.print(f"wrote {output}: {len(tess.faces)} triangles × {len(positions)} frame(s)")
+        console.print(f"wrote {output}: {len(tess.faces)} triangles × {len(positions) if usd else 1} frame(s)")
 
-    guard(action)
+    _guard_with_warnings(action)
 
 
 @app.command()
@@ -101,21 +141,35 @@ def render(
     state: Path | None = typer.Option(None, help="State file or run directory (positions to render)."),
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
     mesh_level: int | None = typer.Option(None, help="Ray cast the level-L tessellation instead of the exact surface."),
-    fps: float = typer.Option(30.0, help="Video frame rate."),
+    fps: float = typer.Option(30.0, help="Video frame rate (MP4 up to 240, GIF up to 50)."),
 ) -> None:
     """Ray cast the free-form surface (exactly, or its tessellation) to an image or a video."""
     import numpy as np
 
     from frepd.geometry.field import PatchField
     from frepd.geometry.tessellate import Tessellator
+    from frepd.io.atomic import check_output_path
+    from frepd.precision import check_device
     from frepd.render.camera import Camera
-    from frepd.render.output import VideoWriter, write_image
+    from frepd.render.output import (
+        IMAGE_SUFFIXES,
+        VIDEO_SUFFIXES,
+        VideoWriter,
+        check_fps,
+        check_image_size,
+        write_image,
+    )
     from frepd.render.renderer import MeshRenderer, PatchRenderer
 
     def action():
-        obj, frames = _object_and_states(target, state)
-        dev = resolve_device(device)
+        check_output_path(output, IMAGE_SUFFIXES + VIDEO_SUFFIXES)
+        video = output.suffix.lower() in VIDEO_SUFFIXES
+        if video:
+            check_fps(fps, output.suffix.lower())
+        check_image_size(width, height)
         cam = Camera.parse(camera) if camera else None
+        dev = resolve_device(device if device == "auto" else check_device(device))
+        obj, frames = _object_and_states(target, state)
         field = PatchField(obj, dev)
         positions = [obj.vertices] if frames is None else list(frames)
         ground = float(np.min([p[:, 1].min() for p in positions])) - 1e-3
@@ -134,12 +188,13 @@ def render(
             def draw(q):
                 field.update_frames(q)
                 return renderer.render(width, height, cam)[0]
-        if output.suffix.lower() == ".png":
-            write_image(output, draw(positions[-1]))
-        else:
-            with VideoWriter(output, fps) as video:
+        if video:
+            with VideoWriter(output, fps) as writer:
                 for q in positions:
-                    video.append(draw(q))
-        console.print(f"wrote {output} ({len(positions)} frame(s), {renderer.last_ms:.1f} ms for the last)")
+                    writer.append(draw(q))
+        else:
+            write_image(output, draw(positions[-1]))
+        console.print(f"wrote {output} ({len(positions) if video else 1} frame(s), {renderer.last_ms:.1f} ms "
+                      "for the last)")
 
-    guard(action)
+    _guard_with_warnings(action)

@@ -10,12 +10,14 @@ import numpy as np
 from frepd.errors import FrepdInputError
 from frepd.geometry.patches import PatchObject
 from frepd.io.checks import check_closed
-from frepd.io.meshes import MESHERS, SURFACE_SUFFIXES, load_solid, load_surface, tetrahedralize
+from frepd.io.meshes import MESHERS, SURFACE_SUFFIXES, existing_file, load_solid, load_surface, tetrahedralize
 from frepd.topology import boundary_faces, face_apex, tet_rest_frames
 
 # The paper's test objects (Vyatkin & Dolgovesov 2023, §tests): patches, perturbations, grid.
 PAPER_TESTS = {1: (1200, 3832, (30, 20)), 2: (1000, 3484, (25, 20)), 3: (200, 664, (10, 10))}
 SUPPORT_SAFETY = 0.9  # supports use at most 90 % of the distance to each side plane
+MAX_PER_PATCH = 64  # more perturbations than this on one patch is a typo, and costs memory for nothing
+MAX_AMPLITUDE = 10.0  # relative amplitudes beyond this are spikes ten times taller than wide
 
 
 def solid_object(vertices: np.ndarray, tets: np.ndarray, name: str = "solid",
@@ -32,7 +34,7 @@ def object_from_mesh(path: str | Path, kind: str, quality: bool = False, mesher:
     """A perturbation-free object on the mesh at ``path``: a shell on a surface, or a solid on a
     tet mesh or on a closed surface, tetrahedralized by ``mesher`` ("tetgen" keeps every face
     as a patch; "ftetwild" remeshes the surface and its boundary faces become the patches)."""
-    path = Path(path)
+    path = existing_file(path)
     if kind not in ("solid", "shell"):
         raise FrepdInputError(f"object kind must be 'solid' or 'shell', got {kind!r}")
     if mesher not in MESHERS:
@@ -55,11 +57,17 @@ def random_perturbations(obj: PatchObject, count: int | None = None, per_patch: 
     fits the prism), amplitudes ``amplitude`` × the in-plane radius, 3 in 4 of them bumps."""
     P = obj.patch_count
     if (count is None) == (per_patch is None):
-        raise FrepdInputError("give exactly one of --perturbations N or --per-patch K")
-    if (count is not None and count < 0) or (per_patch is not None and per_patch < 0):
-        raise FrepdInputError("perturbation counts must be >= 0")
-    if not np.isfinite(amplitude) or amplitude < 0:
-        raise FrepdInputError(f"--amplitude must be a finite number >= 0, got {amplitude!r}")
+        raise FrepdInputError("give exactly one of --perturbations N or --per-patch K, not both")
+    if count is not None and not 0 <= count <= MAX_PER_PATCH * P:
+        raise FrepdInputError(f"--perturbations {count}: give a count from 0 to {MAX_PER_PATCH} per patch "
+                              f"({MAX_PER_PATCH * P} on these {P} patches)")
+    if per_patch is not None and not 0 <= per_patch <= MAX_PER_PATCH:
+        raise FrepdInputError(f"--per-patch {per_patch}: give a count from 0 to {MAX_PER_PATCH}")
+    if not np.isfinite(amplitude) or not 0 <= amplitude <= MAX_AMPLITUDE:
+        raise FrepdInputError(f"--amplitude {amplitude!r}: give a number from 0 to {MAX_AMPLITUDE:g} "
+                              "(times each perturbation's in-plane radius)")
+    if not 0 <= seed < 2**63:
+        raise FrepdInputError(f"--seed {seed}: give an integer from 0 to 2^63 - 1")
     rng = np.random.default_rng(seed)
     if per_patch is not None:
         patch = np.repeat(np.arange(P), per_patch)

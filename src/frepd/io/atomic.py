@@ -34,23 +34,43 @@ def check_output_path(path: str | Path, suffixes: tuple[str, ...] | None = None,
         parent = parent.parent
     if not parent.is_dir():
         raise FrepdInputError(f"{option} {p}: {parent} is a file, so nothing can be written under it")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise FrepdInputError(f"{option} {p}: the folder {parent} is not writable; choose another path")
+    try:  # os.access cannot see read-only file systems, or /proc when run as root: try it
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise FrepdInputError(f"{option} {p}: nothing can be written in the folder {parent} ({exc.strerror}); "
+                              "choose another path") from None
     return p
+
+
+def temporary_sibling(path: str | Path) -> Path:
+    """A new empty file next to ``path`` with the same suffix (its parent folders are made), to
+    be renamed onto ``path`` with ``os.replace`` once complete."""
+    target = Path(path)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".part{target.suffix}", dir=target.parent)
+    except OSError as exc:
+        raise FrepdInputError(f"cannot write '{target}' ({exc.strerror}); choose another path") from None
+    os.close(fd)
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a result file gets the usual permissions
+    return Path(tmp)
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path next to ``path`` (same suffix); on success it replaces ``path``,
     on any exception it is removed and ``path`` is left untouched."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".part{target.suffix}", dir=target.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
+    tmp_path = temporary_sibling(path)
     try:
         yield tmp_path
-        os.replace(tmp_path, target)
+        os.replace(tmp_path, path)
     finally:
         tmp_path.unlink(missing_ok=True)
 

@@ -203,7 +203,7 @@ def load_tet_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 def load_solid(path: str | Path, quality: bool = False, mesher: str = "tetgen") -> tuple[np.ndarray, np.ndarray]:
     """A solid (N×3 m, M×4) from a tet-mesh file, or from a closed surface tetrahedralized by ``mesher``."""
-    p = Path(path)
+    p = existing_file(path)
     suffix = p.suffix.lower()
     if suffix in TET_SUFFIXES:
         return load_tet_mesh(p)

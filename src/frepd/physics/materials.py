@@ -8,15 +8,21 @@ volume-preserving set is ``≈ (tr ε)²/3``, so the strain weight is ``2μV`` a
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 from frepd.errors import FrepdInputError
 
 
+def _finite(value) -> bool:
+    """A finite real number (Python or numpy scalar), not a bool or a string."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _positive(name: str, value: float | None, allow_none: bool = True) -> None:
     if value is None and allow_none:
         return
-    if value is None or not math.isfinite(value) or value <= 0:
+    if not _finite(value) or value <= 0:
         raise FrepdInputError(f"material field '{name}' must be a positive finite number, got {value!r}")
 
 
@@ -46,20 +52,17 @@ class Material:
         _positive("stiffness", self.stiffness)
         _positive("density", self.density, allow_none=False)
         _positive("thickness", self.thickness, allow_none=False)
-        if self.volume_stiffness is not None and (
-            not math.isfinite(self.volume_stiffness) or self.volume_stiffness < 0
-        ):
+        if self.volume_stiffness is not None and not (_finite(self.volume_stiffness) and self.volume_stiffness >= 0):
             raise FrepdInputError("material field 'volume_stiffness' must be a finite number >= 0")
-        if self.bending_stiffness is not None and (
-            not math.isfinite(self.bending_stiffness) or self.bending_stiffness < 0
-        ):
+        if self.bending_stiffness is not None and not (_finite(self.bending_stiffness) and self.bending_stiffness >= 0):
             raise FrepdInputError("material field 'bending_stiffness' must be a finite number >= 0")
-        if not (-1.0 < self.poisson_ratio < 0.5):
+        if not (_finite(self.poisson_ratio) and -1.0 < self.poisson_ratio < 0.5):
             raise FrepdInputError(
                 f"material field 'poisson_ratio' must lie in (-1, 0.5), got {self.poisson_ratio!r}"
             )
-        for name, (lo, hi) in (("strain_limits", self.strain_limits), ("volume_limits", self.volume_limits)):
-            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= 1 <= hi):
+        for name, limits in (("strain_limits", self.strain_limits), ("volume_limits", self.volume_limits)):
+            lo, hi = limits if len(limits) == 2 else (math.nan, math.nan)
+            if not (_finite(lo) and _finite(hi) and 0 <= lo <= 1 <= hi):
                 raise FrepdInputError(f"material field '{name}' must satisfy 0 <= low <= 1 <= high, got {(lo, hi)}")
 
     @property
