@@ -60,8 +60,13 @@ def ray_session(address: str | None = None, num_cpus: int | None = None,
     ``address`` None starts a local Ray with ``num_cpus`` (default: every core of this machine)
     whose files go to ``temp_dir`` (default: Ray's own); "auto" joins the cluster started on this
     machine with ``ray start``; "HOST:PORT" joins that head node (``ray://HOST:10001`` for Ray
-    Client). Workers' output stays in Ray's log files so the progress bar stays readable."""
+    Client). Workers' output stays in Ray's log files so the progress bar stays readable. When
+    this process is already connected (``ray.init`` called by the caller), that connection is
+    used and left open."""
     ray = require_ray()
+    if ray.is_initialized():
+        yield ray
+        return
     quiet = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING,
              "configure_logging": True}
     try:
