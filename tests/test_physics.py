@@ -118,7 +118,8 @@ def test_rotated_rest_shape_has_zero_strain_energy():
     R = random_rotation(np.random.default_rng(7))
     q = rest @ R.T + [1.0, 2.0, 3.0]
     assert strain_energy(rest, tets, q, 1e6) < 1e-15
-    stats = frepd.PDSolver(model, "chebyshev", iterations=4).step(model.state(q), model.state(), None, 1 / 60)
+    stats = frepd.PDSolver(model, "chebyshev", iterations=4, history=True).step(model.state(q), model.state(), None,
+                                                                            1 / 60)
     assert abs(stats.energy[0]) < 1e-15 and abs(stats.objective) < 1e-15
 
 
@@ -128,7 +129,8 @@ def test_objective_matches_independent_reference():
     builder.add_solid(rest, tets, frepd.Material(stiffness=3e4))
     model = builder.finalize("cpu", "float64")
     q = rest * [1.2, 0.9, 1.0] + 0.02 * np.sin(7 * rest)
-    stats = frepd.PDSolver(model, "jacobi", iterations=1).step(model.state(q), model.state(), None, 1 / 60)
+    stats = frepd.PDSolver(model, "jacobi", iterations=1, history=True).step(model.state(q), model.state(), None,
+                                                                         1 / 60)
     assert stats.energy[0] == pytest.approx(strain_energy(rest, tets, q, 3e4), rel=1e-12)
 
 

@@ -17,7 +17,7 @@ def box_case():
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
     builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
     model = builder.finalize("cpu", "float64")
-    direct = frepd.PDSolver(model, "direct", iterations=400)
+    direct = frepd.PDSolver(model, "direct", iterations=400, history=True)
     out = model.state()
     stats = direct.step(model.state(deformed), out, None, DT)
     return model, deformed, stats, out.positions()
@@ -37,7 +37,7 @@ def test_iterative_steps_reach_direct_fixed_point(box_case, method):
     solver = frepd.PDSolver(model, method, iterations=ITERATIONS[method], cg_iterations=20)
     out = model.state()
     stats = solver.step(model.state(deformed), out, None, DT)
-    gap = (stats.objective - e_star) / (stats.energy[0] - e_star)
+    gap = (stats.objective - e_star) / (reference.energy[0] - e_star)
     assert abs(gap) < 1e-6, f"{method}: relative energy gap {gap:.3g}"
     assert np.abs(out.positions() - q_star).max() < 1e-4
 
@@ -58,12 +58,14 @@ def test_chebyshev_auto_is_5x_faster_than_best_relaxed_jacobi(spot_tets):
     model = builder.finalize("cpu", "float32")
     e_star = frepd.PDSolver(model, "direct", iterations=60).step(
         model.state(deformed), model.state(), None, DT).objective
-    cheb = frepd.PDSolver(model, "chebyshev", iterations=150).step(model.state(deformed), model.state(), None, DT)
+    cheb = frepd.PDSolver(model, "chebyshev", iterations=150, check_every=1, history=True).step(
+        model.state(deformed), model.state(), None, DT)
     n_cheb = iterations_to(cheb.energy, e_star, 1e-3)
     assert n_cheb is not None and n_cheb < 80
     _, gamma_star = frepd.PDSolver(model, "jacobi").parameters(DT)
     for gamma in (0.5 * gamma_star, 0.8 * gamma_star, gamma_star, 1.1 * gamma_star):
-        jac = frepd.PDSolver(model, "jacobi", iterations=5 * n_cheb, gamma=gamma).step(
+        jac = frepd.PDSolver(model, "jacobi", iterations=5 * n_cheb, gamma=gamma, check_every=1,
+                           history=True).step(
             model.state(deformed), model.state(), None, DT)
         assert iterations_to(jac.energy, e_star, 1e-3) is None, f"Jacobi γ={gamma:.3f} reached 1e-3"
 
@@ -89,13 +91,15 @@ def test_guard_rescues_a_too_aggressive_rho(spot_tets):
 
 def test_step_statistics_are_complete(box_case):
     model, deformed, _, _ = box_case
-    stats = frepd.PDSolver(model, "chebyshev", iterations=32).step(model.state(deformed), model.state(), None, DT)
+    stats = frepd.PDSolver(model, "chebyshev", iterations=32, history=True).step(
+        model.state(deformed), model.state(), None, DT)
     d = stats.to_dict()
     for key in ("iterations", "objective", "gradient_ratio", "rho", "gamma", "restarts", "local_ms", "global_ms"):
         assert key in d
     assert d["iterations"] == 32 and 0 < d["gradient_ratio"] < 1
     assert d["local_ms"] > 0 and d["global_ms"] > 0
-    assert len(stats.energy) == 33
+    assert len(stats.energy) == 5  # checks at iterations 0, 8, 16, 24, 32
+    assert stats.converged and not stats.failed and stats.reason is None
 
 
 def test_manual_parameters_are_used(box_case):

@@ -55,7 +55,7 @@ def reference_energy(rest, tets, deformed, stiffness: float, device: str,
     """ε* of the implicit-Euler step (float64 direct solver, ``iterations`` local/global
     iterations) and the relative change of ε over its last 100 iterations (convergence check)."""
     model = build_model(rest, tets, stiffness, device, "float64")
-    stats = PDSolver(model, "direct", iterations=iterations).step(
+    stats = PDSolver(model, "direct", iterations=iterations, check_every=1, history=True).step(
         model.state(deformed), model.state(), None, DT)
     energy = np.asarray(stats.energy)
     e_star = float(energy.min())
@@ -75,7 +75,7 @@ def measure(model, name: str, deformed, e_star: float, iterations: int, **option
     """One solver on the standard case: a warm-up step (compilation, tuning, factorisation),
     then TIMED_REPEATS measured steps (deterministic, so each repeats the warm-up exactly);
     the time per iteration is their median."""
-    solver = PDSolver(model, name.split("[")[0], iterations=iterations, **options)
+    solver = PDSolver(model, name.split("[")[0], iterations=iterations, check_every=1, history=True, **options)
     t0 = time.perf_counter()
     solver.step(model.state(deformed), model.state(), None, DT)
     setup_ms = 1e3 * (time.perf_counter() - t0)

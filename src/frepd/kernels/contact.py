@@ -1,5 +1,7 @@
-"""Contact as a projection applied after every iteration: vertices inside a collider move to
-its surface; Coulomb friction removes tangential motion of the step up to μ·depth."""
+"""Contact as a projection applied after the global step of every iteration, the same for every
+global step: a vertex inside a collider moves to its surface, and velocity-level Coulomb friction
+changes its tangential velocity relative to the collider by at most μ times the normal velocity
+change the projection made (static when the tangential velocity fits, kinetic otherwise)."""
 
 import warp as wp
 
@@ -60,8 +62,8 @@ def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, me
         if length > Real(0.0):
             n = r / length
         return length - size[0], rotation * n
-    # Static triangle mesh (float32 Warp mesh in world space); size[0] is the query radius.
-    xf = wp.vec3f(float(x[0]), float(x[1]), float(x[2]))
+    # Triangle mesh (float32 Warp mesh, built in world space, moved by its pose); size[0] is the query radius.
+    xf = wp.vec3f(float(local[0]), float(local[1]), float(local[2]))
     query = wp.mesh_query_point_sign_normal(mesh, xf, float(size[0]))
     if not query.result:
         return size[0], Vec3(Real(0.0), Real(1.0), Real(0.0))
@@ -71,7 +73,7 @@ def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, me
     nf = wp.mesh_eval_face_normal(mesh, query.face)
     if gap > 1.0e-9:
         nf = delta / gap * query.sign
-    return Real(gap * query.sign), Vec3(Real(nf[0]), Real(nf[1]), Real(nf[2]))
+    return Real(gap * query.sign), rotation * Vec3(Real(nf[0]), Real(nf[1]), Real(nf[2]))
 
 
 @wp.kernel
@@ -84,33 +86,27 @@ def resolve_contacts(
     positions: wp.array(dtype=Vec3),
     rotations: wp.array(dtype=Mat33),
     sizes: wp.array(dtype=Vec3),
+    velocities: wp.array(dtype=Vec3),
     frictions: wp.array(dtype=Real),
     meshes: wp.array(dtype=wp.uint64),
-    hold: int,
-    contact_free: wp.array(dtype=Vec3),
+    dt: Real,
     contact_state: wp.array(dtype=wp.int32),
-    contact_target: wp.array(dtype=Vec3),
+    contact_normal: wp.array(dtype=Vec3),
+    contact_friction: wp.array(dtype=Real),
 ):
-    """Project vertex i out of every collider (with friction against its motion this step).
+    """Project vertex i of the iterate q out of every collider, with friction.
 
-    With ``hold`` (the Jacobi-type steps) a corrected vertex is then held at that position for
-    the step, like a pin: the global step solves its neighbours against it instead of pushing it
-    back in, which would flatten and invert the elements in contact; it is released as soon as
-    its unconstrained Jacobi point ``contact_free`` lies outside every collider (lift-off). Its
-    previous iterate is overwritten too, so the Chebyshev update carries no momentum from the
-    correction."""
+    The step's velocity of the vertex is (x - q_t)/h. Pushing x out by ``depth`` along the
+    normal n changes its normal velocity by depth/h; friction then changes its tangential
+    velocity relative to the collider (velocity v_c) by at most μ·depth/h: it sticks when the
+    tangential displacement relative to the collider, (x - q_t - h v_c)_t, is at most μ·depth,
+    and slides by the excess otherwise. The vertex's previous iterate is set to the result, so
+    the Chebyshev update carries no momentum from the correction. The vertex is re-tested at every
+    iteration (no vertex stays held once touched); ``contact_state``, ``contact_normal`` and
+    ``contact_friction`` describe the last contact for the gradient norm."""
     i = wp.tid()
+    contact_state[i] = 0
     if pinned[i] != 0:
-        return
-    if contact_state[i] != 0:
-        # release a held vertex once the global step would pull it out of every collider
-        outside = bool(True)
-        for c in range(kinds.shape[0]):
-            dist, n = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], contact_free[i])
-            if dist < Real(0.0):
-                outside = False
-        if outside:
-            contact_state[i] = 0
         return
     x = q[i]
     touched = bool(False)
@@ -120,17 +116,17 @@ def resolve_contacts(
             touched = True
             depth = -dist
             x = x + n * depth
-            step = x - q_start[i]
-            tangential = step - n * wp.dot(step, n)
+            relative = x - q_start[i] - velocities[c] * dt
+            tangential = relative - n * wp.dot(relative, n)
             slide = wp.length(tangential)
             limit = frictions[c] * depth
             if slide <= limit:
                 x = x - tangential
             else:
                 x = x - tangential * (limit / slide)
-    q[i] = x
+            contact_normal[i] = n
+            contact_friction[i] = frictions[c]
     if touched:
+        q[i] = x
         q_previous[i] = x
-        if hold != 0:
-            contact_state[i] = 1
-            contact_target[i] = x
+        contact_state[i] = 1

@@ -1,9 +1,11 @@
 """Global step of Projective Dynamics and the per-step bookkeeping around it.
 
 One thread per vertex gathers the right-hand-side contributions its adjacent constraints
-wrote to their slots (vertex -> slot incidence lists) and its CSR row of the constant matrix; no atomics, so every
-result is deterministic. The Chebyshev schedule and its divergence guard run on the device
-(one thread), which keeps the whole K-iteration loop free of host round trips (CUDA graphs).
+wrote to their slots (vertex -> slot incidence lists) and its CSR row of the constant matrix; no
+atomics, so every result is deterministic. The Chebyshev schedule, the convergence checks (block
+reductions in a fixed order), the divergence guard, the best-iterate bookkeeping and the stop
+test all run on the device and keep their state in one small ``sched`` array: the iteration loop
+needs no host round trip (CUDA graphs, ``wp.capture_while``) and a step ends with one small read.
 """
 
 import warp as wp
@@ -13,19 +15,49 @@ from frepd.precision import scalar_types
 T = scalar_types(__name__)
 Real, Vec3, Mat33 = T.Real, T.Vec3, T.Mat33
 
-# Layout of the per-step schedule array.
+# Layout of the per-step schedule / status array ``sched``.
 SCHED_RHO = wp.constant(0)
 SCHED_OMEGA = wp.constant(1)
-SCHED_SINCE_RESTART = wp.constant(2)
+SCHED_SINCE_RESTART = wp.constant(2)  # iterations since the Chebyshev sequence (re)started
 SCHED_RESTARTS = wp.constant(3)
 SCHED_GAMMA = wp.constant(4)
-SCHED_RISES = wp.constant(5)
-SCHED_START_ENERGY = wp.constant(6)
-SCHED_MIN_ENERGY = wp.constant(7)
-SCHED_SIZE = 8
+SCHED_RISES = wp.constant(5)  # consecutive checks at which the objective rose
+SCHED_SEQUENCE_START = wp.constant(6)  # objective when the sequence (re)started
+SCHED_SEQUENCE_MIN = wp.constant(7)
+SCHED_ITERATION = wp.constant(8)  # iterations done in this step
+SCHED_CHECKS = wp.constant(9)  # checks done (entries in the histories)
+SCHED_START_ENERGY = wp.constant(10)  # objective at iteration 0
+SCHED_START_GRADIENT = wp.constant(11)
+SCHED_ENERGY = wp.constant(12)  # objective at the latest check
+SCHED_GRADIENT = wp.constant(13)
+SCHED_BEST_ENERGY = wp.constant(14)
+SCHED_BEST_ITERATION = wp.constant(15)  # -1: no finite iterate yet
+SCHED_NEW_BEST = wp.constant(16)  # the latest check found a new best iterate (keep_best copies it)
+SCHED_RESTART_PENDING = wp.constant(17)  # the guard restarts: the next combine returns to the best iterate
+SCHED_HOLD = wp.constant(18)  # this iteration's combine returns to the best iterate
+SCHED_STOPPED = wp.constant(19)  # the tolerance was reached
+SCHED_FELL_BACK = wp.constant(20)  # state_out holds the best iterate, not the last one
+SCHED_SANITIZED = wp.constant(21)  # non-finite values were replaced by the start of the step
+SCHED_FIRST_NONFINITE = wp.constant(22)  # iteration of the first non-finite objective (-1: none)
+SCHED_GAVE_UP = wp.constant(23)  # the guard ran out of restarts
+SCHED_BEST_GRADIENT = wp.constant(24)
+SCHED_SIZE = 25
+
+# Layout of the per-step parameters ``params`` (set from the host before each step).
+PARAM_RHO = wp.constant(0)
+PARAM_GAMMA = wp.constant(1)
+PARAM_TOLERANCE = wp.constant(2)  # stop when ‖∇ε‖ <= tolerance ‖∇ε₀‖ (0: never)
+PARAM_MAX_ITERATIONS = wp.constant(3)
+PARAM_WINDOW = wp.constant(4)  # guard: rising checks in a row that count as divergence
+PARAM_GUARD = wp.constant(5)
+PARAM_MAX_RESTARTS = wp.constant(6)
+PARAM_SLACK = wp.constant(7)  # relative slack of "the objective ended above its start" (rounding)
+PARAM_SIZE = 8
+
 # The guard restarts only when a rise has undone this fraction of the sequence's progress:
 # Chebyshev's own ripple (measured on spot, DESIGN §5 case) stays below a tenth of it.
 GUARD_LOST_FRACTION = 0.15
+REDUCTION_BLOCK = 256  # entries per block of the tile reductions
 
 
 @wp.kernel
@@ -37,17 +69,19 @@ def predict(
     gravity: Vec3,
     dt: Real,
     s: wp.array(dtype=Vec3),
-    q_start: wp.array(dtype=Vec3),
+    q_first: wp.array(dtype=Vec3),
+    q_previous: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
 ):
-    """Inertial prediction s = q + h v + h² g, also the first iterate (pins at their targets);
-    no vertex is held by contact yet."""
+    """Inertial prediction s = q + h v + h² g, also the first iterate and its predecessor (pins at
+    their targets); no vertex touches a collider yet."""
     i = wp.tid()
     p = q[i] + v[i] * dt + gravity * (dt * dt)
     if pinned[i] != 0:
         p = pin_targets[i]
     s[i] = p
-    q_start[i] = p
+    q_first[i] = p
+    q_previous[i] = p
     contact_state[i] = 0
 
 
@@ -60,8 +94,8 @@ def residual(
     pinned: wp.array(dtype=wp.int32),
     pin_targets: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
-    contact_target: wp.array(dtype=Vec3),
-    contact_free: wp.array(dtype=Vec3),
+    contact_normal: wp.array(dtype=Vec3),
+    contact_friction: wp.array(dtype=Real),
     inc_offsets: wp.array(dtype=wp.int32),
     inc_slot: wp.array(dtype=wp.int32),
     slots: wp.array(dtype=Vec3),
@@ -75,10 +109,13 @@ def residual(
     vertex_energy: wp.array(dtype=Real),
     residual_sq: wp.array(dtype=Real),
 ):
-    """r = b - A q for vertex i (r = -∇ε), the Jacobi point q + D⁻¹ r, and (if ``reduced``,
+    """r = b - A q for vertex i (r = -∇ε, N), the Jacobi point q + D⁻¹ r, and (if ``reduced``,
     for the direct and CG steps) the right-hand side b_f - A_fp q_p of the system with the
-    pinned vertices eliminated. Pinned vertices, and vertices held by contact, stay at their
-    targets."""
+    pinned vertices eliminated. Pinned vertices stay at their targets.
+
+    ‖r‖² counts into the gradient norm, except at a vertex in contact: there the collider
+    balances the part of r that pushes into it, and friction the tangential part up to μ times
+    that normal force; only the tangential excess over the friction cone is a residual."""
     i = wp.tid()
     if pinned[i] != 0:
         rhs_reduced[i] = pin_targets[i]
@@ -105,175 +142,257 @@ def residual(
         rhs_reduced[i] = b - coupling
     d = qi - s[i]
     vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)
-    free_point = qi + r / (m + diagonal[i])
+    jacobi[i] = qi + r / (m + diagonal[i])
+    rr = wp.dot(r, r)
     if contact_state[i] != 0:
-        # held by contact: stays put; the contact step reads the free point to release it
-        contact_free[i] = free_point
-        free_point = contact_target[i]
-        # the contact force balances the normal part of r; only its tangential part counts
-        residual_sq[i] = Real(0.0)
-    else:
-        residual_sq[i] = wp.dot(r, r)
-    jacobi[i] = free_point
+        n = contact_normal[i]
+        rn = wp.dot(r, n)
+        if rn < Real(0.0):
+            excess = wp.max(wp.length(r - n * rn) + contact_friction[i] * rn, Real(0.0))
+            rr = excess * excess
+    residual_sq[i] = rr
 
 
 @wp.kernel
 def combine(
-    q_prev: wp.array(dtype=Vec3),
+    q_previous: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
     q_hat: wp.array(dtype=Vec3),
+    best: wp.array(dtype=Vec3),
     sched: wp.array(dtype=Real),
     relax: int,
-    q_next: wp.array(dtype=Vec3),
 ):
-    """Chebyshev step q⁺ = ω(γ(q̂ - q) + q - q⁻) + q⁻ (ω = 1: relaxed step; relax = 0: γ = 1)."""
+    """Chebyshev step q⁺ = ω(γ(q̂ - q) + q - q⁻) + q⁻ (ω = 1: relaxed step; relax = 0: γ = 1),
+    written over q⁻ (each thread reads its own entries first). After a guard restart both q and
+    q⁺ return to the best iterate of the step instead."""
     i = wp.tid()
+    if sched[SCHED_HOLD] != Real(0.0):
+        x = best[i]
+        q[i] = x
+        q_previous[i] = x
+        return
     omega = sched[SCHED_OMEGA]
     gamma = Real(1.0)
     if relax != 0:
         gamma = sched[SCHED_GAMMA]
-    qp = q_prev[i]
+    qp = q_previous[i]
     qi = q[i]
-    q_next[i] = (gamma * (q_hat[i] - qi) + qi - qp) * omega + qp
+    q_previous[i] = (gamma * (q_hat[i] - qi) + qi - qp) * omega + qp
 
 
 @wp.kernel
-def reset_schedule(params: wp.array(dtype=Real), sched: wp.array(dtype=Real)):
-    """Start a step: ρ and γ from params = [ρ, γ], ω = 1, no restarts."""
-    sched[SCHED_RHO] = params[0]
-    sched[SCHED_GAMMA] = params[1]
+def swap(a: wp.array(dtype=Vec3), b: wp.array(dtype=Vec3)):
+    """Exchange two iterate buffers (keeps a captured loop body's buffer roles fixed)."""
+    i = wp.tid()
+    x = a[i]
+    a[i] = b[i]
+    b[i] = x
+
+
+@wp.kernel
+def reset_schedule(params: wp.array(dtype=Real), sched: wp.array(dtype=Real), running: wp.array(dtype=wp.int32)):
+    """Start a step: ρ and γ from params, ω = 1, nothing checked yet, the loop running."""
+    for k in range(SCHED_SIZE):
+        sched[k] = Real(0.0)
+    sched[SCHED_RHO] = params[PARAM_RHO]
+    sched[SCHED_GAMMA] = params[PARAM_GAMMA]
     sched[SCHED_OMEGA] = Real(1.0)
-    sched[SCHED_SINCE_RESTART] = Real(0.0)
-    sched[SCHED_RESTARTS] = Real(0.0)
-    sched[SCHED_RISES] = Real(0.0)
+    sched[SCHED_BEST_ITERATION] = Real(-1.0)
+    sched[SCHED_FIRST_NONFINITE] = Real(-1.0)
+    running[0] = 1
 
 
 @wp.kernel
-def chebyshev_schedule(
-    k: int,
-    delay: int,
-    window: int,
-    guard: int,
-    chebyshev: int,
-    energy: wp.array(dtype=Real),
-    sched: wp.array(dtype=Real),
-):
-    """ω for iterate k+1 (Wang 2015). Guard: when ε(q_k) is not finite, or has risen in each of
-    the last `window` iterations and so undone GUARD_LOST_FRACTION of the progress since the
-    sequence began (divergence, not Chebyshev's ripple), restart the sequence (ω = 1 for
-    `delay` iterations) with ρ ← 1 - 2(1 - ρ)."""
+def chebyshev_schedule(delay: int, chebyshev: int, sched: wp.array(dtype=Real)):
+    """ω for the next iterate (Wang 2015): 1 for ``delay`` iterations after a (re)start, then the
+    Chebyshev recurrence; counts the iteration and arms a pending return to the best iterate."""
     rho = sched[SCHED_RHO]
     omega = sched[SCHED_OMEGA]
     since = int(sched[SCHED_SINCE_RESTART])
-    rises = int(sched[SCHED_RISES])
-    now = energy[k]
-    if since == 0:
-        sched[SCHED_START_ENERGY] = now
-        sched[SCHED_MIN_ENERGY] = now
-    if k > 0:
-        if now > energy[k - 1]:
-            rises = rises + 1
-        else:
-            rises = 0
-    lowest = wp.min(sched[SCHED_MIN_ENERGY], now)
-    sched[SCHED_MIN_ENERGY] = lowest
-    progress = sched[SCHED_START_ENERGY] - lowest
-    diverging = rises >= window and now - lowest > Real(GUARD_LOST_FRACTION) * progress
-    if guard != 0 and (diverging or not wp.isfinite(now)):
-        rho = wp.max(Real(1.0) - Real(2.0) * (Real(1.0) - rho), Real(0.0))
-        since = 0
-        rises = 0
-        sched[SCHED_START_ENERGY] = now
-        sched[SCHED_MIN_ENERGY] = now
-        sched[SCHED_RESTARTS] = sched[SCHED_RESTARTS] + Real(1.0)
+    sched[SCHED_HOLD] = sched[SCHED_RESTART_PENDING]
+    sched[SCHED_RESTART_PENDING] = Real(0.0)
     if chebyshev == 0 or since < delay:
         omega = Real(1.0)
     elif since == delay:
         omega = Real(2.0) / (Real(2.0) - rho * rho)
     else:
         omega = Real(4.0) / (Real(4.0) - rho * rho * omega)
-    sched[SCHED_RHO] = rho
     sched[SCHED_OMEGA] = omega
     sched[SCHED_SINCE_RESTART] = Real(since + 1)
-    sched[SCHED_RISES] = Real(rises)
+    sched[SCHED_ITERATION] = sched[SCHED_ITERATION] + Real(1.0)
 
 
 @wp.kernel
-def partial_sums(
-    values: wp.array(dtype=Real), count: int, chunk: int, out_offset: int, out: wp.array(dtype=Real)
-):
-    """Deterministic reduction, first level: out[offset + c] = sum of values[c*chunk : (c+1)*chunk]."""
-    c = wp.tid()
-    total = Real(0.0)
-    for i in range(c * chunk, wp.min((c + 1) * chunk, count)):
-        total = total + values[i]
-    out[out_offset + c] = total
+def block_sums(values: wp.array(dtype=Real), out_offset: int, out: wp.array(dtype=Real)):
+    """out[offset + b] = sum of block b of ``values`` (REDUCTION_BLOCK entries, zero-padded),
+    summed by a tile reduction: a fixed order, so the result is deterministic."""
+    b, lane = wp.tid()
+    tile = wp.tile_load(values, shape=REDUCTION_BLOCK, offset=b * REDUCTION_BLOCK)
+    wp.tile_store(out, wp.tile_sum(tile), offset=out_offset + b)
 
 
 @wp.kernel
-def partial_sums_pair(
-    a: wp.array(dtype=Real), b: wp.array(dtype=Real), count: int, chunk: int, a_offset: int,
+def block_sums_pair(
+    a: wp.array(dtype=Real), b_values: wp.array(dtype=Real), a_offset: int,
     a_out: wp.array(dtype=Real), b_out: wp.array(dtype=Real),
 ):
-    """partial_sums of two arrays of the same length in one pass."""
-    c = wp.tid()
-    sa = Real(0.0)
-    sb = Real(0.0)
-    for i in range(c * chunk, wp.min((c + 1) * chunk, count)):
-        sa = sa + a[i]
-        sb = sb + b[i]
-    a_out[a_offset + c] = sa
-    b_out[c] = sb
+    """block_sums of two arrays of the same length in one launch."""
+    b, lane = wp.tid()
+    ta = wp.tile_load(a, shape=REDUCTION_BLOCK, offset=b * REDUCTION_BLOCK)
+    tb = wp.tile_load(b_values, shape=REDUCTION_BLOCK, offset=b * REDUCTION_BLOCK)
+    wp.tile_store(a_out, wp.tile_sum(ta), offset=a_offset + b)
+    wp.tile_store(b_out, wp.tile_sum(tb), offset=b)
+
+
+@wp.func
+def total_of(partials: wp.array(dtype=Real)):
+    """Sum of all block partials, block by block in a fixed order (a 1-entry tile)."""
+    acc = wp.tile_zeros(shape=1, dtype=Real)
+    blocks = (partials.shape[0] + REDUCTION_BLOCK - 1) // REDUCTION_BLOCK
+    for c in range(blocks):
+        acc += wp.tile_sum(wp.tile_load(partials, shape=REDUCTION_BLOCK, offset=c * REDUCTION_BLOCK))
+    return acc
 
 
 @wp.kernel
-def record_totals(
+def check(
     energy_partials: wp.array(dtype=Real),
     residual_partials: wp.array(dtype=Real),
-    k: int,
+    params: wp.array(dtype=Real),
+    sched: wp.array(dtype=Real),
     energy_history: wp.array(dtype=Real),
     gradient_history: wp.array(dtype=Real),
+    running: wp.array(dtype=wp.int32),
 ):
-    """Second level: ε(q_k) and ‖∇ε(q_k)‖ into the per-iteration histories."""
-    e = Real(0.0)
-    for i in range(energy_partials.shape[0]):
-        e = e + energy_partials[i]
-    r = Real(0.0)
-    for i in range(residual_partials.shape[0]):
-        r = r + residual_partials[i]
-    energy_history[k] = e
-    gradient_history[k] = wp.sqrt(r)
+    """A convergence check of the current iterate q_k: ε(q_k) and ‖∇ε(q_k)‖ from the block
+    partials, into the histories; best-iterate bookkeeping; the divergence guard; the stop test.
+
+    Guard: when ε is not finite, or rose at ``window`` checks in a row and so undid
+    GUARD_LOST_FRACTION of the sequence's progress (divergence, not Chebyshev's ripple), the
+    sequence restarts from the best iterate (ω = 1 for ``delay`` iterations) with
+    ρ ← 1 - 2(1 - ρ) (1 - 4(1 - ρ) after a non-finite ε); once ρ is 0, γ halves instead. After
+    ``max_restarts`` restarts the guard gives up and the loop stops."""
+    block, lane = wp.tid()
+    e_tile = total_of(energy_partials)
+    r_tile = total_of(residual_partials)
+    if lane != 0:
+        return
+    e = e_tile[0]
+    g = wp.sqrt(r_tile[0])
+    k = int(sched[SCHED_ITERATION])
+    c = int(sched[SCHED_CHECKS])
+    if c < energy_history.shape[0]:
+        energy_history[c] = e
+        gradient_history[c] = g
+    sched[SCHED_CHECKS] = Real(c + 1)
+    finite = wp.isfinite(e) and wp.isfinite(g)
+    if c == 0:
+        sched[SCHED_START_ENERGY] = e
+        sched[SCHED_START_GRADIENT] = g
+        sched[SCHED_SEQUENCE_START] = e
+        sched[SCHED_SEQUENCE_MIN] = e
+    if not finite and sched[SCHED_FIRST_NONFINITE] < Real(0.0):
+        sched[SCHED_FIRST_NONFINITE] = Real(k)
+    new_best = finite and (sched[SCHED_BEST_ITERATION] < Real(0.0) or e < sched[SCHED_BEST_ENERGY])
+    sched[SCHED_NEW_BEST] = Real(0.0)
+    if new_best:
+        sched[SCHED_NEW_BEST] = Real(1.0)
+        sched[SCHED_BEST_ENERGY] = e
+        sched[SCHED_BEST_GRADIENT] = g
+        sched[SCHED_BEST_ITERATION] = Real(k)
+    rises = int(sched[SCHED_RISES])
+    if c > 0 and finite:
+        if e > sched[SCHED_ENERGY]:
+            rises = rises + 1
+        else:
+            rises = 0
+    lowest = sched[SCHED_SEQUENCE_MIN]
+    if finite:
+        lowest = wp.min(lowest, e)
+    sched[SCHED_SEQUENCE_MIN] = lowest
+    progress = sched[SCHED_SEQUENCE_START] - lowest
+    diverging = rises >= int(params[PARAM_WINDOW]) and e - lowest > Real(GUARD_LOST_FRACTION) * progress
+    if params[PARAM_GUARD] != Real(0.0) and c > 0 and (diverging or not finite):
+        if sched[SCHED_RESTARTS] >= params[PARAM_MAX_RESTARTS]:
+            sched[SCHED_GAVE_UP] = Real(1.0)
+            running[0] = 0
+        else:
+            rho = sched[SCHED_RHO]
+            if rho > Real(0.0):
+                lost = Real(2.0)
+                if not finite:
+                    lost = Real(4.0)
+                sched[SCHED_RHO] = wp.max(Real(1.0) - lost * (Real(1.0) - rho), Real(0.0))
+            else:
+                sched[SCHED_GAMMA] = Real(0.5) * sched[SCHED_GAMMA]
+            best = sched[SCHED_BEST_ENERGY]
+            sched[SCHED_SINCE_RESTART] = Real(0.0)
+            sched[SCHED_SEQUENCE_START] = best
+            sched[SCHED_SEQUENCE_MIN] = best
+            sched[SCHED_RESTARTS] = sched[SCHED_RESTARTS] + Real(1.0)
+            sched[SCHED_RESTART_PENDING] = Real(1.0)
+            rises = 0
+            e = best
+            g = sched[SCHED_GRADIENT]
+    sched[SCHED_RISES] = Real(rises)
+    sched[SCHED_ENERGY] = e
+    sched[SCHED_GRADIENT] = g
+    tolerance = params[PARAM_TOLERANCE]
+    if tolerance > Real(0.0) and finite and sched[SCHED_RESTART_PENDING] == Real(0.0):
+        if g <= tolerance * sched[SCHED_START_GRADIENT]:
+            sched[SCHED_STOPPED] = Real(1.0)
+            running[0] = 0
+    if Real(k) >= params[PARAM_MAX_ITERATIONS]:
+        running[0] = 0
+
+
+@wp.kernel
+def keep_best(q: wp.array(dtype=Vec3), sched: wp.array(dtype=Real), best: wp.array(dtype=Vec3)):
+    """Copy the current iterate into ``best`` when the latest check found a new lowest objective."""
+    i = wp.tid()
+    if sched[SCHED_NEW_BEST] != Real(0.0):
+        best[i] = q[i]
 
 
 @wp.kernel
 def finish_step(
     q_start: wp.array(dtype=Vec3),
     q_end: wp.array(dtype=Vec3),
+    best: wp.array(dtype=Vec3),
+    params: wp.array(dtype=Real),
+    sched: wp.array(dtype=Real),
     damping: Real,
     inv_dt: Real,
     q_out: wp.array(dtype=Vec3),
     v_out: wp.array(dtype=Vec3),
 ):
-    """q_{t+1} and v_{t+1} = (q_{t+1} - q_t)/h, damped by exp(-damping·h)."""
+    """q_{t+1} and v_{t+1} = (q_{t+1} - q_t)/h, damped by exp(-damping·h).
+
+    q_{t+1} is the last iterate, or the best one of the step when the objective ended non-finite,
+    above its start (beyond rounding slack), or while the guard was restarting or had given up. A non-finite
+    value never reaches the state: such a vertex stays at q_t with zero velocity."""
     i = wp.tid()
+    e = sched[SCHED_ENERGY]
+    start = sched[SCHED_START_ENERGY]
+    above = e - start > params[PARAM_SLACK] * wp.max(wp.abs(start), Real(1.0e-30))
+    restarting = sched[SCHED_RESTART_PENDING] != Real(0.0) or sched[SCHED_GAVE_UP] != Real(0.0)
+    fall_back = not wp.isfinite(e) or above or restarting
+    have_best = sched[SCHED_BEST_ITERATION] >= Real(0.0)
     x = q_end[i]
-    v_out[i] = (x - q_start[i]) * (inv_dt * damping)
+    if fall_back and have_best:
+        x = best[i]
+    v = (x - q_start[i]) * (inv_dt * damping)
+    if not (wp.isfinite(x) and wp.isfinite(v)):
+        x = q_start[i]
+        v = Vec3()
+        sched[SCHED_SANITIZED] = Real(1.0)
     q_out[i] = x
+    v_out[i] = v
+    if i == 0 and fall_back and have_best:
+        sched[SCHED_FELL_BACK] = Real(1.0)
 
 
 @wp.kernel
 def copy_vec3(src: wp.array(dtype=Vec3), dst: wp.array(dtype=Vec3)):
     i = wp.tid()
     dst[i] = src[i]
-
-
-@wp.kernel
-def gather_free(src: wp.array(dtype=Vec3), free: wp.array(dtype=wp.int32), dst: wp.array(dtype=Vec3)):
-    i = wp.tid()
-    dst[i] = src[free[i]]
-
-
-@wp.kernel
-def scatter_free(src: wp.array(dtype=Vec3), free: wp.array(dtype=wp.int32), dst: wp.array(dtype=Vec3)):
-    i = wp.tid()
-    dst[free[i]] = src[i]

@@ -3,6 +3,7 @@ targets): the Newton / warp.sim separation (DESIGN §7)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,6 +12,8 @@ import warp as wp
 
 from frepd.errors import FrepdInputError
 from frepd.precision import types_of
+
+PLANE_KIND = 0  # frepd.kernels.contact.PLANE (the builder's COLLIDER_KINDS["plane"])
 
 
 @dataclass
@@ -49,6 +52,50 @@ class AttachmentTrack:
         t0, t1 = self.times[k], self.times[k + 1]
         a = float(np.clip((time - t0) / (t1 - t0), 0.0, 1.0))
         return (1 - a) * self.targets[k] + a * self.targets[k + 1]
+
+
+@dataclass(frozen=True)
+class ConstraintKind:
+    """How one kind of constraint reaches the device and its projection kernel.
+
+    ``arrays`` maps a device-array name to (host values from the group, Warp dtype or the name
+    of a precision alias such as "Mat33"); ``weights`` is always uploaded. ``inputs`` lists the
+    projection kernel's inputs in order: "q" (the iterate), "attachment_targets" (from the
+    Control), a name of ``arrays`` or "weights", or the name of a constant of the constraints
+    kernel module (``STRAIN``). The kernel's outputs are always (slots, energy, offsets)."""
+
+    kernel: str
+    arrays: dict[str, tuple[Callable[[ConstraintGroup], np.ndarray], object]]
+    inputs: tuple[str, ...]
+
+
+def _tet_arrays() -> dict:
+    return {"tets": (lambda g: g.vertices.astype(np.int32), wp.vec4i),
+            "dm_inv": (lambda g: g.data["dm_inv"], "Mat33"),
+            "limits": (lambda g: g.data["limits"], "Vec2")}
+
+
+# The one table of constraint kinds: the model uploads and the solver launches from it.
+CONSTRAINT_KINDS: dict[str, ConstraintKind] = {
+    "strain": ConstraintKind("project_tets", _tet_arrays(), ("q", "tets", "dm_inv", "weights", "limits", "STRAIN")),
+    "volume": ConstraintKind("project_tets", _tet_arrays(), ("q", "tets", "dm_inv", "weights", "limits", "VOLUME")),
+    "membrane": ConstraintKind(
+        "project_triangles",
+        {"tris": (lambda g: g.vertices.astype(np.int32), wp.vec3i),
+         "dm_inv": (lambda g: g.data["dm_inv"], "Mat22"),
+         "limits": (lambda g: g.data["limits"], "Vec2")},
+        ("q", "tris", "dm_inv", "weights", "limits")),
+    "bending": ConstraintKind(
+        "project_hinges",
+        {"hinges": (lambda g: g.vertices.astype(np.int32), wp.vec4i),
+         "coefficients": (lambda g: g.coefficients[:, :, 0], "Vec4"),
+         "rest": (lambda g: g.data["rest"], "Real")},
+        ("q", "hinges", "coefficients", "rest", "weights")),
+    "attachment": ConstraintKind(
+        "project_attachments",
+        {"vertices": (lambda g: g.vertices[:, 0].astype(np.int32), wp.int32)},
+        ("q", "vertices", "attachment_targets", "weights")),
+}
 
 
 class State:
@@ -138,25 +185,13 @@ class Model:
         return sum(g.count for g in self.groups)
 
     def _upload_groups(self) -> None:
-        t = self.types
-        self.device_groups = {}
-        for g in self.groups:
-            d = {"weights": self._array(g.weights, t.Real)}
-            if g.kind in ("strain", "volume"):
-                d["tets"] = self._array(g.vertices.astype(np.int32), wp.vec4i)
-                d["dm_inv"] = self._array(g.data["dm_inv"], t.Mat33)
-                d["limits"] = self._array(g.data["limits"], t.Vec2)
-            elif g.kind == "membrane":
-                d["tris"] = self._array(g.vertices.astype(np.int32), wp.vec3i)
-                d["dm_inv"] = self._array(g.data["dm_inv"], t.Mat22)
-                d["limits"] = self._array(g.data["limits"], t.Vec2)
-            elif g.kind == "bending":
-                d["hinges"] = self._array(g.vertices.astype(np.int32), wp.vec4i)
-                d["coefficients"] = self._array(g.coefficients[:, :, 0], t.Vec4)
-                d["rest"] = self._array(g.data["rest"], t.Real)
-            elif g.kind == "attachment":
-                d["vertices"] = self._array(g.vertices[:, 0].astype(np.int32), wp.int32)
-            self.device_groups[g.kind] = d
+        self.device_groups = {g.kind: self._upload_group(g) for g in self.groups}
+
+    def _upload_group(self, group: ConstraintGroup) -> dict[str, wp.array]:
+        arrays = {"weights": self._array(group.weights, self.types.Real)}
+        for name, (values, dtype) in CONSTRAINT_KINDS[group.kind].arrays.items():
+            arrays[name] = self._array(values(group), getattr(self.types, dtype) if isinstance(dtype, str) else dtype)
+        return arrays
 
     def _upload_colliders(self) -> None:
         t, c = self.types, self._colliders_host
@@ -171,12 +206,48 @@ class Model:
             meshes.append(mesh)
         self._collider_meshes = meshes
         ids = np.array([meshes[m].id if m >= 0 else 0 for m in c["mesh_index"]], dtype=np.uint64)
+        # host copies of the poses: set_collider_pose edits them and re-uploads in place
+        self._collider_pose = {
+            "positions": np.asarray(c["positions"], np.float64).reshape(-1, 3).copy(),
+            "rotations": np.asarray(c["rotations"], np.float64).reshape(-1, 3, 3).copy(),
+            "sizes": np.asarray(c["sizes"], np.float64).reshape(-1, 3).copy(),
+            "velocities": np.zeros((self.collider_count, 3)),
+        }
+        self._plane_normals = self._collider_pose["sizes"].copy()  # a plane's size is its normal
         self.collider_kinds = self._array(np.asarray(c["kinds"], dtype=np.int32).reshape(-1), wp.int32)
-        self.collider_positions = self._array(np.asarray(c["positions"]).reshape(-1, 3), t.Vec3)
-        self.collider_rotations = self._array(np.asarray(c["rotations"]).reshape(-1, 3, 3), t.Mat33)
-        self.collider_sizes = self._array(np.asarray(c["sizes"]).reshape(-1, 3), t.Vec3)
+        self.collider_positions = self._array(self._collider_pose["positions"], t.Vec3)
+        self.collider_rotations = self._array(self._collider_pose["rotations"], t.Mat33)
+        self.collider_sizes = self._array(self._collider_pose["sizes"], t.Vec3)
+        self.collider_velocities = self._array(self._collider_pose["velocities"], t.Vec3)
         self.collider_frictions = self._array(np.asarray(c["frictions"], dtype=np.float64).reshape(-1), t.Real)
         self.collider_meshes = self._array(ids.reshape(-1), wp.uint64)
+
+    def set_collider_pose(self, index: int, position, rotation=None, velocity=(0.0, 0.0, 0.0)) -> None:
+        """Move collider ``index`` (in the order the builder added them) to ``position`` (m) and
+        ``rotation`` (3×3, None keeps the current one); ``velocity`` (m/s) is its linear velocity,
+        which friction acts relative to. The arrays are updated in place: captured graphs stay
+        valid and ``version`` does not change. A plane's normal turns with the rotation (relative
+        to the normal it was built with); a mesh collider is moved as a rigid body."""
+        if not (isinstance(index, int | np.integer) and 0 <= index < self.collider_count):
+            raise FrepdInputError(f"collider index {index!r} out of range [0, {self.collider_count})")
+        pose = self._collider_pose
+        p = np.asarray(position, np.float64).reshape(-1)
+        v = np.asarray(velocity, np.float64).reshape(-1)
+        if p.shape != (3,) or v.shape != (3,) or not (np.isfinite(p).all() and np.isfinite(v).all()):
+            raise FrepdInputError("collider position and velocity must be 3 finite numbers (m, m/s)")
+        if rotation is not None:
+            R = np.asarray(rotation, np.float64)
+            if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+                raise FrepdInputError("collider rotation must be a proper 3×3 rotation matrix")
+            pose["rotations"][index] = R
+            self.collider_rotations.assign(pose["rotations"])
+        pose["positions"][index] = p
+        pose["velocities"][index] = v
+        if int(self._colliders_host["kinds"][index]) == PLANE_KIND:
+            pose["sizes"][index] = pose["rotations"][index] @ self._plane_normals[index]
+            self.collider_sizes.assign(pose["sizes"])
+        self.collider_positions.assign(pose["positions"])
+        self.collider_velocities.assign(pose["velocities"])
 
     # -- pins and weights -----------------------------------------------------------------
     @property
@@ -204,6 +275,28 @@ class Model:
             raise FrepdInputError(f"weights for '{kind}' must be {0 if g is None else g.count} finite values >= 0")
         g.weights = w
         self.device_groups[kind]["weights"] = self._array(w, self.types.Real)
+        self.assemble()
+        self.version += 1
+
+    def set_attachments(self, vertices, weights) -> None:
+        """Re-target every soft attachment: ``vertices`` (A,) global particle indices and
+        ``weights`` (A,) in N/m (>= 0; 0 switches one off), in the order they were added; A is
+        the count built. Rebuilds the matrix and bumps ``version``."""
+        g = self.group("attachment")
+        count = 0 if g is None else g.count
+        idx = np.asarray(vertices).reshape(-1)
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        if idx.shape != (count,) or w.shape != (count,):
+            raise FrepdInputError(f"set_attachments needs {count} vertices and {count} weights (one per attachment)")
+        if count and (not np.issubdtype(idx.dtype, np.integer) or idx.min() < 0 or idx.max() >= self.particle_count):
+            raise FrepdInputError(f"attachment vertices must be integers in [0, {self.particle_count})")
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise FrepdInputError("attachment weights must be finite values >= 0 (N/m)")
+        if count == 0:
+            return
+        g.vertices = idx.astype(np.int64)[:, None]
+        g.weights = w
+        self.device_groups["attachment"] = self._upload_group(g)
         self.assemble()
         self.version += 1
 

@@ -1,0 +1,12 @@
+"""Projective Dynamics solver (Bouaziz et al. 2014) with selectable global steps:
+``jacobi`` (relaxed), ``chebyshev`` (Wang 2015), ``direct`` (prefactorised sparse LU),
+``direct+chebyshev`` and ``cg`` (Warp's Jacobi-preconditioned conjugate gradients, warm-started).
+
+Modules: ``solver`` (the step loop), ``steps`` (one module per global step), ``local_step``
+(constraint projections from the table of kinds), ``tuning`` (automatic ρ, γ), ``stats``
+(StepStats), ``launches`` (recorded launches, graph cache), ``options`` (argument checks)."""
+
+from frepd.solvers.pd.solver import METHODS, PDSolver
+from frepd.solvers.pd.stats import StepStats
+
+__all__ = ["METHODS", "PDSolver", "StepStats"]

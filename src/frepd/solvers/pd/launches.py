@@ -1,0 +1,58 @@
+"""Recorded kernel launches and the bounded cache of captured CUDA graphs."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import warp as wp
+
+
+class RecordedLaunches:
+    """wp.launch through recorded commands: an iteration's launches repeat with few arguments
+    changed, and setting only those costs ~2 µs on the CPU instead of ~20 for a fresh launch."""
+
+    def __init__(self, device):
+        self.device = device
+        self._commands: dict[str, tuple] = {}
+
+    def launch(self, key: str, kernel, dim, inputs: list, outputs: list, block_dim: int | None = None) -> None:
+        args = [*inputs, *outputs]
+        entry = self._commands.get(key)
+        if entry is None:
+            cmd = wp.launch(kernel, dim, inputs=inputs, outputs=outputs, device=self.device, record_cmd=True,
+                            block_dim=block_dim)
+            entry = self._commands[key] = (cmd, args)
+        else:
+            cmd, last = entry
+            for i, (new, old) in enumerate(zip(args, last, strict=True)):
+                arrays = isinstance(new, wp.array) or isinstance(old, wp.array)
+                if new is not old and (arrays or new != old):
+                    cmd.set_param_at_index(i, new)
+                    last[i] = new
+        entry[0].launch()
+
+
+class GraphCache:
+    """Captured CUDA graphs by key, least recently used first out beyond ``capacity``."""
+
+    def __init__(self, capacity: int = 8):
+        self.capacity = capacity
+        self._graphs: OrderedDict = OrderedDict()
+
+    def get(self, key):
+        graph = self._graphs.get(key)
+        if graph is not None:
+            self._graphs.move_to_end(key)
+        return graph
+
+    def put(self, key, graph) -> None:
+        self._graphs[key] = graph
+        self._graphs.move_to_end(key)
+        while len(self._graphs) > self.capacity:
+            self._graphs.popitem(last=False)
+
+    def clear(self) -> None:
+        self._graphs.clear()
+
+    def __len__(self) -> int:
+        return len(self._graphs)

@@ -1,0 +1,378 @@
+"""The PD step loop (Bouaziz et al. 2014): prediction, contact, then local/global iterations with
+convergence checks every ``check_every`` iterations, a fixed count or a tolerance stop, the best
+iterate kept, and the step's statistics read back in one small transfer."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from frepd.errors import FrepdInputError
+from frepd.physics.model import Control, Model, State
+from frepd.precision import kernel_module
+from frepd.solvers import parameters as params
+from frepd.solvers.pd import options
+from frepd.solvers.pd.launches import GraphCache, RecordedLaunches
+from frepd.solvers.pd.local_step import LocalStep
+from frepd.solvers.pd.stats import StepStats
+from frepd.solvers.pd.steps import GLOBAL_STEPS, GlobalStep
+from frepd.solvers.pd.tuning import Tuning, tune
+
+METHODS = tuple(GLOBAL_STEPS)
+CONVERGED_RATIO = 1e-2  # relative gradient norm that counts as converged when no tolerance is set
+MAX_RESTARTS = 32
+# "ended above its start" allows this relative rounding slack of the objective
+SLACK = {"float32": 1e-5, "float64": 1e-12}
+
+
+@dataclass(frozen=True)
+class _Run:
+    """What one call of the iteration loop does."""
+
+    step: GlobalStep
+    rho: float
+    gamma: float
+    iterations: int  # fixed count, or the limit when a tolerance is set
+    check_every: int
+    tolerance: float | None
+    guard: bool
+    history: bool
+    graph: bool
+
+
+class _Buffers:
+    """Device arrays of the iteration, named by what they hold."""
+
+    def __init__(self, model: Model, history_capacity: int):
+        t, dev = model.types, model.device
+        n, nc = model.particle_count, max(model.constraint_count, 1)
+        block = kernel_module("global_step", model.precision).REDUCTION_BLOCK
+
+        def zeros(count, dtype):
+            return wp.zeros(count, dtype=dtype, device=dev)
+
+        self.prediction, self.rhs, self.jacobi_point = zeros(n, t.Vec3), zeros(n, t.Vec3), zeros(n, t.Vec3)
+        self.iterates = [zeros(n, t.Vec3), zeros(n, t.Vec3)]  # current and previous, roles swap
+        self.best = zeros(n, t.Vec3)
+        self.slots, self.constraint_energy = zeros(max(model.slot_count, 1), t.Vec3), zeros(nc, t.Real)
+        self.vertex_energy, self.residual_sq = zeros(n, t.Real), zeros(n, t.Real)
+        self.contact_state, self.contact_normal = zeros(n, wp.int32), zeros(n, t.Vec3)
+        self.contact_friction = zeros(n, t.Real)
+        self.constraint_blocks = (nc + block - 1) // block
+        self.vertex_blocks = (n + block - 1) // block
+        self.energy_partials = zeros(self.constraint_blocks + self.vertex_blocks, t.Real)
+        self.residual_partials = zeros(self.vertex_blocks, t.Real)
+        self.history_capacity = history_capacity
+        self.energy_history = zeros(history_capacity, t.Real)
+        self.gradient_history = zeros(history_capacity, t.Real)
+        g = kernel_module("global_step", model.precision)
+        self.sched = zeros(g.SCHED_SIZE, t.Real)
+        self.params = zeros(g.PARAM_SIZE, t.Real)
+        self.running = zeros(1, wp.int32)
+
+
+class PDSolver:
+    """One implicit-Euler step per :meth:`step`, local/global iterations each.
+
+    ``method``: the global step (``METHODS``). ``iterations``: iterations per step, or with a
+    ``tolerance`` (relative gradient norm ‖∇ε‖/‖∇ε₀‖, checked every ``check_every``
+    iterations) the step stops there, after at most ``max_iterations`` (default ``iterations``,
+    rounded up to a multiple of ``check_every``). ``rho``/``gamma``: "auto" (eigenvalue bounds
+    of D⁻¹A refined by pre-simulation over ``tune_iterations``, cached per model version, dt and
+    everything the score depends on) or numbers. ``guard`` restarts the Chebyshev sequence from
+    the best iterate with a smaller ρ (then γ) when the objective rises at the checks covering
+    ``guard_window`` iterations or becomes non-finite. ``check_every``: iterations between
+    convergence checks (1 evaluates every iterate, as ``bench convergence`` needs). ``history``:
+    StepStats carry the objective and gradient norm of every check (one more read per step).
+    ``use_graph``: on CUDA the Jacobi-type loops run as one captured graph (``capture_while``
+    with a tolerance), cached for the last few (state, control, dt, model version) combinations."""
+
+    def __init__(self, model: Model, method: str = "chebyshev", iterations: int = 64, *,
+                 rho="auto", gamma="auto", delay: int = 10, guard: bool = True, guard_window: int = 12,
+                 cg_iterations: int = 10, tune_iterations: int | None = None, use_graph: bool = True,
+                 check_every: int = 8, tolerance: float | None = None, max_iterations: int | None = None,
+                 history: bool = False):
+        if method not in GLOBAL_STEPS:
+            raise FrepdInputError(f"unknown global step '{method}'; choose one of {', '.join(METHODS)}")
+        self.model = model
+        self.method = method
+        self.iterations = options.positive_int("iterations", iterations)
+        self.delay = options.positive_int("delay", delay, minimum=0)
+        self.guard = bool(guard)
+        self.guard_window = options.positive_int("guard_window", guard_window)
+        self.cg_iterations = options.positive_int("cg_iterations", cg_iterations)
+        self.check_every = options.positive_int("check_every", check_every)
+        self.tolerance = options.tolerance(tolerance)
+        self._max_iterations = None if max_iterations is None else options.positive_int(
+            "max_iterations", max_iterations)
+        self.tune_iterations = (max(self.iterations, 200) if tune_iterations is None
+                                else options.positive_int("tune_iterations", tune_iterations))
+        self.rho = options.parameter("rho", rho)
+        self.gamma = options.parameter("gamma", gamma)
+        self.history = bool(history)
+        self.use_graph = bool(use_graph) and model.device.is_cuda
+        self.global_step = GLOBAL_STEPS[method](self.cg_iterations)
+        self.kernels = kernel_module("global_step", model.precision)
+        self.contact_kernels = kernel_module("contact", model.precision)
+        self.launches = RecordedLaunches(model.device)
+        self.graphs = GraphCache()
+        self._tunings: dict = {}
+        self._spectra: dict = {}
+        self._probe_steps: dict[str, GlobalStep] = {}
+        self._control: Control | None = None
+        self._allocate(self._checks_needed(self.iterations, 1))
+
+    # -- settings -------------------------------------------------------------------------
+    @property
+    def max_iterations(self) -> int:
+        """Iteration limit of a step with a tolerance (``iterations`` unless given)."""
+        return self.iterations if self._max_iterations is None else self._max_iterations
+
+    def set_parameters(self, rho="auto", gamma="auto") -> None:
+        """Use these ρ / γ (numbers or "auto") from the next step on; forgets tuned values."""
+        self.rho = options.parameter("rho", rho)
+        self.gamma = options.parameter("gamma", gamma)
+        self._tunings.clear()
+
+    def set_iterations(self, iterations: int) -> None:
+        """Iterations per step (and the limit with a tolerance, unless max_iterations was given)."""
+        self.iterations = options.positive_int("iterations", iterations)
+
+    # -- buffers --------------------------------------------------------------------------
+    def _checks_needed(self, iterations: int, check_every: int) -> int:
+        return -(-iterations // check_every) + 1
+
+    def _allocate(self, history_capacity: int) -> None:
+        self.buffers = _Buffers(self.model, history_capacity)
+        self.local_step = LocalStep(self.model, self.launches, self.buffers.slots, self.buffers.constraint_energy)
+        self.graphs.clear()  # captured against the old buffers
+
+    # -- kernels of one iteration ---------------------------------------------------------
+    def _contact(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float) -> None:
+        m, b = self.model, self.buffers
+        if m.collider_count:
+            self.launches.launch("contact", self.contact_kernels.resolve_contacts, m.particle_count,
+                                 inputs=[q, q_previous, q_start, m.pinned, m.collider_kinds, m.collider_positions,
+                                         m.collider_rotations, m.collider_sizes, m.collider_velocities,
+                                         m.collider_frictions, m.collider_meshes, m.types.Real(dt)],
+                                 outputs=[b.contact_state, b.contact_normal, b.contact_friction])
+
+    def _evaluate(self, q: wp.array, control: Control, inv_dt2: float, step: GlobalStep) -> None:
+        """Local step and residual at iterate q: right-hand sides, Jacobi point, energy terms."""
+        m, b = self.model, self.buffers
+        self.local_step.run(q, control)
+        self.launches.launch("residual", self.kernels.residual, m.particle_count,
+                             inputs=[q, b.prediction, m.mass, inv_dt2, m.pinned, control.pin_targets,
+                                     b.contact_state, b.contact_normal, b.contact_friction,
+                                     m.inc_offsets, m.inc_slot, b.slots, m.row_offsets, m.columns, m.values,
+                                     m.diagonal, int(step.reduced)],
+                             outputs=[b.rhs, b.jacobi_point, b.vertex_energy, b.residual_sq])
+
+    def _check(self, q: wp.array) -> None:
+        """Convergence check of iterate q (block reductions, guard, best iterate, stop test)."""
+        g, b, n = self.kernels, self.buffers, self.model.particle_count
+        block = g.REDUCTION_BLOCK
+        self.launches.launch("constraint sums", g.block_sums, (b.constraint_blocks, block), block_dim=block,
+                             inputs=[b.constraint_energy, 0], outputs=[b.energy_partials])
+        self.launches.launch("vertex sums", g.block_sums_pair, (b.vertex_blocks, block), block_dim=block,
+                             inputs=[b.vertex_energy, b.residual_sq, b.constraint_blocks],
+                             outputs=[b.energy_partials, b.residual_partials])
+        self.launches.launch("check", g.check, (1, block), block_dim=block,
+                             inputs=[b.energy_partials, b.residual_partials, b.params],
+                             outputs=[b.sched, b.energy_history, b.gradient_history, b.running])
+        self.launches.launch("keep best", g.keep_best, n, inputs=[q, b.sched], outputs=[b.best])
+
+    # -- the loop -------------------------------------------------------------------------
+    def _loop(self, state_in: State, state_out: State, control: Control, dt: float, run: _Run,
+              timers: dict | None) -> None:
+        """Every launch of one step, in order (run eagerly, or captured into one graph)."""
+        m, g, b = self.model, self.kernels, self.buffers
+        step = run.step
+        inv_dt2 = 1.0 / (dt * dt)
+        cur, prev = b.iterates
+        clock = time.perf_counter
+
+        def iteration() -> None:
+            nonlocal cur, prev
+            t0 = clock()
+            self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(step.chebyshev)],
+                                 outputs=[b.sched])
+            step.solve(cur, b.rhs, b.jacobi_point)
+            self.launches.launch("combine", g.combine, m.particle_count,
+                                 inputs=[prev, cur, b.jacobi_point, b.best, b.sched, int(step.relaxed)], outputs=[])
+            cur, prev = prev, cur
+            self._contact(cur, prev, state_in.q, dt)
+            t1 = clock()
+            self._evaluate(cur, control, inv_dt2, step)
+            if timers is not None:
+                timers["global"] += t1 - t0
+                timers["local"] += clock() - t1
+
+        wp.launch(g.predict, m.particle_count, device=m.device,
+                  inputs=[state_in.q, state_in.v, m.pinned, control.pin_targets, m.types.Vec3(*m.gravity),
+                          m.types.Real(dt)],
+                  outputs=[b.prediction, cur, prev, b.contact_state])
+        self._contact(cur, prev, state_in.q, dt)
+        wp.launch(g.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
+        self._evaluate(cur, control, inv_dt2, step)
+        self._check(cur)
+        if run.tolerance is None:
+            for k in range(1, run.iterations + 1):
+                iteration()
+                if k % run.check_every == 0 or k == run.iterations:
+                    self._check(cur)
+        else:
+            start = (cur, prev)
+
+            def body() -> None:
+                nonlocal cur, prev
+                for _ in range(run.check_every):
+                    iteration()
+                self._check(cur)
+                if (cur, prev) != start:  # odd count: swap contents so the buffers keep their roles
+                    wp.launch(g.swap, m.particle_count, device=m.device, inputs=[cur, prev])
+                    cur, prev = start
+
+            wp.capture_while(b.running, body)
+        wp.launch(g.finish_step, m.particle_count, device=m.device,
+                  inputs=[state_in.q, cur, b.best, b.params, b.sched, m.types.Real(math.exp(-m.damping * dt)),
+                          m.types.Real(1.0 / dt)],
+                  outputs=[state_out.q, state_out.v])
+
+    def _run(self, state_in: State, state_out: State, control: Control, dt: float, run: _Run) -> StepStats:
+        m, g, b = self.model, self.kernels, self.buffers
+        checks = self._checks_needed(run.iterations, run.check_every)
+        if checks > b.history_capacity:
+            self._allocate(checks)
+            b = self.buffers
+        run.step.prepare(m, dt)  # factorise outside the timed region
+        window = -(-self.guard_window // run.check_every)
+        limit = run.iterations if run.tolerance is None else checks * run.check_every - run.check_every
+        values = np.zeros(g.PARAM_SIZE)
+        values[[g.PARAM_RHO, g.PARAM_GAMMA, g.PARAM_TOLERANCE, g.PARAM_MAX_ITERATIONS, g.PARAM_WINDOW,
+                g.PARAM_GUARD, g.PARAM_MAX_RESTARTS, g.PARAM_SLACK]] = [
+            run.rho, run.gamma, run.tolerance or 0.0, limit, window, float(run.guard), MAX_RESTARTS,
+            SLACK[m.precision]]
+        b.params.assign(values)
+        wp.synchronize_device(m.device)
+        start = time.perf_counter()
+        timers = None if m.device.is_cuda else {"local": 0.0, "global": 0.0}
+        if run.graph:
+            key = (m.version, state_in.q.ptr, state_in.v.ptr, state_out.q.ptr, state_out.v.ptr,
+                   control.pin_targets.ptr, control.attachment_targets.ptr, dt, run)
+            graph = self.graphs.get(key)
+            if graph is None:
+                with wp.ScopedCapture(device=m.device) as capture:
+                    self._loop(state_in, state_out, control, dt, run, None)
+                graph = capture.graph
+                self.graphs.put(key, graph)
+            wp.capture_launch(graph)
+        else:
+            self._loop(state_in, state_out, control, dt, run, timers)
+        wp.synchronize_device(m.device)
+        total_ms = 1e3 * (time.perf_counter() - start)
+        sched = b.sched.numpy().astype(np.float64)
+        stats = self._statistics(sched, run, total_ms, timers)
+        if run.history:
+            count = min(int(sched[g.SCHED_CHECKS]), b.history_capacity)
+            stats.energy = b.energy_history.numpy()[:count].astype(np.float64).tolist()
+            stats.gradient_norm = b.gradient_history.numpy()[:count].astype(np.float64).tolist()
+        return stats
+
+    def _statistics(self, sched: np.ndarray, run: _Run, total_ms: float, timers: dict | None) -> StepStats:
+        g = self.kernels
+        iterations = int(sched[g.SCHED_ITERATION])
+        fell_back = bool(sched[g.SCHED_FELL_BACK])
+        energy = sched[g.SCHED_BEST_ENERGY] if fell_back else sched[g.SCHED_ENERGY]
+        gradient = sched[g.SCHED_BEST_GRADIENT] if fell_back else sched[g.SCHED_GRADIENT]
+        g0 = sched[g.SCHED_START_GRADIENT]
+        ratio = float(gradient / g0) if g0 > 0 else 0.0
+        reason = None
+        if sched[g.SCHED_SANITIZED]:
+            reason = "non-finite positions or velocities were replaced by the start of the step (zero velocity)"
+        elif fell_back:
+            best = int(sched[g.SCHED_BEST_ITERATION])
+            if sched[g.SCHED_GAVE_UP]:
+                why = f"the divergence guard gave up after {int(sched[g.SCHED_RESTARTS])} restarts"
+            elif sched[g.SCHED_FIRST_NONFINITE] >= 0 and not math.isfinite(sched[g.SCHED_ENERGY]):
+                why = f"the objective became non-finite at iteration {int(sched[g.SCHED_FIRST_NONFINITE])}"
+            elif sched[g.SCHED_RESTART_PENDING]:
+                why = "the objective was diverging when the iterations ran out"
+            else:
+                why = (f"the objective ended at {sched[g.SCHED_ENERGY]:.6g} J, above its start "
+                       f"{sched[g.SCHED_START_ENERGY]:.6g} J")
+            reason = f"{why}; kept the best iterate (iteration {best}, objective {energy:.6g} J)"
+        failed = reason is not None
+        return StepStats(
+            method=self.method, iterations=iterations, objective=float(energy), gradient_ratio=ratio,
+            rho=float(sched[g.SCHED_RHO]), gamma=float(sched[g.SCHED_GAMMA]),
+            restarts=int(sched[g.SCHED_RESTARTS]),
+            local_ms=None if timers is None else 1e3 * timers["local"],
+            global_ms=None if timers is None else 1e3 * timers["global"],
+            total_ms=total_ms, converged=not failed and ratio <= (run.tolerance or CONVERGED_RATIO),
+            failed=failed, reason=reason,
+        )
+
+    # -- the step -------------------------------------------------------------------------
+    def step(self, state_in: State, state_out: State, control: Control | None, dt: float) -> StepStats:
+        """Advance one implicit-Euler step of ``dt`` seconds from state_in into state_out.
+
+        Returns the step's StepStats; state_out never receives a non-finite value (see
+        StepStats.failed / reason)."""
+        dt = options.time_step(dt)
+        if state_in is state_out:
+            raise FrepdInputError("state_in and state_out must be different State objects")
+        control = control if control is not None else self._default_control()
+        rho, gamma = self.parameters(dt)
+        limit = self.iterations if self.tolerance is None else self.max_iterations
+        run = _Run(self.global_step, rho, gamma, limit, self.check_every, self.tolerance, self.guard,
+                   self.history, self.use_graph and self.global_step.capturable)
+        return self._run(state_in, state_out, control, dt, run)
+
+    def _default_control(self) -> Control:
+        if self._control is None:
+            self._control = self.model.control()
+        return self._control
+
+    # -- parameters -----------------------------------------------------------------------
+    def spectrum(self, dt: float) -> tuple[float, float]:
+        """(μmin, μmax) of D⁻¹A over the free vertices, cached per model version and dt."""
+        dt = options.time_step(dt)
+        key = (self.model.version, dt)
+        if key not in self._spectra:
+            self._spectra = {k: v for k, v in self._spectra.items() if k[0] == self.model.version}
+            A = self.model.system_matrix(dt)
+            free = self.model.free_indices
+            self._spectra[key] = params.jacobi_spectrum(A[free][:, free])
+        return self._spectra[key]
+
+    def parameters(self, dt: float) -> tuple[float, float]:
+        """(ρ, γ) used for steps of ``dt``: the given values, or tuned ones (cached by the solver
+        per model version, dt and every setting the tuning depends on)."""
+        tuning = self.tuning(dt)
+        return tuning.rho, tuning.gamma
+
+    def tuning(self, dt: float) -> Tuning:
+        """The Tuning behind :meth:`parameters` (candidates, scores, time)."""
+        dt = options.time_step(dt)
+        budget = self.iterations if self.tolerance is None else self.max_iterations
+        key = (self.model.version, dt, self.method, budget, self.delay, self.guard, self.guard_window,
+               self.check_every, self.tune_iterations, self.rho, self.gamma)
+        if key not in self._tunings:
+            self._tunings = {k: v for k, v in self._tunings.items() if k[0] == self.model.version}
+            self._tunings[key] = tune(self.global_step.tuning, lambda r, g, name: self._probe(dt, r, g, name),
+                                      lambda: self.spectrum(dt), self.rho, self.gamma, budget)
+        return self._tunings[key]
+
+    def _probe(self, dt: float, rho: float, gamma: float, method: str) -> tuple[np.ndarray, np.ndarray]:
+        """One step from the probe deformation, every iterate checked: (energy, gradient) histories."""
+        m = self.model
+        if method not in self._probe_steps:
+            self._probe_steps[method] = GLOBAL_STEPS[method](self.cg_iterations)
+        run = _Run(self._probe_steps[method], rho, gamma, self.tune_iterations, 1, None, False, True, False)
+        stats = self._run(m.state(params.probe_positions(m.rest_positions)), m.state(), m.control(), dt, run)
+        return np.asarray(stats.energy), np.asarray(stats.gradient_norm)
