@@ -81,6 +81,8 @@ class Viewer:
         self._surfaces: list[viser.MeshHandle] = []
         self._surface_level: int | None = None
         self._collider_nodes: list = []
+        self._markers: dict = {}
+        self.shown_frame = -1  # number of the simulated frame the browser shows
         self._build_gui()
 
     @property
@@ -110,6 +112,10 @@ class Viewer:
         self.mesher.stop()
         self.loop.stop()
         self.server.stop()
+
+    def positions(self) -> np.ndarray:
+        """Particle positions (N×3, m) of the latest simulated frame."""
+        return self.loop.frames.get()[1].positions
 
     def active_grabs(self) -> dict[int, int]:
         """Slot -> vertex of every grab held now (gizmo grabs and pointer drags)."""
@@ -191,17 +197,33 @@ class Viewer:
             self._surface_level = surface.level
             self._last_mesh = (np.concatenate(V_all), np.concatenate(F_all))
             size = float(np.linalg.norm(np.ptp(self._last_mesh[0], axis=0)))
-            scene.add_point_cloud("/pins", frame.pins.astype(np.float32), colors=PIN_COLOR,
-                                  point_size=0.012 * size, point_shape="circle")
-            scene.add_point_cloud("/handles", frame.attachment_targets.astype(np.float32), colors=HANDLE_COLOR,
-                                  point_size=0.02 * size, point_shape="circle")
-            segments = np.stack([frame.attached, frame.attachment_targets], axis=1) if len(frame.attached) else None
-            if segments is not None:
-                scene.add_line_segments("/handle_lines", segments.astype(np.float32), colors=HANDLE_COLOR,
-                                        line_width=2.0)
-            else:
-                scene.remove_by_name("/handle_lines")
+            self._marker("/pins", frame.pins, PIN_COLOR, 0.012 * size)
+            self._marker("/handles", frame.attachment_targets, HANDLE_COLOR, 0.02 * size)
+            self._marker("/handle_lines", np.stack([frame.attached, frame.attachment_targets], axis=1),
+                         HANDLE_COLOR, 0.003 * size)
             self._pose_colliders(frame.collider_positions, frame.collider_rotations)
+        self.shown_frame = surface.frame
+
+    def _marker(self, name: str, points: np.ndarray, color, size: float) -> None:
+        """Points (K×3) or line segments (K×2×3) named ``name``: made once, then moved; hidden when K = 0."""
+        node = self._markers.get(name)
+        if not len(points):
+            if node is not None:
+                node.visible = False
+            return
+        points = points.astype(np.float32)
+        if node is None or node.points.shape != points.shape:
+            if node is not None:
+                node.remove()
+            if points.ndim == 3:
+                node = self.server.scene.add_line_segments(name, points, colors=color, thickness=size)
+            else:
+                node = self.server.scene.add_point_cloud(name, points, colors=color, point_size=size,
+                                                         point_shape="circle")
+            self._markers[name] = node
+        else:
+            node.points = points
+            node.visible = True
 
     def _display(self) -> None:
         seen, last_overlay = 0, 0.0

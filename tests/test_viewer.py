@@ -1,0 +1,285 @@
+"""The browser viewer in a real headless Chromium: the page draws the surface, a pointer drag and a
+click on it grab vertices in the server's simulation, the server binds where it is told and
+leaves no thread behind. Every wait is bounded, so a hung browser fails the test instead of
+hanging the run."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import viser.transforms as vtf
+
+from frepd.scene import SceneSim, load_scene
+from frepd.viewer import Viewer
+from frepd.viewer.picking import ray_mesh_hit
+
+pytestmark = pytest.mark.timeout(240)
+
+CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
+needs_chromium = pytest.mark.skipif(CHROMIUM is None or CHROMEDRIVER is None,
+                                    reason="Debian's chromium and chromedriver are not installed (tools/setup.sh)")
+WINDOW = (1000, 700)
+
+
+def wait_for(condition, timeout: float, what: str, interval: float = 0.1):
+    """condition()'s first truthy value within ``timeout`` s, else fail naming ``what``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = condition()
+        if value:
+            return value
+        time.sleep(interval)
+    pytest.fail(f"timed out after {timeout} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def sheet_scene(tmp_path_factory) -> Path:
+    """A 0.6 m × 0.4 m free-form sheet (12×8 squares, a bump or dent per patch) pinned along its
+    x-min edge, without gravity, so it stays flat until the test pulls it."""
+    folder = tmp_path_factory.mktemp("viewer_scene")
+    nx, nz = 12, 8
+    x, z = np.meshgrid(np.linspace(-0.3, 0.3, nx + 1), np.linspace(-0.2, 0.2, nz + 1), indexing="ij")
+    vertices = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], axis=1)
+    faces = []
+    for i in range(nx):
+        for k in range(nz):
+            a, b, c, d = i * (nz + 1) + k, (i + 1) * (nz + 1) + k, (i + 1) * (nz + 1) + k + 1, i * (nz + 1) + k + 1
+            faces += [(a, d, b), (b, d, c)]  # normals along +y
+    lines = [f"v {p[0]} {p[1]} {p[2]}" for p in vertices] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    (folder / "sheet.obj").write_text("\n".join(lines) + "\n")
+    (folder / "sheet.toml").write_text("""
+[simulation]
+fps = 30
+substeps = 1
+gravity = [0.0, 0.0, 0.0]
+
+[solver]
+iterations = 32
+
+[[objects]]
+name = "sheet"
+source = "sheet.obj"
+kind = "shell"
+perturbations = { per_patch = 1, amplitude = 0.3, seed = 3 }
+material = { youngs_modulus = 1e5, density = 200, thickness = 0.005 }
+pins = [{ name = "left edge", region = { box = [[-0.31, -1, -1], [-0.29, 1, 1]] } }]
+
+[[colliders]]
+kind = "ground"
+height = -0.3
+""")
+    return folder / "sheet.toml"
+
+
+def listening_addresses(port: int) -> set[str]:
+    """IPv4/IPv6 addresses this machine listens on at TCP ``port`` (from /proc/net)."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not os.path.exists(table):
+            continue
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            address, port_hex = local.rsplit(":", 1)
+            if state != "0A" or int(port_hex, 16) != port:  # 0A: LISTEN
+                continue
+            raw = bytes.fromhex(address)
+            if len(raw) == 4:
+                found.add(".".join(str(b) for b in raw[::-1]))
+            else:
+                words = [raw[i:i + 4][::-1] for i in range(0, 16, 4)]
+                found.add(":".join(b"".join(words).hex()[i:i + 4] for i in range(0, 32, 4)))
+    return found
+
+
+def project(client_camera, point: np.ndarray, width: int, height: int) -> tuple[float, float]:
+    """Pixel (x right, y down) of a world point in a viser client's view (OpenCV camera)."""
+    rotation = vtf.SO3(np.asarray(client_camera.wxyz)).as_matrix()
+    p = rotation.T @ (np.asarray(point) - np.asarray(client_camera.position))
+    focal = 0.5 * height / np.tan(0.5 * client_camera.fov)
+    return 0.5 * width + focal * p[0] / p[2], 0.5 * height + focal * p[1] / p[2]
+
+
+@pytest.fixture(scope="module")
+def served(sheet_scene):
+    """(viewer, browser, client) with the sheet scene served on a free port and opened in Chromium."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    sim = SceneSim(load_scene(sheet_scene), device="cpu", grab_slots=4)
+    viewer = Viewer(sim, port=0, level=3)
+    viewer.start()
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for flag in ("--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+                 f"--window-size={WINDOW[0]},{WINDOW[1]}", "--disable-gpu-sandbox"):
+        options.add_argument(flag)
+    browser = webdriver.Chrome(options=options, service=Service(CHROMEDRIVER))
+    try:
+        browser.set_page_load_timeout(60)
+        browser.set_script_timeout(30)
+        browser.get(viewer.url)
+        clients = wait_for(lambda: viewer.server.get_clients(), 60, "the browser to connect")
+        client = next(iter(clients.values()))
+        wait_for(lambda: client.camera.fov > 0, 60, "the browser's camera")
+        yield viewer, browser, client
+    finally:
+        browser.quit()
+        viewer.stop()
+
+
+def canvas_view(browser):
+    """(canvas element, its width and height in CSS pixels)."""
+    from selenium.webdriver.common.by import By
+
+    canvas = browser.find_element(By.TAG_NAME, "canvas")
+    size = "const r = arguments[0].getBoundingClientRect(); return [r.width, r.height];"
+    width, height = browser.execute_script(size, canvas)
+    return canvas, width, height
+
+
+def pointer(browser, canvas, steps):
+    """Play pointer ``steps`` ("move", x, y) / ("down",) / ("up",) / ("pause", s) on the canvas, with
+    x, y in pixels from its top-left corner."""
+    from selenium.webdriver.common.actions.action_builder import ActionBuilder
+    from selenium.webdriver.common.actions.pointer_input import PointerInput
+
+    mouse = PointerInput("mouse", "mouse")
+    actions = ActionBuilder(browser, mouse=mouse)
+    rect = canvas.rect
+    for step in steps:
+        if step[0] == "move":
+            actions.pointer_action.move_to_location(int(rect["x"] + step[1]), int(rect["y"] + step[2]))
+        elif step[0] == "down":
+            actions.pointer_action.pointer_down()
+        elif step[0] == "up":
+            actions.pointer_action.pointer_up()
+        else:
+            actions.pointer_action.pause(step[1])
+    actions.perform()
+
+
+def surface_pixel(viewer, client, width, height, x_fraction: float) -> tuple[np.ndarray, tuple[float, float]]:
+    """A point on the drawn surface at ``x_fraction`` of the sheet's x extent (middle in z), and its pixel."""
+    V, F = viewer._last_mesh
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    target = np.array([lo[0] + x_fraction * (hi[0] - lo[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])])
+    point = V[np.argmin(np.linalg.norm(V - target, axis=1))]
+    return point, project(client.camera, point, width, height)
+
+
+@needs_chromium
+def test_canvas_shows_the_surface(served):
+    viewer, browser, client = served
+    canvas, width, height = canvas_view(browser)
+    point, (px, py) = surface_pixel(viewer, client, width, height, 0.5)
+
+    def drawn():
+        image = iio.imread(canvas.screenshot_as_png)[..., :3].astype(float)
+        scale = image.shape[1] / width  # device pixels per CSS pixel
+        patch = image[int(py * scale) - 3:int(py * scale) + 4, int(px * scale) - 3:int(px * scale) + 4]
+        background = np.median(image.reshape(-1, 3), axis=0)
+        # not uniform, and the surface's pixel differs from the background
+        return image.std() > 5.0 and np.abs(patch.mean(axis=(0, 1)) - background).max() > 20.0
+
+    wait_for(drawn, 90, "the canvas to show the surface", interval=1.0)
+
+
+@needs_chromium
+def test_pointer_drag_moves_the_grabbed_vertex(served):
+    viewer, browser, client = served
+    canvas, width, height = canvas_view(browser)
+    _, (px, py) = surface_pixel(viewer, client, width, height, 0.9)  # near the free edge
+    lift = 80  # pixels up the screen
+    steps = [("move", px, py), ("down",), ("pause", 0.2)]
+    steps += [("move", px, py - lift * k / 8) for k in range(1, 9)] + [("pause", 0.3)]
+    pointer(browser, canvas, steps)  # held at the end: the drag is still on
+    slot, vertex = next(iter(wait_for(lambda: viewer.active_grabs(), 20, "the drag to grab a vertex").items()))
+    start = viewer.sim.model.rest_positions[vertex]
+    # the drag plane faces the camera: lifting the pointer pulls along the camera's up direction
+    up = -vtf.SO3(np.asarray(client.camera.wxyz)).as_matrix()[:, 1]
+    depth = np.linalg.norm(start - np.asarray(client.camera.position))
+    expected = lift * depth * 2 * np.tan(0.5 * client.camera.fov) / height  # metres on the drag plane
+    wait_for(lambda: (viewer.positions()[vertex] - start) @ up > 0.5 * expected, 30,
+             f"vertex {vertex} to follow the pointer {expected:.3f} m up")
+    pointer(browser, canvas, [("up",)])
+    wait_for(lambda: not viewer.active_grabs(), 20, "the release to let go")
+
+
+@needs_chromium
+def test_click_grabs_with_a_gizmo(served):
+    viewer, browser, client = served
+    canvas, width, height = canvas_view(browser)
+    viewer.loop.set_paused(True)  # a still surface: the pixel stays on the point it was aimed at
+
+    def rewind():
+        viewer.sim.reset()
+        viewer.loop.publish()
+    viewer.loop.call(rewind).result(timeout=30)
+    wait_for(lambda: viewer.shown_frame == 0, 20, "the browser to show the reset surface")
+    point, (px, py) = surface_pixel(viewer, client, width, height, 0.6)
+    pointer(browser, canvas, [("move", px, py), ("down",), ("pause", 0.05), ("up",)])
+    grabs = wait_for(lambda: dict(viewer.grabs), 20, "the click to grab a vertex")
+    (slot, grab), = grabs.items()
+    assert grab.gizmo is not None
+    grabbed = viewer.positions()[grab.vertex]
+    size = np.linalg.norm(np.ptp(viewer._last_mesh[0], axis=0))
+    assert np.linalg.norm(grabbed - point) < 0.05 * size  # the vertex under the pointer, not any vertex
+    viewer.release(slot)
+    wait_for(lambda: not viewer.active_grabs(), 20, "the grab to be released")
+    viewer.loop.set_paused(False)
+
+
+def test_ray_mesh_hit_finds_the_first_triangle():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]], float)
+    F = np.array([[0, 1, 2], [3, 4, 5]])
+    hit = ray_mesh_hit((0.2, 0.2, 3.0), (0, 0, -1), V, F)
+    np.testing.assert_allclose(hit, (0.2, 0.2, 1.0), atol=1e-12)  # the nearer of two stacked triangles
+    assert ray_mesh_hit((0.8, 0.8, 3.0), (0, 0, -1), V, F) is None  # outside both
+    assert ray_mesh_hit((0.2, 0.2, -1.0), (0, 0, -1), V, F) is None  # both behind the ray
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1", "0.0.0.0"])
+def test_binds_where_told_and_stops_every_thread(sheet_scene, host):
+    before = set(threading.enumerate())
+    viewer = Viewer(SceneSim(load_scene(sheet_scene), device="cpu", grab_slots=2), host=host, port=0, level=2)
+    viewer.start()
+    try:
+        port = viewer.server.get_port()
+        assert listening_addresses(port) == {host}
+        wait_for(lambda: viewer.loop.frames.get()[0] > 2, 60, "the simulation to run")
+    finally:
+        viewer.stop()
+    wait_for(lambda: not (set(threading.enumerate()) - before), 15, "every viewer thread to end")
+    assert not listening_addresses(port)
+
+
+def test_cli_serves_loopback_and_stops_on_ctrl_c(sheet_scene):
+    command = [sys.executable, "-c", "from frepd.cli import app; app()", "view", str(sheet_scene), "--port", "0",
+               "--level", "2"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(process.stdout.readline, "")), daemon=True)
+    reader.start()
+    try:
+        url_line = wait_for(lambda: next((s for s in lines if "frepd viewer of" in s), None), 90, "the URL line")
+        port = int(url_line.split("http://127.0.0.1:")[1].split()[0])
+        assert listening_addresses(port) == {"127.0.0.1"}
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=30) == 0, "".join(lines)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(10)
+    reader.join(10)
+    assert any("viewer stopped" in s for s in lines), "".join(lines)
+    assert not any("Traceback" in s for s in lines), "".join(lines)
