@@ -1,130 +1,399 @@
-"""Simulation runs of free-form patch objects: simulate, render every frame, and write the
-video, snapshot images, per-frame statistics (as they go) and the states of a run directory.
+"""Runs of a scene: simulate, render and write the run directory as it goes, with checkpoints
+that a later run resumes from bit for bit.
 
-A run directory holds ``object.frep``, ``states.npz`` (``frames`` F×N×3, m), ``stats.jsonl``
-(one line per frame), ``stats.json`` (summary), ``video.mp4`` and ``images/frame_XXXX.png``."""
+A run directory (docs/scenes.md) holds ``scene.json`` (the validated scene), ``objects/NAME.frep``,
+``stats.jsonl`` (one line per frame), ``states.npz`` (``frames`` F×N×3 positions in m, every
+particle of every object; ``object_ranges`` K×2; ``fps``), ``video.mp4``, optional
+``frames/frame_XXXX.png``, ``meshes/``, ``scene.usda``, ``checkpoints/frame_XXXX.npz`` and, at
+the end, ``summary.json`` with ``status`` "finished", "failed" or "interrupted". Every file is
+written to a temporary name and renamed, so each one is complete or absent."""
 
 from __future__ import annotations
 
 import json
+import os
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from frepd.geometry.field import PatchField
-from frepd.geometry.generate import object_from_mesh, random_perturbations
-from frepd.geometry.patches import PatchObject
-from frepd.io.frep_format import save_frep
-from frepd.physics.builder import ModelBuilder
-from frepd.physics.materials import Material
-from frepd.render.camera import Camera
-from frepd.render.output import VideoWriter, write_image
-from frepd.render.renderer import PatchRenderer
-from frepd.solvers.pd import PDSolver
+from frepd.errors import FrepdInputError
+from frepd.io.atomic import atomic_path, check_output_path, write_json_atomic, write_text_atomic
+from frepd.scene.objects import rotation_matrix
+from frepd.scene.schema import Scene
+from frepd.scene.sim import SceneSim, StepFailed, motion_at
 
-
-@dataclass
-class RunSettings:
-    """frames at ``fps`` (each ``substeps`` PD steps), image size (pixels), solver choice."""
-
-    frames: int = 90
-    fps: float = 30.0
-    substeps: int = 2
-    width: int = 480
-    height: int = 360
-    device: str = "cpu"
-    precision: str = "float32"
-    method: str = "chebyshev"
-    iterations: int = 64
-    snapshots: int = 4
+CHECKPOINTS = "checkpoints"
 
 
 def bundled(name: str) -> Path:
+    """A file bundled with frepd (``frepd/data/NAME``)."""
     return Path(str(resources.files("frepd") / "data" / name))
 
 
-def default_object(seed: int = 7) -> PatchObject:
-    """The demo's object: spot (bundled, CC0) as a solid, 0.8 m long, one bump or dent per patch,
-    tilted by 10° and lifted 0.1 m above the ground."""
-    obj = object_from_mesh(bundled("spot_tets.vtk"), "solid")
-    V = obj.vertices
-    lo, hi = V.min(axis=0), V.max(axis=0)
-    V = (V - 0.5 * (lo + hi)) * (0.8 / (hi - lo).max())
-    angle = np.radians(10.0)
-    c, s = np.cos(angle), np.sin(angle)
-    V = V @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
-    V[:, 1] += 0.1 - V[:, 1].min()
-    obj.vertices = V
-    obj.perturbations = random_perturbations(obj, per_patch=1, amplitude=0.6, seed=seed)
-    obj.name = "spot"
-    return obj
+def resolve_device(device: str) -> str:
+    """'auto' → 'cuda' when Warp sees a CUDA device, else 'cpu'; other names are checked."""
+    import warp as wp
+
+    wp.init()
+    if device == "auto":
+        return "cuda" if wp.is_cuda_available() else "cpu"
+    try:
+        wp.get_device(device)
+    except Exception:
+        raise FrepdInputError(f"device '{device}' is not available here; use cpu, cuda or auto") from None
+    return device
 
 
-DEFAULT_MATERIAL = Material(youngs_modulus=1e5, poisson_ratio=0.3, density=1000.0)
+def fingerprint(scene: Scene) -> str:
+    """The scene as JSON without the keys a resumed run may change (frame count, device)."""
+    data = scene.model_dump(mode="json")
+    data["simulation"].pop("frames")
+    data["simulation"].pop("device")
+    data.pop("description")
+    return json.dumps(data, sort_keys=True)
 
 
-def simulate(obj: PatchObject, material: Material, out_dir: str | Path, settings: RunSettings,
-             ground: float = 0.0, camera: Camera | None = None, progress=None) -> dict:
-    """Drop ``obj`` on a ground plane at height ``ground`` (m) and write a run directory."""
-    out = Path(out_dir)
-    (out / "images").mkdir(parents=True, exist_ok=True)
-    save_frep(obj, out / "object.frep", material={k: v for k, v in vars(material).items() if v is not None})
-    builder = ModelBuilder(gravity=(0.0, -9.81, 0.0), damping=0.5)
-    obj.add_to(builder, material)
-    builder.add_ground(ground, friction=0.6)
-    model = builder.finalize(device=settings.device, precision=settings.precision)
-    solver = PDSolver(model, settings.method, iterations=settings.iterations)
-    field = PatchField(obj, settings.device, settings.precision)
-    renderer = PatchRenderer([field], ground=ground)
-    if camera is None:
-        lo, hi = renderer.bounds()
-        center, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        lo, hi = center - 1.3 * half, center + 1.3 * half  # room for the object to settle
-        lo[1] = ground
-        camera = Camera.framing(lo, hi, direction=(-0.7, 0.5, -1.0))
-    dt = 1.0 / (settings.fps * settings.substeps)
-    state, spare, control = model.state(), model.state(), model.control()
-    snapshot_frames = set(np.linspace(0, settings.frames - 1, settings.snapshots).round().astype(int).tolist())
-    frames, sim_ms, render_ms = [], [], []
-    with VideoWriter(out / "video.mp4", settings.fps) as video, open(out / "stats.jsonl", "w") as log:
-        for frame in range(settings.frames):
-            t0 = time.perf_counter()
-            step_stats = []
-            if frame > 0:
-                for _ in range(settings.substeps):
-                    step_stats.append(solver.step(state, spare, control, dt))
-                    state, spare = spare, state
-            sim_ms.append(1e3 * (time.perf_counter() - t0))
-            q = state.q.numpy().astype(np.float64)
-            field.update_frames(state.q)
-            image, _ = renderer.render(settings.width, settings.height, camera)
-            render_ms.append(renderer.last_ms)
-            video.append(image)
-            if frame in snapshot_frames:
-                write_image(out / "images" / f"frame_{frame:04d}.png", image)
-            frames.append(q)
-            record = {"frame": frame, "time": frame / settings.fps, "sim_ms": sim_ms[-1], "render_ms": render_ms[-1],
-                      "steps": [s.to_dict() for s in step_stats]}
-            log.write(json.dumps(record) + "\n")
-            log.flush()
+def inverted_elements(model, q: np.ndarray) -> int:
+    """Tetrahedra of the model with negative volume at positions ``q`` (N×3)."""
+    if len(model.tets) == 0:
+        return 0
+    x = q[model.tets]
+    det = np.linalg.det(np.stack([x[:, k] - x[:, 0] for k in (1, 2, 3)], axis=2))
+    return int(np.count_nonzero(det < 0))
+
+
+# -- pictures -----------------------------------------------------------------------------
+def collider_mesh(c) -> tuple[np.ndarray, np.ndarray] | None:
+    """A triangle mesh of a sphere, box or capsule collider in its own frame (for pictures)."""
+    import trimesh
+
+    if c.kind == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=3, radius=c.radius)
+    elif c.kind == "box":
+        m = trimesh.creation.box(extents=2 * np.asarray(c.half_extents))
+    elif c.kind == "capsule":
+        m = trimesh.creation.capsule(height=2 * c.half_height, radius=c.radius, count=[24, 24])
+        m.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))  # z axis → y axis
+    else:
+        return None
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def merge(meshes: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One mesh (vertices, faces, normals) of several."""
+    offsets = np.cumsum([0] + [len(m[0]) for m in meshes])[:-1]
+    return (np.concatenate([m[0] for m in meshes]), np.concatenate([m[1] + o for m, o in zip(meshes, offsets,
+                                                                                             strict=True)]),
+            np.concatenate([m[2] for m in meshes]))
+
+
+class Pictures:
+    """Renders a SceneSim's frames: the objects exactly (or tessellated), with the sphere, box
+    and capsule colliders drawn as meshes and merged by depth."""
+
+    def __init__(self, sim: SceneSim, render):
+        from frepd.geometry.field import PatchField
+        from frepd.geometry.tessellate import Tessellator
+        from frepd.render.renderer import MeshRenderer, PatchRenderer
+
+        self.sim, self.settings = sim, render
+        device = str(sim.model.device)
+        self.fields = [PatchField(o, device, "float32") for o in sim.objects]
+        if render.mode == "exact":
+            self.renderer = PatchRenderer(self.fields, ground=sim.ground)
+        else:
+            self.tessellators = [Tessellator(f, render.level) for f in self.fields]
+            V, F, N = self._meshes(sim.positions())
+            self.renderer = MeshRenderer(V, F, N, device=device, ground=sim.ground)
+        self.tools = [(i, c, collider_mesh(c)) for i, c in enumerate(sim.colliders)]
+        self.tools = [(i, c, m) for i, c, m in self.tools if m is not None]
+        self.tool_renderer = None
+        if self.tools:
+            V, F = self._tool_mesh(0.0)
+            self.tool_renderer = MeshRenderer(V, F, device=device, color=(0.6, 0.62, 0.66), shadows=False)
+        self.last_ms = 0.0
+        self._tessellators: dict[int, list] = {}
+
+    def _meshes(self, q: np.ndarray):
+        return merge([t.mesh(q[r.start:r.stop]) for t, r in zip(self.tessellators, self.sim.object_ranges,
+                                                                 strict=True)])
+
+    def _tool_mesh(self, t: float):
+        Vs, Fs, offset = [], [], 0
+        for _, c, (V, F) in self.tools:
+            move, turn = motion_at(c.keys, t)
+            R = rotation_matrix(turn) @ rotation_matrix(c.rotate_deg)
+            Vs.append(V @ R.T + np.asarray(c.center) + move)
+            Fs.append(F + offset)
+            offset += len(V)
+        return np.concatenate(Vs), np.concatenate(Fs)
+
+    def render(self, q: np.ndarray, t: float) -> np.ndarray:
+        """The picture (H×W×3 uint8) of positions ``q`` (N×3) at time ``t`` (s)."""
+        start = time.perf_counter()
+        w, h, camera = self.settings.width, self.settings.height, self.sim.camera
+        if self.settings.mode == "exact":
+            for f, r in zip(self.fields, self.sim.object_ranges, strict=True):
+                f.update_frames(np.ascontiguousarray(q[r.start:r.stop]))
+        else:
+            V, _, N = self._meshes(q)
+            self.renderer.update(V, N)
+        image, depth = self.renderer.render(w, h, camera)
+        if self.tool_renderer is not None:
+            self.tool_renderer.update(self._tool_mesh(t)[0])
+            tool_image, tool_depth = self.tool_renderer.render(w, h, camera)
+            front = tool_depth < depth
+            image = image.copy()
+            image[front] = tool_image[front]
+        self.last_ms = 1e3 * (time.perf_counter() - start)
+        return image
+
+    def surfaces(self, q: np.ndarray, level: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Tessellated (vertices, faces, normals) of every object at positions ``q``."""
+        from frepd.geometry.tessellate import Tessellator
+
+        if level not in self._tessellators:
+            self._tessellators[level] = [Tessellator(f, level) for f in self.fields]
+        return [t.mesh(q[r.start:r.stop]) for t, r in zip(self._tessellators[level], self.sim.object_ranges,
+                                                          strict=True)]
+
+
+# -- the run ------------------------------------------------------------------------------
+def _latest_checkpoint(out: Path) -> Path | None:
+    found = sorted((out / CHECKPOINTS).glob("frame_*.npz")) if (out / CHECKPOINTS).is_dir() else []
+    return found[-1] if found else None
+
+
+def _remove_leftovers(out: Path) -> None:
+    """Temporary files of a run that was killed while writing (they never became real files)."""
+    for tmp in out.rglob(".*.part*"):
+        tmp.unlink(missing_ok=True)
+
+
+class _Run:
+    """The bookkeeping of one run directory."""
+
+    def __init__(self, scene: Scene, out: Path, sim: SceneSim, total: int):
+        self.scene, self.out, self.sim, self.total = scene, out, sim, total
+        self.output = scene.output
+        self.history: list[np.ndarray] = []
+        self.lines: list[str] = []
+        self.sim_ms: list[float] = []
+        self.render_ms: list[float] = []
+        self.iterations: list[int] = []
+        self.last_stats = None
+        self.pictures = Pictures(sim, scene.render) if self.output.video or self.output.frames else None
+        self.video = None
+        self.resumed_from = None
+
+    def write_static(self) -> None:
+        from frepd.io.frep_format import save_frep
+
+        write_json_atomic(self.out / "scene.json", self.scene.model_dump(mode="json"))
+        for spec, obj in zip(self.scene.objects, self.sim.objects, strict=True):
+            with atomic_path(self.out / "objects" / f"{obj.name}.frep") as tmp:
+                save_frep(obj, tmp, material=spec.material.model_dump(exclude_none=True))
+
+    def resume(self, checkpoint: Path) -> None:
+        with np.load(checkpoint) as data:
+            if str(data["fingerprint"]) != fingerprint(self.scene):
+                raise FrepdInputError(f"--resume: {self.out} was run with a different scene; run into a new folder "
+                                      "or give the scene it was made with")
+            self.sim.restore(data)
+            self.history = list(data["history"])
+        lines = (self.out / "stats.jsonl").read_text().splitlines() if (self.out / "stats.jsonl").exists() else []
+        self.lines = lines[: len(self.history)]
+        self.resumed_from = len(self.history) - 1
+
+    def open_video(self) -> None:
+        """Start video.mp4 (as a temporary file until :meth:`close_video`); a resumed run draws
+        its first frames again from the stored positions."""
+        from frepd.render.output import VideoWriter
+
+        if not self.output.video:
+            return
+        self._video_tmp = self.out / ".video.part.mp4"
+        self.video = VideoWriter(self._video_tmp, self.scene.simulation.fps)
+        for frame, q in enumerate(self.history):
+            if frame % self.scene.render.every == 0:
+                self.video.append(self.pictures.render(q, frame / self.sim.fps))
+
+    def close_video(self) -> None:
+        if self.video is not None:
+            self.video.close()
+            os.replace(self._video_tmp, self.out / "video.mp4")
+            self.video = None
+
+    def record(self, stats: list, sim_ms: float) -> None:
+        """Store, log and draw the simulator's current frame."""
+        sim, frame = self.sim, self.sim.frame
+        q = sim.positions()
+        render_ms = None
+        if self.pictures is not None:
+            draw_video = self.video is not None and frame % self.scene.render.every == 0
+            draw_png = self.output.frames and frame % self.output.frames == 0
+            if draw_video or draw_png:
+                image = self.pictures.render(q, sim.time)
+                render_ms = self.pictures.last_ms
+                if draw_video:
+                    self.video.append(image)
+                if draw_png:
+                    from frepd.render.output import write_image
+
+                    with atomic_path(self.out / "frames" / f"frame_{frame:04d}.png") as tmp:
+                        write_image(tmp, image)
+        meshes = self.output.meshes
+        if meshes is not None and frame % meshes.every == 0:
+            self._write_meshes(q, frame, meshes)
+        if stats:
+            self.sim_ms.append(sim_ms)
+            self.iterations += [s.iterations for s in stats]
+            self.last_stats = stats[-1]
+        if render_ms is not None:
+            self.render_ms.append(render_ms)
+        record = {"frame": frame, "time": sim.time, "sim_ms": sim_ms, "render_ms": render_ms,
+                  "steps": [s.to_dict() for s in stats]}
+        self.lines.append(json.dumps(record, separators=(",", ":")))
+        self.history.append(q)
+        self.write_stats()
+        every = self.output.checkpoint_every
+        if every and frame > 0 and frame % every == 0:
+            self.checkpoint()
+
+    def write_stats(self) -> None:
+        write_text_atomic(self.out / "stats.jsonl", "\n".join(self.lines) + "\n")
+
+    def _write_meshes(self, q, frame: int, meshes) -> None:
+        from frepd.io.export import write_mesh
+
+        for obj, (V, F, N) in zip(self.sim.objects, self.pictures_or_fields().surfaces(q, meshes.level), strict=True):
+            with atomic_path(self.out / "meshes" / f"frame_{frame:04d}_{obj.name}.{meshes.format}") as tmp:
+                write_mesh(tmp, V, F, N)
+
+    def pictures_or_fields(self) -> Pictures:
+        if self.pictures is None:
+            self.pictures = Pictures(self.sim, self.scene.render)
+        return self.pictures
+
+    def write_states(self) -> None:
+        ranges = np.asarray([[r.start, r.stop] for r in self.sim.object_ranges], dtype=np.int64)
+        with atomic_path(self.out / "states.npz") as tmp:
+            np.savez_compressed(tmp, frames=np.stack(self.history), fps=self.sim.fps, object_ranges=ranges,
+                                object_names=np.asarray([o.name for o in self.sim.objects]))
+
+    def checkpoint(self) -> None:
+        """Write checkpoints/frame_XXXX.npz (and states.npz), then drop the older checkpoints."""
+        path = self.out / CHECKPOINTS / f"frame_{self.sim.frame:04d}.npz"
+        with atomic_path(path) as tmp:
+            np.savez(tmp, history=np.stack(self.history), fingerprint=np.asarray(fingerprint(self.scene)),
+                     **self.sim.checkpoint())
+        self.write_states()
+        for old in (self.out / CHECKPOINTS).glob("frame_*.npz"):
+            if old != path:
+                old.unlink()
+
+    def write_usd(self) -> None:
+        from frepd.io.export import write_usd_animation
+
+        level = self.output.usd_level
+        frames, normals, faces = [], [], None
+        for q in self.history:
+            V, faces, N = merge(self.pictures_or_fields().surfaces(q, level))
+            frames.append(V)
+            normals.append(N)
+        with atomic_path(self.out / "scene.usda") as tmp:
+            tmp.unlink()  # USD creates the layer itself
+            write_usd_animation(tmp, frames, faces, normals, fps=self.sim.fps)
+
+    def summary(self, status: str, reason: str | None) -> dict:
+        sim, q = self.sim, self.history[-1]
+        s = self.scene
+        files = {"scene": "scene.json", "objects": [f"objects/{o.name}.frep" for o in sim.objects],
+                 "stats": "stats.jsonl", "states": "states.npz"}
+        if self.output.video:
+            files["video"] = "video.mp4"
+        if self.output.usd:
+            files["usd"] = "scene.usda"
+        return {
+            "status": status, "reason": reason, "scene": str(s.path) if s.path else None,
+            "frames": len(self.history), "frames_requested": self.total, "resumed_from": self.resumed_from,
+            "objects": [{"name": o.name, "kind": o.kind, "vertices": int(len(o.vertices)),
+                         "tets": int(0 if o.tets is None else len(o.tets)), "patches": o.patch_count,
+                         "perturbations": o.perturbation_count} for o in sim.objects],
+            "device": str(sim.model.device), "precision": s.simulation.precision, "method": s.solver.method,
+            "iterations": s.solver.iterations, "rho": sim.parameters[0] if sim.parameters else None,
+            "gamma": sim.parameters[1] if sim.parameters else None, "fps": sim.fps, "substeps": sim.substeps,
+            "dt": sim.dt, "image": [s.render.width, s.render.height],
+            "mean_sim_ms_per_frame": float(np.mean(self.sim_ms)) if self.sim_ms else 0.0,
+            "mean_render_ms_per_frame": float(np.mean(self.render_ms)) if self.render_ms else 0.0,
+            "mean_iterations": float(np.mean(self.iterations)) if self.iterations else 0.0,
+            "final_energy": None if self.last_stats is None else float(self.last_stats.objective),
+            "lowest_point_m": float(q[:, 1].min()),
+            "inverted_elements": inverted_elements(sim.model, q),
+            "files": files,
+        }
+
+
+def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, device: str | None = None,
+              resume: bool = False, progress: Callable[[int, int], None] | None = None,
+              status: Callable[[str], None] | None = None) -> dict:
+    """Simulate ``scene`` for ``frames`` frames (default: the scene's, the initial state
+    included) on ``device`` (default: the scene's; "auto" picks CUDA when present) and write the
+    run directory ``out_dir`` as it goes. ``resume`` continues from its last checkpoint.
+
+    ``progress(done, total)`` is called after each frame, ``status(text)`` with a line to show
+    while something slow runs (""= done). Returns the summary (also in summary.json): its
+    ``status`` is "finished", "failed" (a solver step failed; ``reason`` says where and why) or
+    "interrupted" (Ctrl-C); the directory is consistent in every case."""
+    out = check_output_path(out_dir, option="--out", directory=True)
+    total = scene.simulation.frames if frames is None else int(frames)
+    if total < 1:
+        raise FrepdInputError(f"--frames must be at least 1, got {total}")
+    checkpoint = _latest_checkpoint(out) if resume else None
+    if not resume and out.exists() and any(out.iterdir()):
+        raise FrepdInputError(f"--out {out} already holds files; continue that run with --resume or choose an "
+                              "empty folder")
+    say = status or (lambda text: None)
+    say("building the scene")
+    sim = SceneSim(scene, resolve_device(device or scene.simulation.device))
+    run = _Run(scene, out, sim, total)
+    out.mkdir(parents=True, exist_ok=True)
+    _remove_leftovers(out)
+    (out / "summary.json").unlink(missing_ok=True)
+    if checkpoint is not None:
+        run.resume(checkpoint)
+    run.write_static()
+    state, reason = "finished", None
+    try:
+        run.open_video()
+        if not run.history:
+            run.record([], 0.0)
+        if progress:
+            progress(len(run.history), total)
+        say("tuning the solver's ρ and γ (once per run)")
+        sim.tune()
+        say("")
+        while len(run.history) < total:
+            start = time.perf_counter()
+            try:
+                stats = sim.step_frame()
+            except StepFailed as exc:
+                state, reason = "failed", str(exc)
+                break
+            run.record(stats, 1e3 * (time.perf_counter() - start))
             if progress:
-                progress(frame + 1, settings.frames)
-    np.savez_compressed(out / "states.npz", frames=np.stack(frames), fps=settings.fps)
-    summary = {
-        "object": obj.name, "kind": obj.kind, "vertices": int(len(obj.vertices)),
-        "tets": int(0 if obj.tets is None else len(obj.tets)), "patches": obj.patch_count,
-        "perturbations": obj.perturbation_count, "device": str(model.device), "precision": settings.precision,
-        "method": settings.method, "iterations": settings.iterations, "frames": settings.frames,
-        "fps": settings.fps, "substeps": settings.substeps, "image": [settings.width, settings.height],
-        "rho": solver.parameters(dt)[0], "gamma": solver.parameters(dt)[1],
-        "mean_sim_ms_per_frame": float(np.mean(sim_ms[1:])) if len(sim_ms) > 1 else 0.0,
-        "mean_render_ms_per_frame": float(np.mean(render_ms)),
-        "lowest_point_m": float(np.stack(frames)[:, :, 1].min()),
-        "files": {"video": "video.mp4", "images": sorted(p.name for p in (out / "images").glob("*.png")),
-                  "states": "states.npz", "stats": "stats.jsonl", "object": "object.frep"},
-    }
-    (out / "stats.json").write_text(json.dumps(summary, indent=1))
+                progress(len(run.history), total)
+    except KeyboardInterrupt:
+        state, reason = "interrupted", f"interrupted by the user after frame {len(run.history) - 1}"
+    finally:
+        run.close_video()
+    run.write_stats()
+    run.write_states()
+    if scene.output.usd:
+        run.write_usd()
+    summary = run.summary(state, reason)
+    write_json_atomic(out / "summary.json", summary, indent=1)
     return summary

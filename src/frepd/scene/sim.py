@@ -1,0 +1,308 @@
+"""SceneSim: a validated scene turned into a model, a solver and a state that advance frame by
+frame, with handles and moving colliders following their keys, and grab slots for viewers."""
+
+from __future__ import annotations
+
+import inspect
+from pathlib import Path
+
+import numpy as np
+
+from frepd.errors import FrepdInputError
+from frepd.physics.builder import ModelBuilder
+from frepd.physics.materials import Material
+from frepd.render.camera import Camera
+from frepd.scene.objects import build_object, region_vertices, rotation_matrix, transformed
+from frepd.scene.schema import Scene
+from frepd.solvers.pd import PDSolver, StepStats
+
+DEFAULT_GRAB_STIFFNESS = 1.0e4  # N/m per grabbed vertex
+
+
+class StepFailed(RuntimeError):  # noqa: N818 (the interface's name)
+    """A PD step reported failure: ``frame`` (the frame being computed), ``step`` (0-based
+    substep of it) and the solver's ``reason``."""
+
+    def __init__(self, frame: int, step: int, reason: str):
+        super().__init__(f"the solver failed at frame {frame}, step {step}: {reason}")
+        self.frame, self.step, self.reason = frame, step, reason
+
+
+def motion_at(keys, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """(translation m, rotation degrees xyz) of a key list at time ``t`` (s): linear between
+    keys, starting from rest at t = 0 unless the first key is at 0, held after the last."""
+    times = [k.t for k in keys]
+    moves = [np.asarray(k.translate, float) for k in keys]
+    turns = [np.asarray(k.rotate_deg, float) for k in keys]
+    if not keys or times[0] > 0:
+        times, moves, turns = [0.0, *times], [np.zeros(3), *moves], [np.zeros(3), *turns]
+    move = np.stack([np.interp(t, times, [m[a] for m in moves]) for a in range(3)])
+    turn = np.stack([np.interp(t, times, [r[a] for r in turns]) for a in range(3)])
+    return move, turn
+
+
+def _material(spec) -> Material:
+    fields = spec.model_dump()
+    return Material(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in fields.items()})
+
+
+class SceneSim:
+    """A scene, simulated. Attributes: ``model``, ``solver``, ``state``, ``control``, ``objects``
+    (world-space PatchObjects), ``object_ranges`` (particle range per object), ``time`` (s),
+    ``frame``, ``dt`` (s per PD step), ``camera``, ``ground`` (height of a ground plane, or
+    None). ``grab_slots`` soft attachments are reserved for :meth:`grab`."""
+
+    def __init__(self, scene: Scene, device: str | None = None, grab_slots: int = 0):
+        self.scene = scene
+        sim = scene.simulation
+        where = str(scene.path or "scene")
+        self.device = device or ("cpu" if sim.device == "auto" else sim.device)
+        self.fps, self.substeps, self.dt = sim.fps, sim.substeps, sim.step_dt
+        builder = ModelBuilder(gravity=sim.gravity, damping=sim.damping)
+        self.objects, self.object_ranges, self.handles = [], [], []
+        velocities = []
+        base = scene.base_dir
+        for i, spec in enumerate(scene.objects):
+            key = f"objects.{i}"
+            obj = build_object(spec, base, where, key)
+            particles = obj.add_to(builder, _material(spec.material))
+            self.objects.append(obj)
+            self.object_ranges.append(particles)
+            velocities.append(np.tile(np.asarray(spec.velocity, float), (len(particles), 1)))
+            for j, pin in enumerate(spec.pins):
+                builder.pin(region_vertices(pin.region, obj.vertices, where, f"{key}.pins.{j} ('{pin.name}')")
+                            + particles.start)
+            for j, handle in enumerate(spec.handles):
+                local = region_vertices(handle.region, obj.vertices, where, f"{key}.handles.{j} ('{handle.name}')")
+                slots = builder.add_attachment(local + particles.start, handle.weight)
+                rest = obj.vertices[local]
+                self.handles.append({"spec": handle, "slots": slots, "rest": rest, "centroid": rest.mean(axis=0)})
+        self.grab_slots = builder.add_attachment(np.zeros(grab_slots, np.int64), 1.0) if grab_slots else range(0)
+        self.colliders = scene.colliders
+        self.ground = None
+        for collider in scene.colliders:
+            self._add_collider(builder, collider, base)
+        self.model = builder.finalize(device=self.device, precision=sim.precision)
+        self.solver = self._make_solver()
+        g = self.model.group("attachment")
+        self._attach_vertices = np.zeros(0, np.int64) if g is None else g.vertices[:, 0].copy()
+        self._attach_weights = np.zeros(0) if g is None else g.weights.copy()
+        self._attach_targets = np.zeros((len(self._attach_vertices), 3))
+        for h in self.handles:
+            self._attach_targets[h["slots"].start: h["slots"].stop] = h["rest"]
+        self._grabbed = [False] * grab_slots
+        self._initial_velocity = np.concatenate(velocities)
+        self.parameters: tuple[float, float] | None = None
+        self.camera = self._camera()
+        self.reset()
+
+    # -- building -------------------------------------------------------------------------
+    def _add_collider(self, builder: ModelBuilder, c, base) -> None:
+        if c.kind == "ground":
+            builder.add_ground(c.height, c.normal, c.friction)
+            if self.ground is None and np.allclose(np.asarray(c.normal) / np.linalg.norm(c.normal), (0, 1, 0)):
+                self.ground = c.height
+        elif c.kind == "sphere":
+            builder.add_sphere(c.center, c.radius, c.friction)
+        elif c.kind == "box":
+            builder.add_box(c.center, c.half_extents, rotation_matrix(c.rotate_deg), c.friction)
+        elif c.kind == "capsule":
+            builder.add_capsule(c.center, c.radius, c.half_height, rotation_matrix(c.rotate_deg), c.friction)
+        else:
+            from frepd.io.meshes import load_surface
+
+            path = Path(c.source) if Path(c.source).is_absolute() else base / c.source
+            V, F = load_surface(path)
+            V = transformed(V, c.transform)
+            builder.add_mesh_collider(V, F, c.friction, query_radius=float(np.ptp(V, axis=0).max()))
+
+    def _make_solver(self) -> PDSolver:
+        s = self.scene.solver
+        options = {"rho": s.rho, "gamma": s.gamma, "delay": s.delay, "guard": s.guard}
+        accepted = inspect.signature(PDSolver).parameters
+        for name in ("tolerance", "max_iterations"):
+            value = getattr(s, name)
+            if value is not None:
+                if name not in accepted:
+                    raise FrepdInputError(f"{self.scene.path}: solver.{name}: this frepd's solver has no {name} "
+                                          "option yet; remove the key")
+                options[name] = value
+        return PDSolver(self.model, s.method, s.iterations, **options)
+
+    def _camera(self) -> Camera:
+        c = self.scene.camera
+        if c.eye is not None:
+            return Camera(tuple(c.eye), tuple(c.target), tuple(c.up), c.fov)
+        V = np.concatenate([o.vertices for o in self.objects])
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        for collider in self.colliders:
+            if collider.kind in ("sphere", "box", "capsule"):
+                reach = {"sphere": lambda k: k.radius, "box": lambda k: float(np.linalg.norm(k.half_extents)),
+                         "capsule": lambda k: k.radius + k.half_height}[collider.kind](collider)
+                lo = np.minimum(lo, np.asarray(collider.center) - reach)
+                hi = np.maximum(hi, np.asarray(collider.center) + reach)
+        center, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        lo, hi = center - 1.3 * half, center + 1.3 * half  # room to move and settle
+        if self.ground is not None:
+            lo[1] = self.ground
+        return Camera.framing(lo, hi, fov=c.fov, direction=c.direction)
+
+    # -- state ----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to t = 0: rest positions, the initial velocities, handles at rest, no grabs."""
+        self.state = self.model.state(velocities=self._initial_velocity)
+        self._spare = self.model.state()
+        self.control = self.model.control()
+        self.frame, self.time = 0, 0.0
+        for slot in range(len(self._grabbed)):
+            self._grabbed[slot] = False
+            self._attach_weights[self.grab_slots.start + slot] = 0.0
+        self._release_handles(0.0)
+        self._push_weights()
+        self._update_controls(0.0, 0.0)
+
+    def positions(self) -> np.ndarray:
+        """Current positions of every particle (N×3, m, float64)."""
+        return self.state.positions()
+
+    def tune(self) -> tuple[float, float]:
+        """Fix the solver's (ρ, γ) for the whole run: tuned once here when "auto" (a few seconds on
+        a CPU), so that later weight changes (grabs, released handles) never re-tune."""
+        if self.parameters is None:
+            rho, gamma = self.solver.parameters(self.dt)
+            self.set_parameters(rho, gamma)
+        return self.parameters
+
+    def set_parameters(self, rho: float, gamma: float) -> None:
+        """Use exactly these (ρ, γ) from now on (a checkpoint's, or tuned ones)."""
+        self.parameters = (float(rho), float(gamma))
+        if hasattr(self.solver, "set_parameters"):
+            self.solver.set_parameters(rho=float(rho), gamma=float(gamma))
+        else:  # until the solver's set_parameters lands: the attributes it keys its cache on
+            self.solver.rho, self.solver.gamma = float(rho), float(gamma)
+
+    # -- controls -------------------------------------------------------------------------
+    def _release_handles(self, t: float) -> bool:
+        """Zero the weights of handles released before ``t``; True when any weight changed."""
+        changed = False
+        for h in self.handles:
+            release = h["spec"].release
+            weight = 0.0 if release is not None and t > release else h["spec"].weight
+            sl = slice(h["slots"].start, h["slots"].stop)
+            if np.any(self._attach_weights[sl] != weight):
+                self._attach_weights[sl] = weight
+                changed = True
+        return changed
+
+    def _push_weights(self) -> None:
+        if len(self._attach_weights):
+            self.model.set_attachments(self._attach_vertices, self._attach_weights)
+
+    def _update_controls(self, t_start: float, t_end: float) -> None:
+        """Handles and moving colliders at ``t_end`` (the end of the coming step, s)."""
+        for h in self.handles:
+            move, turn = motion_at(h["spec"].keys, t_end)
+            rel = h["rest"] - h["centroid"]
+            self._attach_targets[h["slots"].start: h["slots"].stop] = (
+                rel @ rotation_matrix(turn).T + h["centroid"] + move)
+        if len(self._attach_targets):
+            self.control.set_attachment_targets(self._attach_targets)
+        for index, c in enumerate(self.colliders):
+            if getattr(c, "keys", None):
+                start, _ = motion_at(c.keys, t_start)
+                move, turn = motion_at(c.keys, t_end)
+                rotation = rotation_matrix(turn) @ rotation_matrix(c.rotate_deg)
+                velocity = (move - start) / max(t_end - t_start, 1e-300)
+                self.model.set_collider_pose(index, np.asarray(c.center) + move, rotation, velocity)
+
+    # -- stepping -------------------------------------------------------------------------
+    def step_frame(self) -> list[StepStats]:
+        """Advance one frame (``substeps`` PD steps). Raises StepFailed when a step fails; the
+        state is then the last good step's."""
+        self.tune()
+        stats = []
+        for k in range(self.substeps):
+            index = self.frame * self.substeps + k
+            t_start, t_end = index * self.dt, (index + 1) * self.dt
+            if self._release_handles(t_end):
+                self._push_weights()
+            self._update_controls(t_start, t_end)
+            s = self.solver.step(self.state, self._spare, self.control, self.dt)
+            stats.append(s)
+            if getattr(s, "failed", False):
+                raise StepFailed(self.frame + 1, k, getattr(s, "reason", None) or "no reason given")
+            self.state, self._spare = self._spare, self.state
+        self.frame += 1
+        self.time = self.frame / self.fps
+        return stats
+
+    # -- grabbing -------------------------------------------------------------------------
+    def grab(self, vertex: int, target, stiffness: float | None = None) -> int:
+        """Attach particle ``vertex`` to ``target`` (3,) m with ``stiffness`` N/m; returns the slot."""
+        if not 0 <= int(vertex) < self.model.particle_count:
+            raise FrepdInputError(f"grab: vertex {vertex} does not exist (0..{self.model.particle_count - 1})")
+        weight = DEFAULT_GRAB_STIFFNESS if stiffness is None else float(stiffness)
+        if not np.isfinite(weight) or weight <= 0:
+            raise FrepdInputError(f"grab: stiffness must be a positive number (N/m), got {stiffness!r}")
+        free = [s for s, used in enumerate(self._grabbed) if not used]
+        if not free:
+            raise FrepdInputError(f"all {len(self._grabbed)} grab slots are in use; release one first")
+        slot = free[0]
+        self._grabbed[slot] = True
+        index = self.grab_slots.start + slot
+        self._attach_vertices[index] = int(vertex)
+        self._attach_weights[index] = weight
+        self._attach_targets[index] = np.asarray(target, dtype=float)
+        self._push_weights()
+        self.control.set_attachment_targets(self._attach_targets)
+        return slot
+
+    def _slot(self, slot: int) -> int:
+        if not (0 <= slot < len(self._grabbed)) or not self._grabbed[slot]:
+            raise FrepdInputError(f"grab slot {slot} is not in use")
+        return self.grab_slots.start + slot
+
+    def move_grab(self, slot: int, target) -> None:
+        """Move the target (3,) m of a grab."""
+        self._attach_targets[self._slot(slot)] = np.asarray(target, dtype=float)
+        self.control.set_attachment_targets(self._attach_targets)
+
+    def release(self, slot: int) -> None:
+        """Let go of a grab."""
+        index = self._slot(slot)
+        self._grabbed[slot] = False
+        self._attach_weights[index] = 0.0
+        self._push_weights()
+
+    def nearest_surface_vertex(self, point) -> int:
+        """The surface particle (global index) nearest to ``point`` (3,) m at the current positions."""
+        surface = np.unique(self.model.surface_triangles)
+        q = self.positions()[surface]
+        return int(surface[np.argmin(np.linalg.norm(q - np.asarray(point, float), axis=1))])
+
+    # -- checkpoints ----------------------------------------------------------------------
+    def checkpoint(self) -> dict[str, np.ndarray]:
+        """Everything that determines the future: positions, velocities (raw device precision),
+        frame, (ρ, γ), attachment vertices, weights and targets."""
+        rho, gamma = self.tune()
+        return {"q": self.state.q.numpy(), "v": self.state.v.numpy(), "frame": np.int64(self.frame),
+                "rho": np.float64(rho), "gamma": np.float64(gamma),
+                "attach_vertices": self._attach_vertices.copy(), "attach_weights": self._attach_weights.copy(),
+                "attach_targets": self._attach_targets.copy(), "grabbed": np.asarray(self._grabbed, bool)}
+
+    def restore(self, data) -> None:
+        """Continue from a :meth:`checkpoint` of the same scene."""
+        q, v = np.asarray(data["q"]), np.asarray(data["v"])
+        if q.shape != (self.model.particle_count, 3):
+            raise FrepdInputError(f"the checkpoint holds {len(q)} particles, the scene has "
+                                  f"{self.model.particle_count}; it belongs to another scene")
+        self.state = self.model.state(q, v)
+        self.frame = int(data["frame"])
+        self.time = self.frame / self.fps
+        self._attach_vertices[:] = data["attach_vertices"]
+        self._attach_weights[:] = data["attach_weights"]
+        self._attach_targets[:] = data["attach_targets"]
+        self._grabbed = [bool(g) for g in data["grabbed"]]
+        self._push_weights()
+        self.control.set_attachment_targets(self._attach_targets)
+        self.set_parameters(float(data["rho"]), float(data["gamma"]))
