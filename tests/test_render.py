@@ -27,7 +27,7 @@ def test_sphere_of_patches_has_analytic_depth():
     sphere = trimesh.creation.icosphere(subdivisions=4)
     obj = PatchObject("shell", np.asarray(sphere.vertices), np.asarray(sphere.faces), name="sphere")
     camera = Camera((0.0, 0.0, 4.0), (0.0, 0.0, 0.0), fov=35.0)
-    _, depth = PatchRenderer([PatchField(obj, "cpu", "float64")], shadows=False).render(W, H, camera)
+    _, depth = PatchRenderer([PatchField(obj, "cpu", "float64")], shadows=False).render(W, H, camera, supersample=1)
     d = camera_rays(camera, W, H)
     o = np.array(camera.eye)
     b = d @ o
@@ -63,9 +63,9 @@ def test_exact_and_mesh_renders_agree():
     exact = PatchRenderer([field], shadows=False)
     lo, hi = exact.bounds()
     camera = Camera.framing(lo, hi, direction=(0.3, 1.0, 0.5))
-    img_a, depth_a = exact.render(160, 120, camera)
+    img_a, depth_a = exact.render(160, 120, camera, supersample=1)
     V, F, N = Tessellator(field, 12).mesh()
-    img_b, depth_b = MeshRenderer(V, F, N, shadows=False).render(160, 120, camera)
+    img_b, depth_b = MeshRenderer(V, F, N, shadows=False).render(160, 120, camera, supersample=1)
     covered = np.isfinite(depth_a) | np.isfinite(depth_b)
     assert covered.mean() > 0.15
     both = np.isfinite(depth_a) & np.isfinite(depth_b)

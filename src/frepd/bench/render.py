@@ -39,8 +39,9 @@ def _median_ms(action, repeats: int) -> float:
 
 
 def run_render_bench(path: str | Path, sizes=((640, 480), (1280, 720)), level: int = 8, device: str = "cpu",
-                     repeats: int = 3, image_dir: str | Path | None = None) -> dict:
-    """Times (ms) of tessellation at ``level`` and of exact and mesh renders at each size."""
+                     repeats: int = 3, image_dir: str | Path | None = None, supersample: int = 1) -> dict:
+    """Times (ms) of tessellation at ``level`` and of exact and mesh renders at each size, with
+    supersample × supersample rays per pixel (1: one ray per pixel)."""
     from frepd.render.output import write_image
 
     obj, _, _ = load_frep(path)
@@ -56,13 +57,14 @@ def run_render_bench(path: str | Path, sizes=((640, 480), (1280, 720)), level: i
     result = {"object": str(path), "patches": obj.patch_count, "perturbations": obj.perturbation_count,
               "device": str(field.device), "machine": machine_description(),
               "tessellation": {"level": level, "triangles": int(len(F)), "vertices": int(len(V)),
-                               "ms": tess_ms}, "renders": []}
+                               "ms": tess_ms}, "supersample": supersample, "renders": []}
     for width, height in sizes:
         entry = {"width": width, "height": height}
         for name, renderer in (("exact", exact), ("mesh", mesh)):
-            entry[f"{name}_ms"] = _median_ms(lambda r=renderer, w=width, h=height: r.render(w, h, camera), repeats)
+            entry[f"{name}_ms"] = _median_ms(
+                lambda r=renderer, w=width, h=height: r.render(w, h, camera, supersample), repeats)
             if image_dir is not None:
-                image, _ = renderer.render(width, height, camera)
+                image, _ = renderer.render(width, height, camera, supersample)
                 write_image(Path(image_dir) / f"{Path(path).stem}_{name}_{width}x{height}.png", image)
         result["renders"].append(entry)
     return result

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
@@ -20,21 +19,25 @@ def bench_render(
     repeats: int = typer.Option(3, min=1, help="Timed repeats (median reported)."),
     json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
     images: Path | None = typer.Option(None, help="Folder for the rendered pictures."),
+    supersample: int = typer.Option(1, min=1, max=8, help="Rays per pixel side (1: one ray per pixel; 2: 2×2 AA)."),
 ) -> None:
     """Tessellation and exact / mesh ray-casting times of a deformed free-form object."""
     from frepd.bench.render import run_render_bench
+    from frepd.io.atomic import check_output_path, write_json_atomic
 
     def action():
+        check_output_path(json_path, (".json",), option="--json")
+        if images is not None:
+            check_output_path(images, option="--images", directory=True)
         try:
             parsed = [tuple(int(v) for v in s.lower().split("x")) for s in sizes.split(",")]
         except ValueError:
             raise FrepdInputError(f"--sizes must look like 640x480,1280x720, got {sizes!r}") from None
-        result = run_render_bench(obj, parsed, level, resolve_device(device), repeats, images)
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(result, indent=1))
+        result = run_render_bench(obj, parsed, level, resolve_device(device), repeats, images, supersample)
+        write_json_atomic(json_path, result)
         t = result["tessellation"]
         console.print(f"{obj.name}: {result['patches']} patches, {result['perturbations']} perturbations, "
-                      f"{result['device']}")
+                      f"{result['device']}, {supersample}×{supersample} rays per pixel")
         console.print(f"tessellation L={t['level']}: {t['triangles']} triangles in {t['ms']:.1f} ms")
         for r in result["renders"]:
             console.print(f"{r['width']}×{r['height']}: exact {r['exact_ms']:.1f} ms, mesh {r['mesh_ms']:.1f} ms")

@@ -122,21 +122,32 @@ def blinn_phong(base: Vec3, n: Vec3, view: Vec3, light: Vec3, lit: Real) -> Vec3
 
 
 @wp.func
-def ground_color(x: Vec3, scale: Real) -> Vec3:
-    cx = int(wp.floor(x[0] / scale))
-    cz = int(wp.floor(x[2] / scale))
-    if (cx + cz) % 2 == 0:
-        return Vec3(Real(0.78), Real(0.78), Real(0.76))
-    return Vec3(Real(0.66), Real(0.67), Real(0.66))
+def triangle_wave(x: Real) -> Real:
+    """∫₀ˣ of the square wave that is +1 on [2k, 2k+1) and -1 on [2k+1, 2k+2)."""
+    return Real(1.0) - wp.abs(Real(2.0) * (Real(0.5) * x - wp.floor(Real(0.5) * x)) - Real(1.0))
 
 
 @wp.func
-def camera_ray(px: int, py: int, width: int, height: int, eye: Vec3, forward: Vec3, right: Vec3, up: Vec3,
-               tan_half: Real) -> Vec3:
-    aspect = Real(width) / Real(height)
-    u = (Real(2.0) * (Real(px) + Real(0.5)) / Real(width) - Real(1.0)) * tan_half * aspect
-    v = (Real(1.0) - Real(2.0) * (Real(py) + Real(0.5)) / Real(height)) * tan_half
-    return wp.normalize(forward + right * u + up * v)
+def square_wave_mean(x: Real, w: Real) -> Real:
+    """Mean of that square wave over [x - w/2, x + w/2] (x, w in cells): the box-filtered checker
+    along one axis, ±1 for a point sample, tending to 0 as the footprint w grows."""
+    if not (w <= Real(1.0e4)):
+        return Real(0.0)  # a footprint of many cells (or none at the horizon): the mean
+    if w < Real(1.0e-3):
+        cell = wp.floor(x)
+        return Real(1.0) - Real(4.0) * (Real(0.5) * cell - wp.floor(Real(0.5) * cell))
+    return (triangle_wave(x + Real(0.5) * w) - triangle_wave(x - Real(0.5) * w)) / w
+
+
+@wp.func
+def ground_color(x: Vec3, footprint: Vec2, scale: Real) -> Vec3:
+    """Checkerboard of cell size ``scale`` (m) at ground point x, averaged over a box of
+    ``footprint`` (m along world x and z) so that it does not alias in the distance."""
+    even = Real(0.5) + Real(0.5) * (square_wave_mean(x[0] / scale, footprint[0] / scale)
+                                    * square_wave_mean(x[2] / scale, footprint[1] / scale))
+    light = Vec3(Real(0.78), Real(0.78), Real(0.76))
+    dark = Vec3(Real(0.66), Real(0.67), Real(0.66))
+    return dark + (light - dark) * even
 
 
 @wp.struct
@@ -169,6 +180,27 @@ class View:
     checker: Real
     shadows: int
     eps: Real
+
+
+@wp.func
+def camera_direction(view: View, width: int, height: int, x: Real, y: Real) -> Vec3:
+    """Unnormalized direction of the ray through image point (x, y) (pixels from the top left)."""
+    aspect = Real(width) / Real(height)
+    u = (Real(2.0) * x / Real(width) - Real(1.0)) * view.tan_half * aspect
+    v = (Real(1.0) - Real(2.0) * y / Real(height)) * view.tan_half
+    return view.forward + view.right * u + view.up * v
+
+
+@wp.func
+def sample_step_x(view: View, height: int, samples: int) -> Vec3:
+    """Change of the unnormalized direction from one sample to the next along a row."""
+    return view.right * (Real(2.0) * view.tan_half / (Real(height) * Real(samples)))
+
+
+@wp.func
+def sample_step_y(view: View, height: int, samples: int) -> Vec3:
+    """Change of the unnormalized direction from one sample to the next down a column."""
+    return view.up * (Real(-2.0) * view.tan_half / (Real(height) * Real(samples)))
 
 
 @wp.func
@@ -229,6 +261,17 @@ def ground_hit(view: View, o: Vec3, d: Vec3) -> Real:
 
 
 @wp.func
+def ground_footprint(view: View, r: Vec3, rx: Vec3, ry: Vec3) -> Vec2:
+    """Extent (m, along world x and z) on the ground plane of the sample whose unnormalized ray
+    direction is r and whose neighbours differ by rx, ry (ray differentials: the hit eye + r·t
+    with t = (ground - eye_y) / r_y moves by t (δr - r δr_y / r_y))."""
+    t = (view.ground - view.eye[1]) / r[1]
+    dx = (rx - r * (rx[1] / r[1])) * t
+    dy = (ry - r * (ry[1] / r[1])) * t
+    return Vec2(wp.abs(dx[0]) + wp.abs(dy[0]), wp.abs(dx[2]) + wp.abs(dy[2]))
+
+
+@wp.func
 def patches_visible(scene: PatchScene, view: View, x: Vec3) -> Real:
     """1 if the light is visible from x (or shadows are off), else 0."""
     if view.shadows != 0:
@@ -256,52 +299,98 @@ def facing(n: Vec3, d: Vec3) -> Vec3:
 
 
 @wp.func
-def ground_shade(view: View, x: Vec3, lit: Real) -> Vec3:
-    return ground_color(x, view.checker) * (Real(0.55) + Real(0.45) * (Real(0.35) + Real(0.65) * lit))
+def ground_shade(view: View, x: Vec3, footprint: Vec2, lit: Real) -> Vec3:
+    return ground_color(x, footprint, view.checker) * (Real(0.55) + Real(0.45) * (Real(0.35) + Real(0.65) * lit))
 
 
-@wp.kernel
-def render_patches(
-    scene: PatchScene, view: View, width: int, height: int,
-    image: wp.array2d(dtype=wp.vec3f), depth: wp.array2d(dtype=wp.float32),
-):
-    py, px = wp.tid()
-    d = camera_ray(px, py, width, height, view.eye, view.forward, view.right, view.up, view.tan_half)
+@wp.func
+def shade_patches(scene: PatchScene, view: View, r: Vec3, rx: Vec3, ry: Vec3):
+    """Colour and hit distance (NO_HIT off the patches) of the ray along r (unnormalized); rx, ry
+    are the direction steps to the neighbouring samples (for the ground filter)."""
+    d = wp.normalize(r)
     t, p = trace_patches(scene, view.eye, d, Real(NO_HIT))
     tg = ground_hit(view, view.eye, d)
     color = sky(d)
-    depth[py, px] = 1.0e30
+    hit = Real(NO_HIT)
     if p >= 0 and t < tg:
         x = view.eye + d * t
         n = facing(patch_normal(scene, p, x), d)
         color = blinn_phong(scene.colors[p], n, d, view.light, patches_visible(scene, view, x + n * view.eps))
-        depth[py, px] = float(t)
+        hit = t
     elif tg < Real(NO_HIT):
         x = view.eye + d * tg
-        up = Vec3(Real(0.0), view.eps, Real(0.0))
-        color = ground_shade(view, x, patches_visible(scene, view, x + up))
-    image[py, px] = to_f32(color)
+        lit = patches_visible(scene, view, x + Vec3(Real(0.0), view.eps, Real(0.0)))
+        color = ground_shade(view, x, ground_footprint(view, r, rx, ry), lit)
+    return color, hit
+
+
+@wp.func
+def shade_mesh(mesh: wp.uint64, has_mesh: int, normals: wp.array(dtype=Vec3), face_colors: wp.array(dtype=Vec3),
+               view: View, r: Vec3, rx: Vec3, ry: Vec3):
+    """As :func:`shade_patches`, for a triangle mesh."""
+    d = wp.normalize(r)
+    t, face, u, v = trace_mesh(mesh, has_mesh, view.eye, d, Real(NO_HIT))
+    tg = ground_hit(view, view.eye, d)
+    color = sky(d)
+    hit = Real(NO_HIT)
+    if face >= 0 and t < tg:
+        x = view.eye + d * t
+        n = facing(mesh_normal(mesh, normals, face, u, v), d)
+        color = blinn_phong(face_colors[face], n, d, view.light, mesh_visible(mesh, has_mesh, view, x + n * view.eps))
+        hit = t
+    elif tg < Real(NO_HIT):
+        x = view.eye + d * tg
+        lit = mesh_visible(mesh, has_mesh, view, x + Vec3(Real(0.0), view.eps, Real(0.0)))
+        color = ground_shade(view, x, ground_footprint(view, r, rx, ry), lit)
+    return color, hit
+
+
+@wp.func
+def sample_direction(view: View, width: int, height: int, samples: int, px: int, py: int, i: int, j: int) -> Vec3:
+    """Unnormalized direction of sample (i, j) of the samples × samples grid in pixel (px, py)."""
+    k = Real(1.0) / Real(samples)
+    return camera_direction(view, width, height, Real(px) + (Real(i) + Real(0.5)) * k,
+                            Real(py) + (Real(j) + Real(0.5)) * k)
+
+
+@wp.kernel
+def render_patches(
+    scene: PatchScene, view: View, samples: int, width: int, height: int,
+    image: wp.array2d(dtype=wp.vec3f), depth: wp.array2d(dtype=wp.float32),
+):
+    """Pixel colour = mean of a samples × samples grid of rays (box-filtered anti-aliasing);
+    depth = nearest patch hit among them (1e30 where none)."""
+    py, px = wp.tid()
+    rx = sample_step_x(view, height, samples)
+    ry = sample_step_y(view, height, samples)
+    color = Vec3()
+    nearest = Real(NO_HIT)
+    for j in range(samples):
+        for i in range(samples):
+            c, t = shade_patches(scene, view, sample_direction(view, width, height, samples, px, py, i, j), rx, ry)
+            color = color + c
+            nearest = wp.min(nearest, t)
+    image[py, px] = to_f32(color / Real(float(samples * samples)))
+    depth[py, px] = float(nearest)
 
 
 @wp.kernel
 def render_mesh(
     mesh: wp.uint64, has_mesh: int, normals: wp.array(dtype=Vec3), face_colors: wp.array(dtype=Vec3),
-    view: View, width: int, height: int,
+    view: View, samples: int, width: int, height: int,
     image: wp.array2d(dtype=wp.vec3f), depth: wp.array2d(dtype=wp.float32),
 ):
+    """As :func:`render_patches`, for a triangle mesh."""
     py, px = wp.tid()
-    d = camera_ray(px, py, width, height, view.eye, view.forward, view.right, view.up, view.tan_half)
-    t, face, u, v = trace_mesh(mesh, has_mesh, view.eye, d, Real(NO_HIT))
-    tg = ground_hit(view, view.eye, d)
-    color = sky(d)
-    depth[py, px] = 1.0e30
-    if face >= 0 and t < tg:
-        x = view.eye + d * t
-        n = facing(mesh_normal(mesh, normals, face, u, v), d)
-        color = blinn_phong(face_colors[face], n, d, view.light, mesh_visible(mesh, has_mesh, view, x + n * view.eps))
-        depth[py, px] = float(t)
-    elif tg < Real(NO_HIT):
-        x = view.eye + d * tg
-        up = Vec3(Real(0.0), view.eps, Real(0.0))
-        color = ground_shade(view, x, mesh_visible(mesh, has_mesh, view, x + up))
-    image[py, px] = to_f32(color)
+    rx = sample_step_x(view, height, samples)
+    ry = sample_step_y(view, height, samples)
+    color = Vec3()
+    nearest = Real(NO_HIT)
+    for j in range(samples):
+        for i in range(samples):
+            d = sample_direction(view, width, height, samples, px, py, i, j)
+            c, t = shade_mesh(mesh, has_mesh, normals, face_colors, view, d, rx, ry)
+            color = color + c
+            nearest = wp.min(nearest, t)
+    image[py, px] = to_f32(color / Real(float(samples * samples)))
+    depth[py, px] = float(nearest)

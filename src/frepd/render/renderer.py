@@ -4,6 +4,7 @@ free-form surface, :class:`MeshRenderer` a triangle mesh (the tessellation, or p
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import warp as wp
@@ -16,9 +17,15 @@ from frepd.render.camera import Camera
 PALETTE = np.array([[0.85, 0.45, 0.30], [0.30, 0.55, 0.85], [0.45, 0.75, 0.40], [0.85, 0.75, 0.30]])
 
 
-def _check_size(width: int, height: int) -> None:
+# Anti-aliasing of pictures by default: a 2×2 grid of rays per pixel.
+DEFAULT_SUPERSAMPLE = 2
+
+
+def _check_size(width: int, height: int, supersample: int) -> None:
     if not (isinstance(width, int) and isinstance(height, int) and 1 <= width <= 8192 and 1 <= height <= 8192):
         raise FrepdInputError(f"image size must be 1..8192 pixels each way, got {width}×{height}")
+    if not (isinstance(supersample, int) and 1 <= supersample <= 8):
+        raise FrepdInputError(f"supersample must be an integer in [1, 8] (rays per pixel side), got {supersample!r}")
 
 
 class _Renderer:
@@ -45,15 +52,14 @@ class _Renderer:
         view.eps = t.Real(2e-3 * max(float(np.linalg.norm(upper - lower)), 1e-3))
         return view
 
-    def _launch(self, kernel, inputs, width, height):
-        _check_size(width, height)
+    def _launch(self, kernel, inputs, width, height, supersample):
+        _check_size(width, height, supersample)
         image = wp.zeros((height, width), dtype=wp.vec3f, device=self.device)
         depth = wp.zeros((height, width), dtype=wp.float32, device=self.device)
         wp.synchronize_device(self.device)
-        import time
-
         t0 = time.perf_counter()
-        wp.launch(kernel, (height, width), inputs=[*inputs, width, height], outputs=[image, depth], device=self.device)
+        wp.launch(kernel, (height, width), inputs=[*inputs, supersample, width, height], outputs=[image, depth],
+                  device=self.device)
         wp.synchronize_device(self.device)
         self.last_ms = 1e3 * (time.perf_counter() - t0)
         rgb = np.clip(image.numpy(), 0.0, 1.0)
@@ -137,14 +143,18 @@ class PatchRenderer(_Renderer):
             return np.zeros(3), np.ones(3)
         return lo[keep].min(axis=0), hi[keep].max(axis=0)
 
-    def render(self, width: int = 640, height: int = 480, camera: Camera | None = None):
+    def render(self, width: int = 640, height: int = 480, camera: Camera | None = None,
+               supersample: int = DEFAULT_SUPERSAMPLE):
         """Image (H×W×3 uint8) and depth (H×W, ray distance in m, inf where nothing is hit)
-        of the fields under their current frames; the BVH is refit first."""
+        of the fields under their current frames; the BVH is refit first. Each pixel averages
+        supersample × supersample rays (1 = one ray through its centre; 2, the default,
+        anti-aliases pictures; video callers choose); its depth is the nearest of their hits."""
         self._gather_frames()
         self.bvh.refit()
         lower, upper = self.bounds()
         camera = camera or Camera.framing(lower, upper)
-        return self._launch(self.k.render_patches, [self.scene, self._view(camera, lower, upper)], width, height)
+        return self._launch(self.k.render_patches, [self.scene, self._view(camera, lower, upper)], width, height,
+                            supersample)
 
 
 class MeshRenderer(_Renderer):
@@ -176,11 +186,13 @@ class MeshRenderer(_Renderer):
         if self.mesh is not None:
             self.mesh.refit()
 
-    def render(self, width: int = 640, height: int = 480, camera: Camera | None = None):
+    def render(self, width: int = 640, height: int = 480, camera: Camera | None = None,
+               supersample: int = DEFAULT_SUPERSAMPLE):
+        """Image and depth as :meth:`PatchRenderer.render`."""
         pts = self.points.numpy()
         lower, upper = (pts.min(axis=0), pts.max(axis=0)) if len(pts) else (np.zeros(3), np.ones(3))
         camera = camera or Camera.framing(lower, upper)
         mesh_id = self.mesh.id if self.mesh is not None else 0
         inputs = [mesh_id, int(self.mesh is not None), self.normals, self.face_colors,
                   self._view(camera, lower, upper)]
-        return self._launch(self.k.render_mesh, inputs, width, height)
+        return self._launch(self.k.render_mesh, inputs, width, height, supersample)
