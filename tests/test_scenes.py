@@ -1,0 +1,171 @@
+"""Scene files: validation messages (file, key path, what is expected; exit code 2, no
+traceback, no run directory left behind), overrides, bundled scenes, the schema, SceneSim's
+handles and grabs, and a quiet Warp."""
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from frepd.cli import app
+from frepd.errors import FrepdInputError
+from frepd.scene import SceneSim, bundled_scenes, load_scene
+from frepd.scene.sim import motion_at
+
+runner = CliRunner()
+
+VALID = """
+[simulation]
+frames = 3
+
+[[objects]]
+name = "bar"
+source = "beam"
+transform = { scale = 0.5 }
+material = { youngs_modulus = 1e5 }
+
+[[objects.pins]]
+name = "left end"
+region = { box = [[-0.3, -1, -1], [-0.24, 1, 1]] }
+"""
+
+BAD = {
+    "wrong type": ("frames = 3", 'frames = "many"', ["simulation.frames", "integer", "'many'"]),
+    "unknown key": ("material = {", "matrial = {", ["objects.0", "unknown key 'matrial'", "did you mean 'material'"]),
+    "missing file": ('source = "beam"', 'source = "no-such-mesh.obj"',
+                     ["objects.0.source", "no-such-mesh.obj", "does not exist"]),
+    "negative dt": ("frames = 3", "frames = 3\ndt = -0.01", ["simulation.dt", "greater than 0"]),
+    "zero frames": ("frames = 3", "frames = 0", ["simulation.frames", "greater than 0"]),
+    "empty pin region": ("[[-0.3, -1, -1], [-0.24, 1, 1]]", "[[5, 5, 5], [6, 6, 6]]",
+                         ["objects.0.pins.0", "'left end'", "holds no vertex"]),
+}
+
+
+def write_scene(folder, text):
+    path = folder / "scene.toml"
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scene_is_one_clear_message_exit_2_and_no_run_directory(tmp_path, case):
+    old, new, expected = BAD[case]
+    assert old in VALID
+    path = write_scene(tmp_path, VALID.replace(old, new))
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["run", str(path), "--out", str(out), "--quiet"])
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+    message = " ".join(result.output.split())
+    assert str(path) in message, message
+    for part in expected:
+        assert part in message, (part, message)
+    assert not out.exists()
+
+
+def test_valid_scene_runs(tmp_path):
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["run", str(write_scene(tmp_path, VALID)), "--out", str(out), "--quiet",
+                                 "--set", "render.width=24", "--set", "render.height=16"])
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "summary.json").read_text())["status"] == "finished"
+
+
+def test_overrides_apply_before_validation_and_name_bad_paths(tmp_path):
+    path = write_scene(tmp_path, VALID)
+    scene = load_scene(path, {"objects.0.material.density": 500, "solver.iterations": 7, "output.meshes.every": 2})
+    assert scene.objects[0].material.density == 500 and scene.solver.iterations == 7
+    assert scene.output.meshes.every == 2 and scene.path == path.resolve() and scene.base_dir == tmp_path.resolve()
+    with pytest.raises(FrepdInputError, match=r"objects.0.material.density: input should be greater than 0"):
+        load_scene(path, {"objects.0.material.density": -1})
+    with pytest.raises(FrepdInputError, match=r"'objects' has 1 entries, so '3' is no index"):
+        load_scene(path, {"objects.3.name": "x"})
+    with pytest.raises(FrepdInputError, match="solver.rho"):
+        load_scene(path, {"solver.rho": "fast"})
+    with pytest.raises(FrepdInputError, match="colliders.0.radius"):
+        load_scene(path, {"colliders": [{"kind": "sphere", "center": [0, 0, 0], "radius": -1}]})
+    with pytest.raises(FrepdInputError, match="not a bundled scene"):
+        load_scene("no-such-scene")
+
+
+def test_bundled_scenes_are_listed_and_load_by_name():
+    names = bundled_scenes()
+    expected = {"paper-test-1", "paper-test-2", "paper-test-3", "spot-drop", "beam-twist", "sheet-drape", "organ-poke"}
+    assert expected <= set(names) and all(names.values())
+    for name in names:
+        assert load_scene(name).objects
+    result = runner.invoke(app, ["run", "--list"])
+    assert result.exit_code == 0
+    lines = result.output.strip().splitlines()
+    assert [line.split()[0] for line in lines] == sorted(names)
+
+
+def test_schema_command_prints_the_json_schema():
+    result = runner.invoke(app, ["scene", "schema"])
+    assert result.exit_code == 0
+    schema = json.loads(result.output)
+    assert {"simulation", "solver", "objects", "colliders", "camera", "render", "output"} <= set(schema["properties"])
+    assert "youngs_modulus" in schema["$defs"]["Material"]["properties"]
+
+
+def test_motion_keys_interpolate_linearly_from_rest():
+    from frepd.scene.schema import Key
+
+    keys = [Key(t=1.0, translate=(0, 2, 0), rotate_deg=(90, 0, 0)), Key(t=3.0, translate=(0, 2, 4))]
+    move, turn = motion_at(keys, 0.5)
+    assert np.allclose(move, (0, 1, 0)) and np.allclose(turn, (45, 0, 0))
+    move, turn = motion_at(keys, 2.0)
+    assert np.allclose(move, (0, 2, 2)) and np.allclose(turn, (45, 0, 0))
+    assert np.allclose(motion_at(keys, 9.0)[0], (0, 2, 4))
+
+
+def test_scene_sim_handles_pins_and_grabs(tmp_path):
+    scene = load_scene(write_scene(tmp_path, VALID + """
+[[objects.handles]]
+region = { box = [[0.24, -1, -1], [0.3, 1, 1]] }
+keys = [{ t = 1.0, translate = [0.0, 0.1, 0.0], rotate_deg = [90, 0, 0] }]
+"""))
+    sim = SceneSim(scene, "cpu", grab_slots=2)
+    X = sim.positions()
+    pinned = sim.model.pinned_mask
+    assert pinned.sum() == 9 and np.all(X[pinned, 0] < -0.24)
+    handle = sim.handles[0]
+    sim._update_controls(0.0, 0.5)
+    targets = sim.control.attachment_targets.numpy()[handle["slots"].start:handle["slots"].stop]
+    rel = targets - handle["centroid"] - (0, 0.05, 0)
+    rest = handle["rest"] - handle["centroid"]
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    assert np.allclose(rel, rest @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T, atol=1e-6)
+
+    vertex = sim.nearest_surface_vertex(X[5] + (0, 0, 0.001))
+    assert vertex == 5
+    slot = sim.grab(vertex, X[vertex] + (0, 0.05, 0), stiffness=1e3)
+    assert sim.grab(6, X[6]) == 1 - slot
+    with pytest.raises(FrepdInputError, match="grab slots are in use"):
+        sim.grab(7, X[7])
+    g = sim.model.group("attachment")
+    assert g.vertices[sim.grab_slots.start + slot, 0] == vertex and g.weights[sim.grab_slots.start + slot] == 1e3
+    sim.move_grab(slot, X[vertex] + (0, 0.1, 0))
+    sim.release(slot)
+    assert sim.model.group("attachment").weights[sim.grab_slots.start + slot] == 0
+    with pytest.raises(FrepdInputError, match="not in use"):
+        sim.move_grab(slot, X[0])
+
+
+def test_warp_stays_quiet_and_info_says_why_cuda_is_not_usable():
+    frepd = [sys.executable, "-c", "from frepd.cli import app; app()"]
+    listed = subprocess.run([*frepd, "run", "--list"], capture_output=True, text=True, check=True)
+    assert listed.stderr == "" and "Warp" not in listed.stdout and "spot-drop" in listed.stdout
+    info = subprocess.run([*frepd, "info"], capture_output=True, text=True, check=True)
+    assert info.stderr == "" and "initialized" not in info.stdout
+    import warp as wp
+
+    for part in ("frepd", f"Warp    {wp.__version__}", "Python", "NumPy", "devices", "CUDA", "TetGen"):
+        assert part in info.stdout, part
+    if not wp.is_cuda_available():
+        assert "not usable: " in info.stdout
