@@ -6,6 +6,7 @@ import shutil
 import sys
 import tempfile
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -199,3 +200,59 @@ def test_orchestration_records_failures_resumes_and_stops_on_ctrl_c(local_ray, t
     assert stopped.interrupted and stopped.finished == 1
     assert [r["k"] for r in read_results(fresh)] == [1]
     assert sorted(p.name for p in (fresh / "runs").iterdir()) == [expand(spec)[0].id]
+
+
+SCENE = """description = "a cantilever: a beam held at one end sags under gravity"
+[simulation]
+frames = 30
+[[objects]]
+source = "beam"
+material = { youngs_modulus = 1e5 }
+pins = [{ region = { box = [[-0.6, -0.2, -0.2], [-0.45, 0.2, 0.2]] } }]
+"""
+
+SWEEP = """scene = "scene.toml"
+[set]
+"simulation.frames" = 3
+"render.width" = 16
+"render.height" = 12
+[zip]  # the last variant has an invalid material
+"objects.0.material.youngs_modulus" = [2e4, 5e4, 2e4, -1.0]
+"solver.iterations" = [4, 4, 8, 8]
+[keep]
+video = false
+"""
+
+
+def test_sweep_command_runs_a_scene_on_local_ray_and_resumes(local_ray, tmp_path):
+    (tmp_path / "scene.toml").write_text(SCENE)
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    out = tmp_path / "out"
+    command = ["sweep", str(tmp_path / "sweep.toml"), "--out", str(out), "--max-parallel", "2", "--device", "cpu"]
+    first = cli.invoke(app, command)
+    assert first.exit_code == 0, first.output
+    assert "4 variants, 3 finished, 1 failed, 0 skipped" in first.output
+    rows = read_results(out)
+    assert len(rows) == 4
+    assert [(r["objects.0.material.youngs_modulus"], r["solver.iterations"]) for r in rows] == \
+        [(2e4, 4), (5e4, 4), (2e4, 8), (-1.0, 8)]
+    assert [r["status"] for r in rows] == ["finished", "finished", "finished", "failed"]
+    assert "objects.0.material.youngs_modulus" in rows[3]["reason"] and "greater than 0" in rows[3]["reason"]
+    for row in rows[:3]:
+        run_dir = out / row["run_dir"]
+        summary = json.loads((run_dir / "summary.json").read_text())
+        assert summary["frames"] == row["frames"] == 3 and summary["iterations"] == row["solver.iterations"]
+        assert row["mean_iterations"] <= row["solver.iterations"] and row["mean_sim_ms_per_frame"] > 0
+        assert not (run_dir / "video.mp4").exists() and (run_dir / "states.npz").exists()  # [keep]
+        with np.load(run_dir / "states.npz") as states:
+            start, end = states["frames"][0], states["frames"][-1]
+        held = start[:, 0] < -0.45
+        drop = start[~held, 1] - end[~held, 1]
+        assert np.abs(end[held] - start[held]).max() < 1e-6  # the pinned end stays
+        steps, dt = 4, 1 / 60  # two frames after the first, two implicit-Euler steps each
+        fall = 9.81 * dt**2 * steps * (steps + 1) / 2  # implicit-Euler free fall: the most any vertex can drop
+        assert 0.2 * fall < drop.max() < fall
+    again = cli.invoke(app, [*command, "--report"])
+    assert again.exit_code == 0, again.output
+    assert "4 variants, 0 finished, 1 failed, 3 skipped" in again.output
+    assert (out / "report.png").stat().st_size > 20_000
