@@ -173,6 +173,17 @@ def _remove_leftovers(out: Path) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def _remove_run(out: Path) -> None:
+    """The files and folders an earlier run wrote into ``out`` (nothing else)."""
+    import shutil
+
+    for name in ("scene.json", "stats.jsonl", "summary.json", "states.npz", "video.mp4", "scene.usda"):
+        (out / name).unlink(missing_ok=True)
+    for folder in (CHECKPOINTS, "frames", "meshes", "objects"):
+        if (out / folder).is_dir():
+            shutil.rmtree(out / folder)
+
+
 class _Run:
     """The bookkeeping of one run directory."""
 
@@ -308,6 +319,18 @@ class _Run:
             tmp.unlink()  # USD creates the layer itself
             write_usd_animation(tmp, frames, faces, normals, fps=self.sim.fps)
 
+    def finish(self, status: str, reason: str | None) -> dict:
+        """Close the video, write the stats, states, USD and summary.json; returns the summary."""
+        self.close_video()
+        self.write_stats()
+        if self.history:
+            self.write_states()
+            if self.output.usd:
+                self.write_usd()
+        summary = self.summary(status, reason)
+        write_json_atomic(self.out / "summary.json", summary, indent=1)
+        return summary
+
     def summary(self, status: str, reason: str | None) -> dict:
         sim, q = self.sim, self.history[-1]
         s = self.scene
@@ -339,10 +362,11 @@ class _Run:
 
 def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, device: str | None = None,
               resume: bool = False, progress: Callable[[int, int], None] | None = None,
-              status: Callable[[str], None] | None = None) -> dict:
+              status: Callable[[str], None] | None = None, overwrite: bool = False) -> dict:
     """Simulate ``scene`` for ``frames`` frames (default: the scene's, the initial state
     included) on ``device`` (default: the scene's; "auto" picks CUDA when present) and write the
-    run directory ``out_dir`` as it goes. ``resume`` continues from its last checkpoint.
+    run directory ``out_dir`` as it goes. ``resume`` continues from its last checkpoint;
+    ``overwrite`` replaces an earlier run there (only a folder with a run's scene.json).
 
     ``progress(done, total)`` is called after each frame, ``status(text)`` with a line to show
     while something slow runs (""= done). Returns the summary (also in summary.json): its
@@ -354,12 +378,18 @@ def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, d
         raise FrepdInputError(f"--frames must be at least 1, got {total}")
     checkpoint = _latest_checkpoint(out) if resume else None
     if not resume and out.exists() and any(out.iterdir()):
-        raise FrepdInputError(f"--out {out} already holds files; continue that run with --resume or choose an "
-                              "empty folder")
+        if not overwrite:
+            raise FrepdInputError(f"--out {out} already holds files; continue that run with --resume, replace it "
+                                  "with --overwrite or choose an empty folder")
+        if not (out / "scene.json").is_file():
+            raise FrepdInputError(f"--overwrite: {out} holds no frepd run (no scene.json), so nothing is replaced; "
+                                  "choose an empty folder")
     say = status or (lambda text: None)
     say("building the scene")
     sim = SceneSim(scene, resolve_device(device or scene.simulation.device))
     run = _Run(scene, out, sim, total)
+    if overwrite and not resume:
+        _remove_run(out)
     out.mkdir(parents=True, exist_ok=True)
     _remove_leftovers(out)
     (out / "summary.json").unlink(missing_ok=True)
@@ -388,12 +418,8 @@ def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, d
                 progress(len(run.history), total)
     except KeyboardInterrupt:
         state, reason = "interrupted", f"interrupted by the user after frame {len(run.history) - 1}"
-    finally:
-        run.close_video()
-    run.write_stats()
-    run.write_states()
-    if scene.output.usd:
-        run.write_usd()
-    summary = run.summary(state, reason)
-    write_json_atomic(out / "summary.json", summary, indent=1)
+    except Exception as exc:  # a bug: still leave a consistent directory that says what happened
+        run.finish("failed", f"{type(exc).__name__}: {exc}")
+        raise
+    summary = run.finish(state, reason)
     return summary

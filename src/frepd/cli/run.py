@@ -30,7 +30,7 @@ def parse_overrides(items: list[str]) -> dict[str, object]:
 
 
 def run_command(source: str, out: Path, frames: int | None, device: str | None, resume: bool, quiet: bool,
-                overrides: list[str]) -> None:
+                overrides: list[str], overwrite: bool = False) -> None:
     """Load, run and report a scene, as ``frepd run`` and ``frepd demo`` do."""
     from rich.progress import (
         BarColumn,
@@ -53,7 +53,7 @@ def run_command(source: str, out: Path, frames: int | None, device: str | None, 
     def action():
         scene = load_scene(source, parse_overrides(overrides))
         if quiet:
-            return run_scene(scene, out, frames=frames, device=device, resume=resume)
+            return run_scene(scene, out, frames=frames, device=device, resume=resume, overwrite=overwrite)
         columns = [SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("frames"), Fps(), TimeRemainingColumn()]
         with Progress(*columns, console=console, transient=False) as bar:
@@ -66,7 +66,7 @@ def run_command(source: str, out: Path, frames: int | None, device: str | None, 
                 bar.update(task, completed=done, total=total)
 
             return run_scene(scene, out, frames=frames, device=device, resume=resume, progress=progress,
-                             status=status)
+                             status=status, overwrite=overwrite)
 
     summary = guard(action)
     if summary["status"] == "failed":
@@ -91,6 +91,7 @@ def run_cmd(
     frames: int | None = typer.Option(None, min=1, help="Frames to write (default: the scene's)."),
     device: str | None = typer.Option(None, help="cpu, cuda or auto (default: the scene's)."),
     resume: bool = typer.Option(False, help="Continue the run in --out from its last checkpoint."),
+    overwrite: bool = typer.Option(False, help="Replace an earlier run in --out."),
     quiet: bool = typer.Option(False, help="No progress bar and no closing line."),
     overrides: list[str] = typer.Option([], "--set", help=SET_HELP),
     list_scenes: bool = typer.Option(False, "--list", help="List the bundled scenes and exit."),
@@ -107,7 +108,7 @@ def run_cmd(
         fail("give a SCENE file or bundled name (frepd run --list shows them)")
     if out is None:
         fail("give the run directory with --out DIR")
-    run_command(scene, out, frames, device, resume, quiet, overrides)
+    run_command(scene, out, frames, device, resume, quiet, overrides, overwrite)
 
 
 @scene_app.command("schema")
