@@ -1,0 +1,128 @@
+"""``frepd bench frames``: the paper's per-frame table for its tests 1–3 (DESIGN §6).
+
+Each bundled object ``paper_test{1,2,3}.frep`` is a flat shell (y = 0) pinned along its edge
+of lowest x and hanging under gravity: Young's modulus 100 kPa, Poisson ratio 0.3, 1 cm thick,
+1000 kg/m³; one implicit-Euler step of h = 1/60 s per frame with 64 Chebyshev iterations
+(automatic ρ/γ), then the surface is tessellated at level 8 and ray cast exactly at 640×480.
+Every column is the median over ``frames`` frames after ``warmup`` frames; kernel compilation
+(the first frame) and the automatic ρ/γ are timed apart.
+"""
+
+from __future__ import annotations
+
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from frepd.bench import machine_description
+from frepd.bench.scale import software_versions
+from frepd.errors import FrepdInputError
+from frepd.geometry.field import PatchField
+from frepd.geometry.tessellate import Tessellator
+from frepd.io.frep_format import load_frep
+from frepd.physics.builder import ModelBuilder
+from frepd.physics.materials import Material
+from frepd.render.camera import Camera
+from frepd.render.renderer import PatchRenderer
+from frepd.solvers.pd import PDSolver
+
+TESTS = (1, 2, 3)
+DT = 1.0 / 60.0
+ITERATIONS = 64
+LEVEL = 8
+WIDTH, HEIGHT = 640, 480
+MATERIAL = Material(youngs_modulus=1e5, poisson_ratio=0.3, density=1000.0, thickness=0.01)
+
+
+def paper_test_path(test: int) -> Path:
+    """The bundled .frep file of the paper's test ``test`` (1, 2 or 3)."""
+    if test not in TESTS:
+        raise FrepdInputError(f"paper test {test} does not exist; choose from {', '.join(map(str, TESTS))}")
+    return Path(str(resources.files("frepd") / "data" / f"paper_test{test}.frep"))
+
+
+def pinned_edge(vertices: np.ndarray) -> np.ndarray:
+    """Indices of the vertices on the edge of lowest x (within 1e-9 of the object's size)."""
+    x = vertices[:, 0]
+    return np.flatnonzero(x <= x.min() + 1e-9 * float(np.ptp(vertices, axis=0).max()))
+
+
+def run_test(test: int, device: str, precision: str, frames: int, warmup: int) -> dict:
+    """The table row of one paper test; times in ms."""
+    obj, _, _ = load_frep(paper_test_path(test))
+    t0 = time.perf_counter()
+    builder = ModelBuilder(gravity=(0.0, -9.81, 0.0))
+    obj.add_to(builder, MATERIAL)
+    builder.pin(pinned_edge(obj.vertices))
+    model = builder.finalize(device=device, precision=precision)
+    solver = PDSolver(model, "chebyshev", iterations=ITERATIONS)
+    field = PatchField(obj, device, precision)
+    tessellator = Tessellator(field, LEVEL)
+    renderer = PatchRenderer([field])
+    lo, hi = obj.vertices.min(axis=0), obj.vertices.max(axis=0)
+    size = float((hi - lo).max())
+    # the sheet swings down about its pinned edge: frame the box it sweeps
+    camera = Camera.framing(lo - np.array([0.0, size, 0.0]), hi + np.array([0.0, 0.1 * size, 0.0]),
+                            direction=(0.6, 0.5, 1.0))
+    setup_ms = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    solver.parameters(DT)
+    tuning_ms = 1e3 * (time.perf_counter() - t0)
+    state, spare, control = model.state(), model.state(), model.control()
+    times = {"simulation_ms": [], "tessellation_ms": [], "render_ms": []}
+    first_frame_ms = None
+    for frame in range(warmup + frames):
+        t0 = time.perf_counter()
+        stats = solver.step(state, spare, control, DT)
+        state, spare = spare, state
+        t1 = time.perf_counter()
+        field.update_frames(state.q)
+        tessellator.run()
+        tessellator.positions.numpy()  # waits for the device
+        t2 = time.perf_counter()
+        image, _ = renderer.render(WIDTH, HEIGHT, camera)
+        t3 = time.perf_counter()
+        if frame == 0:
+            first_frame_ms = 1e3 * (t3 - t0)
+        if frame >= warmup:
+            for key, dt_s in (("simulation_ms", t1 - t0), ("tessellation_ms", t2 - t1), ("render_ms", t3 - t2)):
+                times[key].append(1e3 * dt_s)
+    q = state.positions()
+    median = {k: float(np.median(v)) for k, v in times.items()}
+    total = sum(median.values())
+    return {
+        "test": test, "object": f"paper_test{test}.frep", "patches": obj.patch_count,
+        "perturbations": obj.perturbation_count, "iterations": ITERATIONS, "particles": int(model.particle_count),
+        "pinned": int(model.pinned_mask.sum()), "constraints": int(model.constraint_count),
+        "constraint_kinds": {g.kind: int(g.count) for g in model.groups},
+        **median, "total_ms": total, "fps": 1e3 / total,
+        "simulation_fps": 1e3 / median["simulation_ms"],
+        "setup_ms": setup_ms, "tuning_ms": tuning_ms, "first_frame_ms": first_frame_ms,
+        "rho": stats.rho, "gamma": stats.gamma,
+        "lowest_point_m": float(q[:, 1].min()), "finite": bool(np.all(np.isfinite(q))),
+        "image_mean": float(np.asarray(image, dtype=np.float64).mean()),
+    }
+
+
+def run_frames(tests=TESTS, device: str = "cpu", precision: str = "float32", frames: int = 10,
+               warmup: int = 3, progress=None) -> dict:
+    """The table for ``tests``: one row per test (see :func:`run_test`). Returns the JSON document."""
+    import warp as wp
+
+    if frames < 1 or warmup < 1:
+        raise FrepdInputError("--frames and --warmup must be at least 1 (the first frame compiles the kernels)")
+    for t in tests:
+        paper_test_path(t)
+    rows = []
+    for t in tests:
+        if progress:
+            progress(f"paper test {t}")
+        rows.append(run_test(t, device, precision, frames, warmup))
+    return {"benchmark": "frames", "device": str(wp.get_device(device)), "precision": precision,
+            "machine": machine_description(), **software_versions(), "dt": DT, "iterations": ITERATIONS,
+            "tessellation_level": LEVEL, "image": [WIDTH, HEIGHT], "frames": frames, "warmup": warmup,
+            "material": {"youngs_modulus": MATERIAL.youngs_modulus, "poisson_ratio": MATERIAL.poisson_ratio,
+                         "density": MATERIAL.density, "thickness": MATERIAL.thickness},
+            "rows": rows}

@@ -1,0 +1,193 @@
+"""bench frames / scale / peers write their documented JSON at tiny sizes and refuse bad
+arguments with one line (exit 2); vertex reordering changes nothing a user sees. No timings."""
+
+import json
+import sys
+
+import meshio
+import numpy as np
+import pytest
+from conftest import box_tets
+from typer.testing import CliRunner
+
+from frepd.bench.scale import box_mesh, bytes_per_iteration
+from frepd.cli import app
+from frepd.physics.builder import ModelBuilder
+from frepd.physics.materials import Material
+from frepd.reorder import inverse_permutation, morton_codes, reorder_mesh
+from frepd.solvers.pd import PDSolver
+
+runner = CliRunner()
+
+
+def _invoke(args):
+    result = runner.invoke(app, args)
+    return result, result.output
+
+
+def test_bench_scale_json(tmp_path):
+    out, plot = tmp_path / "scale.json", tmp_path / "scale.png"
+    result, output = _invoke(["bench", "scale", "--max-tets", "1296", "--iterations", "2", "--repeats", "1",
+                              "--orders", "as-built,shuffled,morton,rcm", "--tune-max-tets", "1296",
+                              "--json", str(out), "--plot", str(plot)])
+    assert result.exit_code == 0, output
+    doc = json.loads(out.read_text())
+    assert {"device", "machine", "frepd", "warp", "copy_bandwidth_GB_per_s", "rows", "iterations"} <= doc.keys()
+    assert doc["copy_bandwidth_GB_per_s"] > 0
+    assert len(doc["rows"]) == 8  # one box × 4 orders × 2 materials
+    for row in doc["rows"]:
+        assert row["tets"] == 1296 and row["vertices"] == 7**3
+        assert row["constraints"] == (1296 if row["material"] == "strain" else 2 * 1296)
+        assert row["ms_per_iteration"] > 0 and row["ns_per_tet_iteration"] > 0 and row["tuning_ms"] > 0
+        assert 0 < row["local_fraction"] < 1
+        assert row["bytes_per_iteration"] > 0 and 0 < row["roofline_fraction"]
+        if row["material"] == "E/nu":
+            assert row["local_kernels"]["fused_ms"] > 0 and row["local_kernels"]["separate_ms"] > 0
+            assert row["bytes_per_iteration_fused"] < row["bytes_per_iteration"]
+    assert plot.stat().st_size > 5000
+
+
+def test_bytes_per_iteration_counts_the_layout():
+    X, T = box_tets(2)
+    builder = ModelBuilder(gravity=(0, 0, 0))
+    builder.add_solid(X, T, Material(stiffness=1e5))
+    model = builder.finalize(precision="float32")
+    n, m, nnz = model.particle_count, len(T), model.stiffness_matrix.nnz
+    # per tet: tets 16 + Dm⁻¹ 36 + weight 4 + limits 8 + 4 slots 48 + energy 4; q read once
+    local = m * 116 + n * 12
+    residual = n * (24 + 4 + 16 + 4 + 12 + 8) + 4 * m * 16 + nnz * 8
+    assert bytes_per_iteration(model) == local + residual + m * 4 + 2 * n * 4 + 4 * n * 12
+
+
+def test_bench_frames_json(tmp_path):
+    out = tmp_path / "frames.json"
+    result, output = _invoke(["bench", "frames", "--tests", "3", "--frames", "1", "--warmup", "1",
+                              "--json", str(out)])
+    assert result.exit_code == 0, output
+    doc = json.loads(out.read_text())
+    assert {"device", "machine", "frepd", "warp", "frames", "warmup", "iterations", "rows"} <= doc.keys()
+    (row,) = doc["rows"]
+    assert row["test"] == 3 and row["patches"] == 200 and row["perturbations"] == 664
+    assert row["iterations"] == 64 and row["particles"] == 121 and row["pinned"] == 11
+    assert row["constraints"] == sum(row["constraint_kinds"].values()) > 0
+    for key in ("simulation_ms", "tessellation_ms", "render_ms", "tuning_ms", "first_frame_ms"):
+        assert row[key] > 0
+    assert row["total_ms"] == pytest.approx(row["simulation_ms"] + row["tessellation_ms"] + row["render_ms"])
+    assert row["fps"] == pytest.approx(1e3 / row["total_ms"])
+    assert row["finite"] and row["lowest_point_m"] < 0  # it hangs from its pinned edge under gravity
+
+
+@pytest.fixture()
+def box_file(tmp_path):
+    X, T = box_tets(2)
+    path = tmp_path / "box.vtk"
+    meshio.write(path, meshio.Mesh(X, [("tetra", T)]))
+    return path
+
+
+def test_bench_peers_json(tmp_path, box_file):
+    pytest.importorskip("newton")
+    out, plot = tmp_path / "peers.json", tmp_path / "peers.png"
+    result, output = _invoke(["bench", "peers", "--mesh", str(box_file), "--iterations", "8",
+                              "--reference-factor", "8", "--json", str(out), "--plot", str(plot)])
+    assert result.exit_code == 0, output
+    doc = json.loads(out.read_text())
+    assert {"mesh", "tets", "device", "frepd", "warp", "newton", "lame_mu", "lame_lambda", "solvers"} <= doc.keys()
+    assert doc["tets"] == 48 and doc["vertices"] == 27
+    assert set(doc["solvers"]) == {"frepd:direct", "frepd:chebyshev", "newton:vbd", "newton:xpbd"}
+    for name, run in doc["solvers"].items():
+        assert run["ms_per_iteration"] > 0, name
+        assert set(run["iterations_to"]) == {"1e-2", "1e-3"}
+        errors = [run["errors"][k] for k in sorted(run["errors"], key=int)]
+        assert errors[-1] < errors[0] <= 1.0 + 1e-6, name  # every solver moves towards its own x*
+    vbd = doc["solvers"]["newton:vbd"]
+    k = vbd["iterations_to"]["1e-2"]  # VBD converges fastest per iteration on this tiny box
+    assert k is not None and vbd["errors"][str(k)] < 1e-2 <= vbd["errors"][str(k - 1)]
+    assert plot.stat().st_size > 5000
+
+
+def test_bench_peers_without_newton_says_how_to_install(tmp_path, box_file, monkeypatch):
+    monkeypatch.setitem(sys.modules, "newton", None)  # import newton raises ImportError
+    result, output = _invoke(["bench", "peers", "--mesh", str(box_file), "--json", str(tmp_path / "p.json")])
+    assert result.exit_code == 2
+    assert "peers extra" in output and "pip install newton" in output and "Traceback" not in output
+    assert not (tmp_path / "p.json").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["scale", "--orders", "zigzag"], "unknown order 'zigzag'"),
+    (["scale", "--materials", "rubber"], "unknown material 'rubber'"),
+    (["scale", "--max-tets", "10"], "--max-tets must be at least"),
+    (["scale", "--json", "{tmp}/out.txt"], "unsupported file type"),
+    (["scale", "--device", "tpu"], "device 'tpu' is not available"),
+    (["frames", "--tests", "4"], "paper test 4 does not exist"),
+    (["frames", "--tests", "one"], "--tests must be comma-separated numbers"),
+    (["frames", "--frames", "0"], "--frames and --warmup must be at least 1"),
+    (["peers", "--mesh", "{tmp}/missing.vtk"], "missing.vtk"),
+    (["peers", "--mesh", "{tmp}/box.vtk", "--solvers", "frepd:magic"], "unknown solver 'frepd:magic'"),
+    (["peers", "--mesh", "{tmp}/box.vtk", "--poisson-ratio", "0.5"], "--poisson-ratio in (-1, 0.5)"),
+])
+def test_bad_arguments_exit_2_with_one_line(tmp_path, box_file, args, words):
+    args = [a.replace("{tmp}", str(box_file.parent)) for a in args]
+    if "--json" not in args:
+        args += ["--json", str(tmp_path / "out.json")]
+    result, output = _invoke(["bench", *args])
+    assert result.exit_code == 2, output
+    assert words in " ".join(output.split()) and "Traceback" not in output
+    assert not (tmp_path / "out.json").exists()
+
+
+def test_box_mesh_matches_the_reference_box():
+    X, T = box_mesh(3)
+    Xr, Tr = box_tets(3)
+    np.testing.assert_allclose(X, Xr)
+    assert np.array_equal(T, Tr)
+
+
+def test_morton_codes_interleave_bits():
+    rng = np.random.default_rng(0)
+    points = rng.random((50, 3))
+    codes = morton_codes(points)
+    lo, hi = points.min(0), points.max(0)
+    cells = np.clip(((points - lo) * ((2**21 - 1) / (hi - lo))).astype(np.int64), 0, 2**21 - 1)
+    for code, cell in zip(codes, cells, strict=True):
+        expected = sum(((int(cell[axis]) >> bit) & 1) << (3 * bit + axis) for bit in range(21) for axis in range(3))
+        assert int(code) == expected
+
+
+@pytest.mark.parametrize("method", ["morton", "rcm"])
+def test_reordered_mesh_is_the_same_mesh_with_better_locality(method):
+    X, T = box_tets(4)
+    rng = np.random.default_rng(1)
+    perm = rng.permutation(len(X))
+    Xs, Ts = X[perm], inverse_permutation(perm)[T]
+    Xn, Tn, order, element_order = reorder_mesh(Xs, Ts, method)
+    assert sorted(order.tolist()) == list(range(len(X)))
+    np.testing.assert_array_equal(Xn, Xs[order])
+    np.testing.assert_array_equal(order[Tn], Ts[element_order])  # same elements, same vertex sequence
+    spread = lambda tets: np.mean(tets.max(1) - tets.min(1))  # noqa: E731
+    assert spread(Tn) < 0.5 * spread(Ts)
+
+
+def test_reordering_changes_no_result():
+    """A float64 solve on the reordered mesh, mapped back, equals the solve on the original."""
+    X, T = box_tets(3)
+    X = X * np.array([1.3, 1.0, 1.0])
+    material = Material(youngs_modulus=1e5, poisson_ratio=0.3)
+    results = []
+    for reorder in (False, True):
+        Xm, Tm, order = X, T, np.arange(len(X))
+        if reorder:
+            Xm, Tm, order, _ = reorder_mesh(X, T, "morton")
+        builder = ModelBuilder(gravity=(0.0, -9.81, 0.0))
+        builder.add_solid(Xm, Tm, material)
+        builder.pin(np.flatnonzero(Xm[:, 1] > 0.49))
+        model = builder.finalize(precision="float64")
+        solver = PDSolver(model, "direct", iterations=30)
+        a, b = model.state(), model.state()
+        for _ in range(3):
+            solver.step(a, b, None, 1 / 60)
+            a, b = b, a
+        results.append(a.positions()[inverse_permutation(order)])
+    assert np.abs(results[0] - X).max() > 1e-3  # it moved
+    np.testing.assert_allclose(results[1], results[0], rtol=0, atol=1e-10)
