@@ -2,6 +2,7 @@
 the Ray orchestration on a local Ray with 2 CPUs (failure recorded, resume, Ctrl-C)."""
 
 import json
+import pickle
 import shutil
 import sys
 import tempfile
@@ -143,6 +144,47 @@ def test_sweep_without_ray_names_the_extra(tmp_path, monkeypatch):
     assert result.exit_code == 2 and "pip install 'frepd[cluster]'" in result.output, result.output
 
 
+def test_scene_and_mesh_files_travel_with_the_work(tmp_path):
+    import meshio
+
+    from frepd.scene.objects import box_grid
+    from frepd.sweep.variant import SceneWork
+
+    project = tmp_path / "project"
+    (project / "meshes").mkdir(parents=True)
+    rest, tets = box_grid((2, 2, 2), (0.2, 0.2, 0.2))
+    a, b, c, d = (rest[tets[:, i]] for i in range(4))
+    flipped = np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) < 0
+    tets[flipped] = tets[flipped][:, [0, 1, 3, 2]]  # positive volumes, as a mesh file should have them
+    meshio.write(project / "meshes" / "box.vtk", meshio.Mesh(rest, [("tetra", tets)]))
+    (project / "scene.toml").write_text("""[[objects]]
+source = "meshes/box.vtk"
+material = { youngs_modulus = 1e5 }
+pins = [{ region = { box = [[-0.11, -0.2, -0.2], [-0.09, 0.2, 0.2]] } }]
+""")
+    (project / "sweep.toml").write_text('scene = "scene.toml"\n[set]\n"simulation.frames" = 2\n'
+                                        '[product]\n"solver.iterations" = [4]\n[keep]\nvideo = false\n')
+    spec = load_sweep(project / "sweep.toml")
+    variants = expand(spec)
+    work = pickle.loads(pickle.dumps(SceneWork(spec, variants)))  # what Ray ships to a worker
+    shutil.rmtree(project)  # a worker on another machine has none of the files
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    summary = work(variants[0], run_dir, "cpu")
+    assert summary["status"] == "finished" and summary["frames"] == 2 and summary["iterations"] == 4
+    with np.load(run_dir / "states.npz") as states:
+        assert states["frames"].shape == (2, len(rest), 3)
+
+
+def test_a_sweep_whose_every_variant_is_invalid_stops_before_running(tmp_path):
+    from frepd.sweep.variant import SceneWork
+
+    spec = parse_sweep({"scene": "beam-twist", "product": {"objects.0.material.poisson_ratio": [0.5, 0.7]}})
+    with pytest.raises(FrepdInputError, match="every variant of the sweep is invalid, e.g.: beam-twist: "
+                                              "objects.0.material.poisson_ratio"):
+        SceneWork(spec, expand(spec))
+
+
 # -- on a local Ray (2 CPUs) ------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def local_ray():
@@ -202,16 +244,7 @@ def test_orchestration_records_failures_resumes_and_stops_on_ctrl_c(local_ray, t
     assert sorted(p.name for p in (fresh / "runs").iterdir()) == [expand(spec)[0].id]
 
 
-SCENE = """description = "a cantilever: a beam held at one end sags under gravity"
-[simulation]
-frames = 30
-[[objects]]
-source = "beam"
-material = { youngs_modulus = 1e5 }
-pins = [{ region = { box = [[-0.6, -0.2, -0.2], [-0.45, 0.2, 0.2]] } }]
-"""
-
-SWEEP = """scene = "scene.toml"
+SWEEP = """scene = "beam-twist"
 [set]
 "simulation.frames" = 3
 "render.width" = 16
@@ -224,8 +257,7 @@ video = false
 """
 
 
-def test_sweep_command_runs_a_scene_on_local_ray_and_resumes(local_ray, tmp_path):
-    (tmp_path / "scene.toml").write_text(SCENE)
+def test_sweep_command_runs_a_bundled_scene_on_local_ray_and_resumes(local_ray, tmp_path):
     (tmp_path / "sweep.toml").write_text(SWEEP)
     out = tmp_path / "out"
     command = ["sweep", str(tmp_path / "sweep.toml"), "--out", str(out), "--max-parallel", "2", "--device", "cpu"]
@@ -246,12 +278,12 @@ def test_sweep_command_runs_a_scene_on_local_ray_and_resumes(local_ray, tmp_path
         assert not (run_dir / "video.mp4").exists() and (run_dir / "states.npz").exists()  # [keep]
         with np.load(run_dir / "states.npz") as states:
             start, end = states["frames"][0], states["frames"][-1]
-        held = start[:, 0] < -0.45
+        held = start[:, 0] < -0.49
         drop = start[~held, 1] - end[~held, 1]
         assert np.abs(end[held] - start[held]).max() < 1e-6  # the pinned end stays
-        steps, dt = 4, 1 / 60  # two frames after the first, two implicit-Euler steps each
-        fall = 9.81 * dt**2 * steps * (steps + 1) / 2  # implicit-Euler free fall: the most any vertex can drop
-        assert 0.2 * fall < drop.max() < fall
+        fall = 9.81 * (1 / 60) ** 2 * 10  # implicit-Euler free fall in the 4 steps after the first frame (m)
+        assert 0.5 * fall < drop.max() < 1.5 * fall  # the free end sags (the handle tugs it a little further)
+        assert drop.min() < -0.005  # the handle has begun the twist: one side of the free end rises
     again = cli.invoke(app, [*command, "--report"])
     assert again.exit_code == 0, again.output
     assert "4 variants, 0 finished, 1 failed, 3 skipped" in again.output
