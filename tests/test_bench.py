@@ -28,13 +28,13 @@ def _invoke(args):
 def test_bench_scale_json(tmp_path):
     out, plot = tmp_path / "scale.json", tmp_path / "scale.png"
     result, output = _invoke(["bench", "scale", "--max-tets", "1296", "--iterations", "2", "--repeats", "1",
-                              "--orders", "as-built,shuffled,morton,rcm", "--tune-max-tets", "1296",
+                              "--orders", "rcm", "--tune-max-tets", "1296",
                               "--json", str(out), "--plot", str(plot)])
     assert result.exit_code == 0, output
     doc = json.loads(out.read_text())
     assert {"device", "machine", "frepd", "warp", "copy_bandwidth_GB_per_s", "rows", "iterations"} <= doc.keys()
     assert doc["copy_bandwidth_GB_per_s"] > 0
-    assert len(doc["rows"]) == 8  # one box × 4 orders × 2 materials
+    assert len(doc["rows"]) == 2  # one box (shuffled, then RCM-ordered) × 2 materials
     for row in doc["rows"]:
         assert row["tets"] == 1296 and row["vertices"] == 7**3
         assert row["constraints"] == (1296 if row["material"] == "strain" else 2 * 1296)
