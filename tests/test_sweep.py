@@ -288,3 +288,23 @@ def test_sweep_command_runs_a_bundled_scene_on_local_ray_and_resumes(local_ray, 
     assert again.exit_code == 0, again.output
     assert "4 variants, 0 finished, 1 failed, 3 skipped" in again.output
     assert (out / "report.png").stat().st_size > 20_000
+
+
+def test_cuda_sweep_without_gpus_is_refused(local_ray, tmp_path):
+    if local_ray.cluster_resources().get("GPU", 0) >= 1:
+        pytest.skip("this Ray has a GPU")
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    command = ["sweep", str(tmp_path / "sweep.toml"), "--out", str(tmp_path / "out"), "--device", "cuda"]
+    result = cli.invoke(app, command)
+    assert result.exit_code == 2 and "the Ray cluster has no GPUs" in result.output, result.output
+
+
+@pytest.mark.gpu
+def test_cuda_sweep_gives_every_task_a_gpu(local_ray, tmp_path):
+    (tmp_path / "sweep.toml").write_text('scene = "beam-twist"\n[set]\n"simulation.frames" = 3\n'
+                                         '[product]\n"solver.iterations" = [8, 16]\n[keep]\nvideo = false\n')
+    out = tmp_path / "out"
+    result = cli.invoke(app, ["sweep", str(tmp_path / "sweep.toml"), "--out", str(out), "--device", "cuda"])
+    assert result.exit_code == 0 and "2 finished" in result.output, result.output
+    for row in read_results(out):
+        assert json.loads((out / row["run_dir"] / "summary.json").read_text())["device"].startswith("cuda")

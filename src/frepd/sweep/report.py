@@ -65,6 +65,9 @@ def _plot(rows: list[dict[str, Any]], swept: list[str], path: Path) -> None:
                         label="failed")
             if numeric and min(xs) > 0 and max(xs) / min(xs) >= 10:
                 ax.set_xscale("log")
+            ys = [v for r in rows if r["status"] == "finished" and isinstance(v := _value(r.get(figure)), float)]
+            if ys and min(ys) > 0 and max(ys) / min(ys) >= 100:
+                ax.set_yscale("log")
             ax.set_xlabel(key)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)

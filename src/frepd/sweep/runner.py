@@ -87,12 +87,17 @@ def ray_session(address: str | None = None, num_cpus: int | None = None,
 
 def task_device(device: str) -> str:
     """The device the tasks simulate on: "auto" becomes "cuda" when the Ray cluster has GPUs,
-    else "cpu"; "cpu" and "cuda" are kept. Needs a connected Ray."""
+    else "cpu"; "cpu" is kept, "cuda" too where the cluster has a GPU (else FrepdInputError: the
+    tasks would wait forever). Needs a connected Ray."""
     if device not in ("auto", "cpu", "cuda"):
         raise FrepdInputError(f"--device {device}: a sweep runs on cpu, cuda or auto")
+    gpus = require_ray().cluster_resources().get("GPU", 0)
+    if device == "cuda" and gpus < 1:
+        raise FrepdInputError("--device cuda: the Ray cluster has no GPUs, so no task could start; use --device cpu "
+                              "or join GPU machines with ray start")
     if device != "auto":
         return device
-    return "cuda" if require_ray().cluster_resources().get("GPU", 0) >= 1 else "cpu"
+    return "cuda" if gpus >= 1 else "cpu"
 
 
 def run_sweep(spec: SweepSpec, out_dir: str | Path, work: Work, *, device: str = "cpu",
