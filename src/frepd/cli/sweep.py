@@ -16,8 +16,8 @@ def sweep(
     out: Path = typer.Option(..., "--out", help="Sweep folder: runs/<variant>/, results.parquet, report."),
     address: str | None = typer.Option(None, help="Ray cluster to join: auto (started on this machine with "
                                                   "ray start) or HOST:PORT; without it a local Ray is started."),
-    max_parallel: int | None = typer.Option(None, min=1, help="Most variants in flight (default: as many as "
-                                                              "Ray has CPUs or GPUs for)."),
+    max_parallel: int | None = typer.Option(None, min=1, help="Most variants in flight (default: the Ray "
+                                                              "cluster's CPUs, or GPUs with cuda)."),
     device: str = typer.Option("auto", help="cpu, cuda (one GPU per task) or auto (cuda when the cluster "
                                             "has GPUs)."),
     report: bool = typer.Option(False, "--report", help="Also write report.png and report.html."),

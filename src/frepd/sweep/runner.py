@@ -103,8 +103,8 @@ def task_device(device: str) -> str:
 def run_sweep(spec: SweepSpec, out_dir: str | Path, work: Work, *, device: str = "cpu",
               max_parallel: int | None = None, progress: Progress | None = None) -> SweepOutcome:
     """Run every variant of ``spec`` that has not finished yet in ``out_dir`` as a Ray task
-    (one GPU each on "cuda", else one CPU; at most ``max_parallel`` in flight, default: as many as
-    Ray schedules) and write ``out_dir/runs/<id>/`` and the results table. A variant whose task
+    (one GPU each on "cuda", else one CPU; at most ``max_parallel`` in flight, default: the cluster's
+    CPUs or GPUs when the sweep starts) and write ``out_dir/runs/<id>/`` and the results table. A variant whose task
     raises or reports "failed" is recorded with its reason and the sweep goes on. Ctrl-C cancels
     the tasks in flight and writes the table of what finished. Needs a connected Ray
     (:func:`ray_session`)."""
@@ -126,7 +126,9 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, work: Work, *, device: str =
     resources = {"num_gpus": 1, "num_cpus": 0} if device == "cuda" else {"num_cpus": 1}
     task = ray.remote(_variant_task).options(max_retries=0, **resources)
     work_ref = ray.put(work)
-    limit = max_parallel or len(todo) or 1
+    # In flight = running: more would only queue inside Ray and show as running on the progress bar.
+    capacity = int(ray.cluster_resources().get("GPU" if device == "cuda" else "CPU", 1))
+    limit = max_parallel or max(capacity, 1)
     pending: dict[Any, Variant] = {}
     failed = 0
     interrupted = False
