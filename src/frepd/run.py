@@ -74,6 +74,7 @@ def collider_mesh(c) -> tuple[np.ndarray, np.ndarray] | None:
         m = trimesh.creation.icosphere(subdivisions=3, radius=c.radius)
     elif c.kind == "box":
         m = trimesh.creation.box(extents=2 * np.asarray(c.half_extents))
+        m.unmerge_vertices()  # flat faces: no normals shared across the edges
     elif c.kind == "capsule":
         m = trimesh.creation.capsule(height=2 * c.half_height, radius=c.radius, count=[24, 24])
         m.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))  # z axis → y axis

@@ -135,8 +135,8 @@ class SceneSim:
             return Camera(tuple(c.eye), tuple(c.target), tuple(c.up), c.fov)
         V = np.concatenate([o.vertices for o in self.objects])
         lo, hi = V.min(axis=0), V.max(axis=0)
-        for collider in self.colliders:
-            if collider.kind in ("sphere", "box", "capsule"):
+        for collider in self.colliders:  # moving tools are framed too (static colliders may be large)
+            if getattr(collider, "keys", None):
                 reach = {"sphere": lambda k: k.radius, "box": lambda k: float(np.linalg.norm(k.half_extents)),
                          "capsule": lambda k: k.radius + k.half_height}[collider.kind](collider)
                 lo = np.minimum(lo, np.asarray(collider.center) - reach)
