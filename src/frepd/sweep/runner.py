@@ -13,6 +13,7 @@ import shutil
 import tempfile
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,17 +103,19 @@ def task_device(device: str) -> str:
 
 def run_sweep(spec: SweepSpec, out_dir: str | Path, work: Work, *, device: str = "cpu",
               max_parallel: int | None = None, progress: Progress | None = None) -> SweepOutcome:
-    """Run every variant of ``spec`` that has not finished yet in ``out_dir`` as a Ray task
-    (one GPU each on "cuda", else one CPU; at most ``max_parallel`` in flight, default: the cluster's
-    CPUs or GPUs when the sweep starts) and write ``out_dir/runs/<id>/`` and the results table. A variant whose task
-    raises or reports "failed" is recorded with its reason and the sweep goes on. Ctrl-C cancels
-    the tasks in flight and writes the table of what finished. Needs a connected Ray
-    (:func:`ray_session`)."""
+    """Run every variant of ``spec`` that has not finished yet in ``out_dir`` as a Ray task and
+    write ``out_dir/runs/<id>/`` and the results table. A task asks for one GPU on "cuda", else
+    one CPU; at most ``max_parallel`` are in flight (default: the cluster's CPUs, or GPUs, when
+    the sweep starts). A variant whose task raises or reports "failed" is recorded with its
+    reason and the sweep goes on. Ctrl-C cancels the tasks in flight and writes the table of what
+    finished. Needs a connected Ray (:func:`ray_session`)."""
     ray = require_ray()
     variants = expand(spec)
     out = Path(out_dir)
     runs = out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
+    for staging in runs.glob(".*"):  # half-written run directories of a driver that was killed
+        shutil.rmtree(staging, ignore_errors=True)
     previous = {row["variant"]: row for row in read_results(out)}
     rows: dict[str, dict[str, Any]] = {}
     todo: list[Variant] = []
@@ -141,11 +144,11 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, work: Work, *, device: str =
             progress(len(rows), len(pending), failed, len(variants))
 
     try:
-        queue = list(todo)
+        queue = deque(todo)
         report()
         while queue or pending:
             while queue and len(pending) < limit:
-                variant = queue.pop(0)
+                variant = queue.popleft()
                 pending[task.remote(work_ref, variant, device)] = variant
             report()
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.5)
