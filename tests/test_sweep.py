@@ -66,6 +66,7 @@ def test_bare_dotted_keys_equal_quoted_ones_and_no_tables_give_one_variant(tmp_p
     ('scene = "s"\n[set]\n"a" = 1\n[product]\n"a" = [1, 2]', "'a' is in both [set] and [product]"),
     ('scene = "s"\n[zip]\n"a" = [1, 1]\n"b" = [2, 2]', "variant(s) repeat another one"),
     ('scene = "s"\n[keep]\nvideo = "maybe"', "key 'keep.video': Input should be a valid boolean"),
+    ('scene = "s"\n[product]\n"a" = [1979-05-27, 1980-01-01]', "'a' holds a date or time"),
     ('scene = "missing.toml"', "key 'scene': the scene file"),
     ('scene = = "s"', "not valid TOML"),
 ])

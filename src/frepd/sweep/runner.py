@@ -58,7 +58,8 @@ def ray_session(address: str | None = None, num_cpus: int | None = None,
                 temp_dir: str | Path | None = None) -> Iterator[Any]:
     """Connect to Ray for the duration of the block and shut it down afterwards.
 
-    ``address`` None starts a local Ray with ``num_cpus`` (default: every core of this machine)
+    ``address`` None starts a local Ray with ``num_cpus`` (default: the cores this machine or
+    container has, as Ray detects them)
     whose files go to ``temp_dir`` (default: Ray's own); "auto" joins the cluster started on this
     machine with ``ray start``; "HOST:PORT" joins that head node (``ray://HOST:10001`` for Ray
     Client). Workers' output stays in Ray's log files so the progress bar stays readable. When
@@ -72,8 +73,7 @@ def ray_session(address: str | None = None, num_cpus: int | None = None,
              "configure_logging": True}
     try:
         if address is None:
-            ray.init(num_cpus=num_cpus or os.cpu_count(), _temp_dir=None if temp_dir is None else str(temp_dir),
-                     **quiet)
+            ray.init(num_cpus=num_cpus, _temp_dir=None if temp_dir is None else str(temp_dir), **quiet)
         else:
             quiet.pop("include_dashboard")  # a property of the cluster, not of this driver
             ray.init(address=address, **quiet)

@@ -16,6 +16,7 @@ A sweep file is TOML (see docs/sweeps.md)::
 
 from __future__ import annotations
 
+import datetime
 import difflib
 import hashlib
 import itertools
@@ -77,6 +78,14 @@ class SweepSpec(BaseModel):
             if not all(_SEGMENT.fullmatch(segment) for segment in key.split(".")):
                 raise ValueError(f"'{key}' is not a dotted scene key path such as \"solver.iterations\" or "
                                  "\"objects.0.material.youngs_modulus\"")
+        return table
+
+    @field_validator("fixed", "product", "zipped", mode="after")
+    @classmethod
+    def _check_values(cls, table: dict[str, Any]) -> dict[str, Any]:
+        for key, value in table.items():
+            if "datetime" in _canonical_kinds(value):
+                raise ValueError(f"'{key}' holds a date or time; scene values are numbers, text, booleans and lists")
         return table
 
     @field_validator("product", "zipped", mode="after")
@@ -212,6 +221,15 @@ def _kind(value: Any) -> str:
     if isinstance(value, int | float):
         return "number"
     return "text" if isinstance(value, str) else type(value).__name__
+
+
+def _canonical_kinds(value: Any) -> set[str]:
+    """The kinds of every value nested in ``value`` ("datetime" for TOML dates and times)."""
+    if isinstance(value, list):
+        return set().union(*map(_canonical_kinds, value)) if value else set()
+    if isinstance(value, dict):
+        return _canonical_kinds(list(value.values()))
+    return {"datetime" if isinstance(value, datetime.date | datetime.time) else _kind(value)}
 
 
 def _canonical(value: Any) -> str:
