@@ -24,10 +24,11 @@ Mat77 = wp.types.matrix(shape=(7, 7), dtype=Real)
 _BINOMIAL = [[math.comb(j, k) for k in range(7)] for j in range(7)]
 TO_BERNSTEIN = wp.constant(Mat77(*[_BINOMIAL[j][k] / _BINOMIAL[6][k] for j in range(7) for k in range(7)]))
 # Root isolation: dyadic subdivision down to 2^-MAX_LEVEL of a breakpoint interval, then
-# bisection of the isolated root to the working precision.
+# safeguarded Newton on the isolated root down to ROOT_TOLERANCE of the interval.
 MAX_LEVEL = wp.constant(16 if precision_of(__name__) == "float32" else 30)
 MAX_VISITS = wp.constant(160)
-BISECTION_STEPS = wp.constant(28 if precision_of(__name__) == "float32" else 56)
+REFINE_STEPS = wp.constant(32 if precision_of(__name__) == "float32" else 64)
+ROOT_TOLERANCE = wp.constant(Real(4.0e-7 if precision_of(__name__) == "float32" else 1.0e-15))
 # Breakpoints closer than this fraction of the segment to the current one count as passed.
 BREAK_TOLERANCE = wp.constant(Real(1.0e-5 if precision_of(__name__) == "float32" else 1.0e-11))
 
@@ -96,18 +97,32 @@ def leaves(inside: bool, value: Real) -> bool:
 
 
 @wp.func
-def bisect_crossing(c: Poly, inside: bool, lo: Real, hi: Real) -> Real:
-    """A point where the polynomial leaves the side ``inside`` between lo (on that side) and hi
-    (across), to the working precision."""
+def refine_crossing(c: Poly, inside: bool, lo: Real, hi: Real) -> Real:
+    """The point where the polynomial leaves the side ``inside`` between lo (on that side) and hi
+    (across), to the working precision: Newton steps kept inside the shrinking bracket, a
+    bisection wherever a step would leave it."""
     a = lo
     b = hi
-    for _ in range(BISECTION_STEPS):
-        mid = Real(0.5) * (a + b)
-        if leaves(inside, poly_value(c, mid)):
-            b = mid
+    x = Real(0.5) * (lo + hi)
+    for _ in range(REFINE_STEPS):
+        value = c[6]
+        slope = Real(0.0)
+        for k in range(5, -1, -1):
+            slope = slope * x + value
+            value = value * x + c[k]
+        if leaves(inside, value):
+            b = x
         else:
-            a = mid
-    return Real(0.5) * (a + b)
+            a = x
+        step = x
+        if slope != Real(0.0):
+            step = x - value / slope
+        if not (step > a and step < b):
+            step = Real(0.5) * (a + b)
+        if wp.abs(step - x) <= ROOT_TOLERANCE or b - a <= ROOT_TOLERANCE:
+            return step
+        x = step
+    return x
 
 
 @wp.func
@@ -118,7 +133,7 @@ def first_crossing(c: Poly, inside: bool) -> Real:
     Depth-first walk over the dyadic intervals [j 2^-l, (j+1) 2^-l], left to right, without a
     stack: an interval whose Bernstein coefficients all lie on the starting side holds no crossing
     and is skipped; one whose coefficients change side exactly once holds exactly one crossing,
-    which is bisected; any other is split in two. Intervals of 2^-MAX_LEVEL are settled by their
+    which is refined; any other is split in two. Intervals of 2^-MAX_LEVEL are settled by their
     end and middle values (a dip thinner than that may be skipped)."""
     level = int(0)
     index = int(0)
@@ -136,17 +151,17 @@ def first_crossing(c: Poly, inside: bool) -> Real:
                 changes = changes + 1
                 across = side
         if changes == 1:
-            return bisect_crossing(c, inside, s0, s0 + w)
+            return refine_crossing(c, inside, s0, s0 + w)
         if changes > 1:
             if level < MAX_LEVEL:
                 level = level + 1
                 index = 2 * index
                 continue
             if across:
-                return bisect_crossing(c, inside, s0, s0 + w)
+                return refine_crossing(c, inside, s0, s0 + w)
             mid = s0 + Real(0.5) * w
             if leaves(inside, poly_value(c, mid)):
-                return bisect_crossing(c, inside, s0, mid)
+                return refine_crossing(c, inside, s0, mid)
         # no crossing in this interval: move on to the next one on its right
         while index % 2 == 1:
             index = index // 2
