@@ -99,8 +99,10 @@ def test_bad_files(tmp_path):
     junk.write_bytes(b"\x00\x01garbage\xff" * 10)
     with pytest.raises(FrepdInputError, match="junk.obj"):
         load_surface(junk)
-    with pytest.raises(FrepdInputError, match="unknown mesh type"):
+    with pytest.raises(FrepdInputError, match="does not exist"):
         load_solid(tmp_path / "x.xyz")
+    with pytest.raises(FrepdInputError, match="is a folder, not a file"):
+        load_solid(tmp_path)
     (tmp_path / "x.xyz").write_text("1 2 3")
     with pytest.raises(FrepdInputError, match="unknown mesh type"):
         load_solid(tmp_path / "x.xyz")

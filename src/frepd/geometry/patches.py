@@ -130,7 +130,7 @@ class PatchObject:
             bad = np.flatnonzero((np.abs(pert[key].reshape(k, -1)) > MAX_RELATIVE_SIZE * size).any(axis=1))
             if bad.size:
                 value = float(np.abs(pert[key].reshape(k, -1)[bad[0]]).max())
-                raise FrepdInputError(self._where(int(bad[0])) + f" has a '{key}' of {value:.3g} m, more than "
+                raise FrepdInputError(self._where(int(bad[0])) + f" has '{key}' {value:.3g} m, more than "
                                       f"{MAX_RELATIVE_SIZE:g} times the object's size ({size:.3g} m); "
                                       "give lengths in metres at the object's scale")
         out = np.flatnonzero((pert["patch"] < 0) | (pert["patch"] >= self.patch_count))

@@ -25,10 +25,10 @@ def check_output_path(path: str | Path, suffixes: tuple[str, ...] | None = None,
         if p.exists() and not p.is_dir():
             raise FrepdInputError(f"{option} {p} is a file, not a folder; give a folder path")
     else:
-        if suffixes is not None and p.suffix.lower() not in suffixes:
-            raise FrepdInputError(f"{option} {p}: unsupported file type '{p.suffix}'; use one of {', '.join(suffixes)}")
         if p.is_dir():
             raise FrepdInputError(f"{option} {p} is an existing folder; give a file name")
+        if suffixes is not None and p.suffix.lower() not in suffixes:
+            raise FrepdInputError(f"{option} {p}: unsupported file type '{p.suffix}'; use one of {', '.join(suffixes)}")
     parent = p if directory else p.parent
     while not parent.exists():  # the nearest existing ancestor must be a writable folder
         parent = parent.parent

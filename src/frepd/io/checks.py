@@ -119,8 +119,8 @@ def check_closed(V: np.ndarray, F: np.ndarray, name: str) -> tuple[np.ndarray, n
 
 
 def _segments_cross_triangles(P0, P1, A, B, C, tolerance: float) -> np.ndarray:
-    """Möller–Trumbore for K segment/triangle pairs: True where segment P0→P1 passes through
-    the interior of triangle ABC (touching within ``tolerance`` does not count)."""
+    """Möller–Trumbore for K segment/triangle pairs: True where segment P0→P1 meets triangle
+    ABC, touching within ``tolerance`` (of the edge and the triangle) included."""
     d, e1, e2 = P1 - P0, B - A, C - A
     h = np.cross(d, e2)
     det = np.einsum("ij,ij->i", e1, h)
@@ -131,21 +131,22 @@ def _segments_cross_triangles(P0, P1, A, B, C, tolerance: float) -> np.ndarray:
     q = np.cross(s, e1)
     v = f * np.einsum("ij,ij->i", d, q)
     t = f * np.einsum("ij,ij->i", e2, q)
-    lo, hi = tolerance, 1.0 - tolerance
-    return ok & (u > lo) & (v > lo) & (u + v < hi) & (t > lo) & (t < hi)
+    lo, hi = -tolerance, 1.0 + tolerance
+    return ok & (u >= lo) & (v >= lo) & (u + v <= hi) & (t >= lo) & (t <= hi)
 
 
 def self_intersection(V: np.ndarray, F: np.ndarray, block: int = 2048) -> tuple[int, int] | None:
     """A pair of faces (i, j) that share no vertex and cross each other, or None.
 
-    Broad phase: sweep over the faces' bounding boxes along x, then overlap in y and z;
-    narrow phase: an edge of one face through the interior of the other (Möller–Trumbore).
-    Touching and coplanar overlaps are not reported."""
+    Broad phase: sweep over the faces' bounding boxes along the longest axis, then overlap in all three;
+    narrow phase: an edge of one face meets the other (Möller–Trumbore), touching included
+    (a vertex on a face it does not belong to breaks a TetGen surface as much as a crossing).
+    Coplanar overlaps are not reported."""
     P = V[F]
     lo, hi = P.min(axis=1), P.max(axis=1)
-    order = np.argsort(lo[:, 0], kind="stable")
-    lo_sorted_x = lo[order, 0]
-    ends = np.searchsorted(lo_sorted_x, hi[order, 0], side="right")  # faces starting before this one ends
+    axis = int(np.argmax(V.max(axis=0) - V.min(axis=0)))  # sweep along the longest side: fewest overlaps
+    order = np.argsort(lo[:, axis], kind="stable")
+    ends = np.searchsorted(lo[order, axis], hi[order, axis], side="right")  # faces starting before this one ends
     tolerance = 1e-9
     for start in range(0, len(F), block):
         rows = np.arange(start, min(start + block, len(F)))
@@ -156,7 +157,7 @@ def self_intersection(V: np.ndarray, F: np.ndarray, block: int = 2048) -> tuple[
         offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
         b_sorted = a_sorted + 1 + offsets
         a, b = order[a_sorted], order[b_sorted]
-        keep = ((lo[a, 1:] <= hi[b, 1:]) & (lo[b, 1:] <= hi[a, 1:])).all(axis=1)
+        keep = ((lo[a] <= hi[b]) & (lo[b] <= hi[a])).all(axis=1)
         a, b = a[keep], b[keep]
         shares = (F[a][:, :, None] == F[b][:, None, :]).any(axis=(1, 2))
         a, b = a[~shares], b[~shares]
@@ -178,6 +179,6 @@ def check_no_self_intersection(V: np.ndarray, F: np.ndarray, name: str) -> None:
     """Refuse a closed surface whose faces cross, naming a pair: TetGen cannot mesh it."""
     pair = self_intersection(V, F)
     if pair is not None:
-        raise FrepdInputError(f"surface '{name}' intersects itself (faces {pair[0]} and {pair[1]} cross), so TetGen "
-                              "cannot fill it; repair the surface, or use the fTetWild mesher (--mesher ftetwild, "
-                              "pip install 'frepd[ftetwild]'), which remeshes it")
+        raise FrepdInputError(f"surface '{name}' intersects itself (faces {pair[0]} and {pair[1]} cross or touch), "
+                              "so TetGen cannot fill it; repair the surface, or use the fTetWild mesher "
+                              "(--mesher ftetwild, pip install 'frepd[ftetwild]'), which remeshes it")

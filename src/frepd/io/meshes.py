@@ -122,15 +122,18 @@ def tetrahedralize(V: np.ndarray, F: np.ndarray, quality: bool = False, name: st
     V, F = check_closed(*check_surface(V, F, name), name)
     if mesher == "tetgen":
         check_no_self_intersection(V, F, name)
-    nodes, tets = _run_mesher(mesher, V, F, quality, name)
+    nodes, tets = run_mesher(mesher, V, F, quality, name)
     if len(tets) == 0:
         raise FrepdInputError(f"{MESHER_NAMES[mesher]} made no tetrahedra from '{name}'; check that the surface "
                               "encloses a volume")
     return nodes, tets
 
 
-def _run_mesher(mesher: str, V: np.ndarray, F: np.ndarray, quality: bool, name: str):
-    """Run ``frepd.io.mesher_process`` on (V, F) in a temporary folder and read its result."""
+def run_mesher(mesher: str, V: np.ndarray, F: np.ndarray, quality: bool, name: str):
+    """Tetrahedralize (V N×3 m, F M×3) with ``mesher`` in a child process (``frepd.io.mesher_process``)
+    inside a temporary folder, without the checks of :func:`tetrahedralize`: a crash of the native
+    library becomes a FrepdInputError, and the library's files stay in that folder. Returns
+    (nodes K×3 m, tets T×4)."""
     import importlib.util
 
     label = MESHER_NAMES[mesher]
