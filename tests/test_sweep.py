@@ -186,6 +186,20 @@ def test_a_sweep_whose_every_variant_is_invalid_stops_before_running(tmp_path):
         SceneWork(spec, expand(spec))
 
 
+@pytest.mark.parametrize("address, message", [("nonsense", "give auto, HOST:PORT or ray://HOST:PORT"),
+                                              ("127.0.0.1:{port}", "no Ray head answers there")])
+def test_an_unreachable_ray_address_fails_at_once(address, message):
+    import socket
+
+    from frepd.sweep.runner import ray_session
+
+    with socket.socket() as probe:  # a port nothing listens on any more
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    with pytest.raises(FrepdInputError, match=message), ray_session(address.format(port=port)):
+        pass
+
+
 # -- on a local Ray (2 CPUs) ------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def local_ray():

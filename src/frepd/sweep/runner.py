@@ -10,6 +10,7 @@ import contextlib
 import logging
 import os
 import shutil
+import socket
 import tempfile
 import time
 import traceback
@@ -58,14 +59,16 @@ def ray_session(address: str | None = None, num_cpus: int | None = None,
                 temp_dir: str | Path | None = None) -> Iterator[Any]:
     """Connect to Ray for the duration of the block and shut it down afterwards.
 
-    ``address`` None starts a local Ray with ``num_cpus`` (default: the cores this machine or
-    container has, as Ray detects them)
-    whose files go to ``temp_dir`` (default: Ray's own); "auto" joins the cluster started on this
-    machine with ``ray start``; "HOST:PORT" joins that head node (``ray://HOST:10001`` for Ray
-    Client). Workers' output stays in Ray's log files so the progress bar stays readable. When
-    this process is already connected (``ray.init`` called by the caller), that connection is
-    used and left open."""
+    ``address`` None starts a local Ray with ``num_cpus`` (default: the cores of this machine or
+    container, as Ray detects them) whose files go to ``temp_dir`` (default: Ray's own); "auto"
+    joins the cluster started on this machine with ``ray start``; "HOST:PORT" joins that head
+    node (``ray://HOST:10001`` for Ray Client); an address nobody answers is a FrepdInputError
+    within seconds. Workers' output stays in Ray's log files so the progress bar stays readable.
+    When this process is already connected (``ray.init`` called by the caller), that connection
+    is used and left open."""
     ray = require_ray()
+    if address is not None and address != "auto":
+        _check_reachable(address)
     if ray.is_initialized():
         yield ray
         return
@@ -84,6 +87,19 @@ def ray_session(address: str | None = None, num_cpus: int | None = None,
         yield ray
     finally:
         ray.shutdown()
+
+
+def _check_reachable(address: str) -> None:
+    """Fail in seconds, not minutes (Ray retries a dead address for a long time): the head's port
+    must accept a connection."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise FrepdInputError(f"--address {address}: give auto, HOST:PORT or ray://HOST:PORT")
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as exc:
+        raise FrepdInputError(f"--address {address}: no Ray head answers there ({exc.strerror or exc}); start one "
+                              "with 'ray start --head' or leave --address out for a local Ray") from None
 
 
 def task_device(device: str) -> str:
