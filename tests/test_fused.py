@@ -1,4 +1,5 @@
-"""The fused strain + volume kernel writes exactly what the two separate projections write."""
+"""The fused strain + volume kernel writes what the two separate projections write (float64, to
+rounding), and the eigenvalue-free rotation of the strain projection equals the polar rotation."""
 
 import numpy as np
 import pytest
@@ -73,8 +74,8 @@ def test_fused_equals_separate_projections(limits):
         slots, energy = _separate(model, q, c)
         fused_slots, fused_energy = _fused(model, q, c)
         assert np.all(np.isfinite(slots)) and energy.min() >= 0 and energy.max() > 0
-        np.testing.assert_allclose(fused_slots, slots, rtol=1e-12, atol=1e-12 * np.abs(slots).max())
-        np.testing.assert_allclose(fused_energy, energy, rtol=1e-12, atol=1e-12 * energy.max())
+        np.testing.assert_allclose(fused_slots, slots, rtol=1e-10, atol=1e-10 * np.abs(slots).max())
+        np.testing.assert_allclose(fused_energy, energy, rtol=1e-10, atol=1e-10 * energy.max())
 
 
 def test_fused_with_solids_without_volume_constraints():
@@ -90,11 +91,46 @@ def test_fused_with_solids_without_volume_constraints():
     q = wp.array(_deformed(model, 7), dtype=model.types.Vec3)
     slots, energy = _separate(model, q, c)
     fused_slots, fused_energy = _fused(model, q, c)
-    np.testing.assert_allclose(fused_slots, slots, rtol=1e-12, atol=1e-12 * np.abs(slots).max())
-    np.testing.assert_allclose(fused_energy, energy, rtol=1e-12, atol=1e-12 * energy.max())
+    np.testing.assert_allclose(fused_slots, slots, rtol=1e-10, atol=1e-10 * np.abs(slots).max())
+    np.testing.assert_allclose(fused_energy, energy, rtol=1e-10, atol=1e-10 * energy.max())
 
 
 def test_volume_index_refuses_a_volume_tet_without_strain():
     c = kernel_module("constraints", "float64")
     with pytest.raises(ValueError, match="no strain constraint"):
         c.volume_index_of(np.array([[0, 1, 2, 3]]), np.array([[0, 1, 2, 4]]))
+
+
+def _rotation_kernels(precision: str):
+    c = kernel_module("constraints", precision)
+    polar = kernel_module("polar", precision)
+    t = c.T
+
+    @wp.kernel(module="unique")
+    def rotations(G: wp.array(dtype=t.Mat33), fast: wp.array(dtype=t.Mat33), reference: wp.array(dtype=t.Mat33)):
+        i = wp.tid()
+        fast[i] = c.rotation_without_eigenvalues(G[i])
+        reference[i] = polar.polar_rotation(G[i])
+
+    return t, rotations
+
+
+@pytest.mark.parametrize("precision, tolerance", [("float32", 2e-5), ("float64", 1e-9)])
+def test_rotation_without_eigenvalues_equals_the_polar_rotation(precision, tolerance):
+    """Near rotations, large stretches, nearly flat and inverted gradients (the SVD fallback)."""
+    rng = np.random.default_rng(3)
+    n = 600
+    Q = np.linalg.qr(rng.standard_normal((n, 3, 3)))[0]
+    W = np.linalg.qr(rng.standard_normal((n, 3, 3)))[0]
+    s = np.exp(rng.uniform(-1.2, 1.2, (n, 3)))
+    s[: n // 6, 2] *= 1e-3  # nearly flat
+    s[n // 6: n // 3, 2] *= -1  # inverted
+    s[n // 3: n // 2] = 1 + 1e-3 * rng.standard_normal((n // 6, 3))  # near rotations
+    G = Q @ (s[:, :, None] * np.transpose(W, (0, 2, 1)))
+    t, rotations = _rotation_kernels(precision)
+    a = wp.array(G, dtype=t.Mat33)
+    fast, reference = wp.zeros_like(a), wp.zeros_like(a)
+    wp.launch(rotations, n, inputs=[a], outputs=[fast, reference])
+    R = fast.numpy().astype(np.float64)
+    np.testing.assert_allclose(R, reference.numpy(), rtol=0, atol=tolerance)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=10 * tolerance)

@@ -23,6 +23,9 @@ INVARIANTS_MIN_RATIO = polar.INVARIANTS_MIN_RATIO
 NEWTON_STEPS = polar.VOLUME_PROJECTION_NEWTON_STEPS
 NEWTON_LOW, NEWTON_HIGH = polar.VOLUME_NEWTON_LOW, polar.VOLUME_NEWTON_HIGH
 NEWTON_TOLERANCE = polar.VOLUME_TOLERANCE
+# tr U by Newton's method on its quartic: converged to rounding within 8 steps from sqrt(3 tr C)
+TRACE_NEWTON_STEPS = 8
+TRACE_TOLERANCE = 1.0e-7 if precision_of(__name__) == "float32" else 1.0e-15
 
 
 @wp.func
@@ -54,6 +57,36 @@ def half_squared_distance(G: Mat33, P: Mat33, w: Real) -> Real:
     return Real(0.5) * w * wp.ddot(d, d)
 
 
+@wp.func
+def rotation_without_eigenvalues(G: Mat33) -> Mat33:
+    """polar.polar_rotation(G) without the trigonometric eigenvalues of C = GᵀG.
+
+    The invariants of U = sqrt(C) follow from those of C: i3 = det G, i1 = tr U is the largest
+    root of x⁴ - 2 I x² - 8 i3 x + (I² - 4 II) (I, II the invariants of C), found by Newton's
+    method from sqrt(3 I) ≥ i1, where the quartic is convex (monotone, quadratic convergence),
+    and i2 = (i1² - I)/2; then R = G U⁻¹ as in polar.rotation_from_invariants. The eigenvalue
+    ratio test becomes the bound λmin/λmax ≥ 4 det C / I³; below it (and for inverted elements)
+    the SVD path of polar.polar_rotation takes over."""
+    C = wp.transpose(G) * G
+    trace = C[0, 0] + C[1, 1] + C[2, 2]
+    volume = wp.determinant(G)
+    if volume <= Real(0.0) or Real(4.0) * volume * volume <= Real(INVARIANTS_MIN_RATIO) * trace * trace * trace:
+        return polar.polar_rotation(G)
+    constant = Real(2.0) * wp.ddot(C, C) - trace * trace  # I² - 4 II, without cancellation
+    x = wp.sqrt(Real(3.0) * trace)
+    for _ in range(TRACE_NEWTON_STEPS):
+        x2 = x * x
+        f = (x2 - Real(2.0) * trace) * x2 - Real(8.0) * volume * x + constant
+        df = Real(4.0) * ((x2 - trace) * x - Real(2.0) * volume)
+        step = f / df
+        x = x - step
+        if step <= Real(TRACE_TOLERANCE) * x:
+            break
+    i2 = Real(0.5) * (x * x - trace)
+    eye = wp.identity(n=3, dtype=Real)
+    return G * (wp.inverse(C * x + eye * volume) * (C + eye * i2))
+
+
 @wp.kernel
 def project_tets(
     q: wp.array(dtype=Vec3),
@@ -73,7 +106,10 @@ def project_tets(
     lim = limits[c]
     P = G
     if mode == STRAIN:
-        P = polar.project_strain(G, lim[0], lim[1])
+        if lim[0] >= Real(1.0) and lim[1] <= Real(1.0):
+            P = rotation_without_eigenvalues(G)
+        else:
+            P = polar.project_strain(G, lim[0], lim[1])
     else:
         P = polar.project_volume(G, lim[0], lim[1])
     w = weights[c]
@@ -136,15 +172,23 @@ def project_strain_volume(
     energy: wp.array(dtype=Real),
 ):
     """Strain constraint c and, where volume_index[c] = v >= 0, volume constraint v of the
-    same tetrahedron, from one G and one rotation: writes exactly what ``project_tets`` with
-    STRAIN (over the strain group) and with VOLUME (over the volume group) write."""
+    same tetrahedron, from one G and one rotation: writes what ``project_tets`` with STRAIN
+    (over the strain group) and with VOLUME (over the volume group) write, the volume part
+    exactly and the strain part to rounding (its rotation comes from the eigenvalues of GᵀG
+    that the volume projection needs, rather than from rotation_without_eigenvalues)."""
     c = wp.tid()
     B = dm_inv[c]
     G = tet_gradient(q, tets[c], B)
+    v = volume_index[c]
     C = wp.transpose(G) * G
-    lam = polar.sym_eigenvalues(C)
+    lam = Vec3()
     volume = wp.determinant(G)
-    R = rotation_of(G, C, lam, volume)
+    R = G
+    if v >= 0:
+        lam = polar.sym_eigenvalues(C)
+        R = rotation_of(G, C, lam, volume)
+    else:
+        R = rotation_without_eigenvalues(G)
     lim = strain_limits[c]
     P = R
     if lim[0] < Real(1.0) or lim[1] > Real(1.0):
@@ -152,7 +196,6 @@ def project_strain_volume(
     w = strain_weights[c]
     write_tet_slots(B, P, w, strain_slot_offset + 4 * c, slots)
     energy[strain_offset + c] = half_squared_distance(G, P, w)
-    v = volume_index[c]
     if v >= 0:
         vlim = volume_limits[v]
         Pv = volume_projection_from(G, C, lam, volume, R, vlim[0], vlim[1])
