@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from frepd.bench import machine_description
-from frepd.bench.scale import software_versions
+from frepd.bench.scale import run_context
 from frepd.errors import FrepdInputError
 from frepd.geometry.field import PatchField
 from frepd.geometry.tessellate import Tessellator
@@ -121,7 +121,7 @@ def run_frames(tests=TESTS, device: str = "cpu", precision: str = "float32", fra
             progress(f"paper test {t}")
         rows.append(run_test(t, device, precision, frames, warmup))
     return {"benchmark": "frames", "device": str(wp.get_device(device)), "precision": precision,
-            "machine": machine_description(), **software_versions(), "dt": DT, "iterations": ITERATIONS,
+            "machine": machine_description(), **run_context(), "dt": DT, "iterations": ITERATIONS,
             "tessellation_level": LEVEL, "image": [WIDTH, HEIGHT], "frames": frames, "warmup": warmup,
             "material": {"youngs_modulus": MATERIAL.youngs_modulus, "poisson_ratio": MATERIAL.poisson_ratio,
                          "density": MATERIAL.density, "thickness": MATERIAL.thickness},

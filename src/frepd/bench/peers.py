@@ -28,7 +28,7 @@ import numpy as np
 
 from frepd.bench import machine_description
 from frepd.bench.convergence import normalize, stretch_and_twist
-from frepd.bench.scale import software_versions
+from frepd.bench.scale import run_context
 from frepd.errors import FrepdInputError
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
@@ -175,7 +175,7 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
     mu, lam = material.lame
     result = {"benchmark": "peers", "mesh": str(mesh), "vertices": int(len(rest)), "tets": int(len(tets)),
               "device": str(wp.get_device(device)), "precision": precision, "machine": machine_description(),
-              **software_versions(), "newton": newton.__version__ if any(s.startswith("newton:") for s in solvers)
+              **run_context(), "newton": newton.__version__ if any(s.startswith("newton:") for s in solvers)
               else None, "dt": DT, "youngs_modulus": youngs_modulus, "poisson_ratio": poisson_ratio,
               "lame_mu": mu, "lame_lambda": lam, "density": DENSITY, "iterations": iterations,
               "reference_iterations": reference_factor * iterations, "xpbd_relaxation": XPBD_RELAXATION,

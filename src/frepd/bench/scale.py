@@ -36,13 +36,16 @@ DEFAULT_TUNE_MAX_TETS = 12_000
 COPY_ELEMENTS = 1 << 23  # 8M vec3 (96 MB in float32) per buffer: far beyond any cache
 
 
-def software_versions() -> dict:
-    """Versions of frepd and Warp, for benchmark records."""
+def run_context() -> dict:
+    """Versions of frepd and Warp and the machine's 1-minute load average when a benchmark
+    starts (on a shared machine, timings scale with it), for benchmark records."""
+    import os
+
     import warp as wp
 
     import frepd
 
-    return {"frepd": frepd.__version__, "warp": wp.config.version}
+    return {"frepd": frepd.__version__, "warp": wp.config.version, "load_average": os.getloadavg()[0]}
 
 
 def box_mesh(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -238,7 +241,7 @@ def run_scale(device: str = "cpu", precision: str = "float32", max_tets: int = D
         meshes.append((Path(mesh).name, *load_solid(mesh)))
     started = time.perf_counter()
     result = {"benchmark": "scale", "device": str(wp.get_device(device)), "precision": precision,
-              "machine": machine_description(), **software_versions(), "dt": DT, "rho": RHO, "gamma": GAMMA,
+              "machine": machine_description(), **run_context(), "dt": DT, "rho": RHO, "gamma": GAMMA,
               "iterations": iterations, "repeats": repeats, "tune_max_tets": tune_max_tets,
               "time_limit_s": time_limit, "rows": [], "skipped": []}
     if progress:
