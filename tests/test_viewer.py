@@ -45,7 +45,7 @@ def wait_for(condition, timeout: float, what: str, interval: float = 0.1):
 @pytest.fixture(scope="module")
 def sheet_scene(tmp_path_factory) -> Path:
     """A 0.6 m × 0.4 m free-form sheet (12×8 squares, a bump or dent per patch) pinned along its
-    x-min edge, without gravity, so it stays flat until the test pulls it."""
+    x-min edge and lying on the ground, where it settles at once and stays until pulled."""
     folder = tmp_path_factory.mktemp("viewer_scene")
     nx, nz = 12, 8
     x, z = np.meshgrid(np.linspace(-0.3, 0.3, nx + 1), np.linspace(-0.2, 0.2, nz + 1), indexing="ij")
@@ -61,7 +61,7 @@ def sheet_scene(tmp_path_factory) -> Path:
 [simulation]
 fps = 30
 substeps = 1
-gravity = [0.0, 0.0, 0.0]
+damping = 4.0
 
 [solver]
 iterations = 32
@@ -71,12 +71,12 @@ name = "sheet"
 source = "sheet.obj"
 kind = "shell"
 perturbations = { per_patch = 1, amplitude = 0.3, seed = 3 }
-material = { youngs_modulus = 1e5, density = 200, thickness = 0.005 }
+material = { youngs_modulus = 1e6, density = 200, thickness = 0.005 }
 pins = [{ name = "left edge", region = { box = [[-0.31, -1, -1], [-0.29, 1, 1]] } }]
 
 [[colliders]]
 kind = "ground"
-height = -0.3
+height = -0.002
 """)
     return folder / "sheet.toml"
 
@@ -109,9 +109,11 @@ def project(client_camera, point: np.ndarray, width: int, height: int) -> tuple[
     return 0.5 * width + focal * p[0] / p[2], 0.5 * height + focal * p[1] / p[2]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="class")
 def served(sheet_scene):
-    """(viewer, browser, client) with the sheet scene served on a free port and opened in Chromium."""
+    """(viewer, browser, client) with the sheet scene served on a free port and opened in Chromium.
+    Class-scoped: its simulation thread ends before the other tests start one (Warp's CPU tile
+    kernels, which the solver uses, must not run in two threads at once)."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
@@ -178,65 +180,78 @@ def surface_pixel(viewer, client, width, height, x_fraction: float) -> tuple[np.
 
 
 @needs_chromium
-def test_canvas_shows_the_surface(served):
-    viewer, browser, client = served
-    canvas, width, height = canvas_view(browser)
-    point, (px, py) = surface_pixel(viewer, client, width, height, 0.5)
+class TestInBrowser:
+    """One viewer and one browser for the three tests that use the page."""
 
-    def drawn():
-        image = iio.imread(canvas.screenshot_as_png)[..., :3].astype(float)
-        scale = image.shape[1] / width  # device pixels per CSS pixel
-        patch = image[int(py * scale) - 3:int(py * scale) + 4, int(px * scale) - 3:int(px * scale) + 4]
-        background = np.median(image.reshape(-1, 3), axis=0)
-        # not uniform, and the surface's pixel differs from the background
-        return image.std() > 5.0 and np.abs(patch.mean(axis=(0, 1)) - background).max() > 20.0
+    def test_canvas_shows_the_surface(self, served):
+        from selenium.common.exceptions import TimeoutException
 
-    wait_for(drawn, 90, "the canvas to show the surface", interval=1.0)
+        viewer, browser, client = served
+        canvas, width, height = canvas_view(browser)
+        point, (px, py) = surface_pixel(viewer, client, width, height, 0.5)
 
+        def drawn():
+            try:
+                image = iio.imread(canvas.screenshot_as_png)[..., :3].astype(float)
+            except TimeoutException:  # a busy machine: the software renderer missed the deadline; retry
+                return False
+            scale = image.shape[1] / width  # device pixels per CSS pixel
+            patch = image[int(py * scale) - 3:int(py * scale) + 4, int(px * scale) - 3:int(px * scale) + 4]
+            background = np.median(image.reshape(-1, 3), axis=0)
+            # not uniform, and the surface's pixel differs from the background
+            return image.std() > 5.0 and np.abs(patch.mean(axis=(0, 1)) - background).max() > 20.0
 
-@needs_chromium
-def test_pointer_drag_moves_the_grabbed_vertex(served):
-    viewer, browser, client = served
-    canvas, width, height = canvas_view(browser)
-    _, (px, py) = surface_pixel(viewer, client, width, height, 0.9)  # near the free edge
-    lift = 80  # pixels up the screen
-    steps = [("move", px, py), ("down",), ("pause", 0.2)]
-    steps += [("move", px, py - lift * k / 8) for k in range(1, 9)] + [("pause", 0.3)]
-    pointer(browser, canvas, steps)  # held at the end: the drag is still on
-    slot, vertex = next(iter(wait_for(lambda: viewer.active_grabs(), 20, "the drag to grab a vertex").items()))
-    start = viewer.sim.model.rest_positions[vertex]
-    # the drag plane faces the camera: lifting the pointer pulls along the camera's up direction
-    up = -vtf.SO3(np.asarray(client.camera.wxyz)).as_matrix()[:, 1]
-    depth = np.linalg.norm(start - np.asarray(client.camera.position))
-    expected = lift * depth * 2 * np.tan(0.5 * client.camera.fov) / height  # metres on the drag plane
-    wait_for(lambda: (viewer.positions()[vertex] - start) @ up > 0.5 * expected, 30,
-             f"vertex {vertex} to follow the pointer {expected:.3f} m up")
-    pointer(browser, canvas, [("up",)])
-    wait_for(lambda: not viewer.active_grabs(), 20, "the release to let go")
+        wait_for(drawn, 90, "the canvas to show the surface", interval=1.0)
 
 
-@needs_chromium
-def test_click_grabs_with_a_gizmo(served):
-    viewer, browser, client = served
-    canvas, width, height = canvas_view(browser)
-    viewer.loop.set_paused(True)  # a still surface: the pixel stays on the point it was aimed at
+    def test_pointer_drag_moves_the_grabbed_vertex(self, served):
+        viewer, browser, client = served
+        canvas, width, height = canvas_view(browser)
+        lift = 80  # pixels up the screen
 
-    def rewind():
-        viewer.sim.reset()
-        viewer.loop.publish()
-    viewer.loop.call(rewind).result(timeout=30)
-    wait_for(lambda: viewer.shown_frame == 0, 20, "the browser to show the reset surface")
-    point, (px, py) = surface_pixel(viewer, client, width, height, 0.6)
-    pointer(browser, canvas, [("move", px, py), ("down",), ("pause", 0.05), ("up",)])
-    grabs = wait_for(lambda: dict(viewer.grabs), 20, "the click to grab a vertex")
-    (slot, grab), = grabs.items()
-    assert grab.gizmo is not None
-    grabbed = viewer.positions()[grab.vertex]
-    size = np.linalg.norm(np.ptp(viewer._last_mesh[0], axis=0))
-    assert np.linalg.norm(grabbed - point) < 0.05 * size  # the vertex under the pointer, not any vertex
-    viewer.release(slot)
-    wait_for(lambda: not viewer.active_grabs(), 20, "the grab to be released")
-    viewer.loop.set_paused(False)
+        def settled():
+            before = viewer.positions()
+            time.sleep(0.2)
+            return np.abs(viewer.positions() - before).max() < 1e-3
+        wait_for(settled, 30, "the sheet to settle")
+        rest = viewer.positions()
+        _, (px, py) = surface_pixel(viewer, client, width, height, 0.9)  # near the free edge
+        steps = [("move", px, py), ("down",), ("pause", 0.2)]
+        steps += [("move", px, py - lift * k / 8) for k in range(1, 9)] + [("pause", 0.3)]
+        pointer(browser, canvas, steps)  # held at the end: the drag is still on
+        slot, vertex = next(iter(wait_for(lambda: viewer.active_grabs(), 20, "the drag to grab a vertex").items()))
+        start = rest[vertex]
+        # the drag plane faces the camera: lifting the pointer pulls along the camera's up direction
+        up = -vtf.SO3(np.asarray(client.camera.wxyz)).as_matrix()[:, 1]
+        depth = np.linalg.norm(start - np.asarray(client.camera.position))
+        expected = lift * depth * 2 * np.tan(0.5 * client.camera.fov) / height  # metres on the drag plane
+        wait_for(lambda: (viewer.positions()[vertex] - start) @ up > 0.5 * expected, 30,
+                 f"vertex {vertex} to follow the pointer {expected:.3f} m up")
+        pointer(browser, canvas, [("up",)])
+        wait_for(lambda: not viewer.active_grabs(), 20, "the release to let go")
+
+
+    def test_click_grabs_with_a_gizmo(self, served):
+        viewer, browser, client = served
+        canvas, width, height = canvas_view(browser)
+        viewer.loop.set_paused(True)  # a still surface: the pixel stays on the point it was aimed at
+
+        def rewind():
+            viewer.sim.reset()
+            viewer.loop.publish()
+        viewer.loop.call(rewind).result(timeout=30)
+        wait_for(lambda: viewer.shown_frame == 0, 20, "the browser to show the reset surface")
+        point, (px, py) = surface_pixel(viewer, client, width, height, 0.6)
+        pointer(browser, canvas, [("move", px, py), ("down",), ("pause", 0.05), ("up",)])
+        grabs = wait_for(lambda: dict(viewer.grabs), 20, "the click to grab a vertex")
+        (slot, grab), = grabs.items()
+        assert grab.gizmo is not None
+        grabbed = viewer.positions()[grab.vertex]
+        size = np.linalg.norm(np.ptp(viewer._last_mesh[0], axis=0))
+        assert np.linalg.norm(grabbed - point) < 0.05 * size  # the vertex under the pointer, not any vertex
+        viewer.release(slot)
+        wait_for(lambda: not viewer.active_grabs(), 20, "the grab to be released")
+        viewer.loop.set_paused(False)
 
 
 def test_ray_mesh_hit_finds_the_first_triangle():
@@ -265,7 +280,7 @@ def test_binds_where_told_and_stops_every_thread(sheet_scene, host):
 
 def test_cli_serves_loopback_and_stops_on_ctrl_c(sheet_scene):
     command = [sys.executable, "-c", "from frepd.cli import app; app()", "view", str(sheet_scene), "--port", "0",
-               "--level", "2"]
+               "--level", "2", "--paused"]  # paused: Ctrl-C does not wait for a step in progress
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(process.stdout.readline, "")), daemon=True)
