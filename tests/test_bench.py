@@ -56,7 +56,9 @@ def test_bytes_per_iteration_counts_the_layout():
     # per tet: tets 16 + Dm⁻¹ 36 + weight 4 + limits 8 + 4 slots 48 + energy 4; q read once
     local = m * 116 + n * 12
     residual = n * (24 + 4 + 16 + 4 + 12 + 8) + 4 * m * 16 + nnz * 8
-    assert bytes_per_iteration(model) == local + residual + m * 4 + 2 * n * 4 + 4 * n * 12
+    check = m * 4 + 2 * n * 4 + 2 * n * 12
+    assert bytes_per_iteration(model) == local + residual + check + 4 * n * 12
+    assert bytes_per_iteration(model, check_every=8) == local + residual + check / 8 + 4 * n * 12
 
 
 def test_bench_frames_json(tmp_path):

@@ -110,10 +110,11 @@ def copy_bandwidth(device: str, precision: str, repeats: int = 5) -> float:
     return 2 * src.capacity / float(np.median(times))
 
 
-def bytes_per_iteration(model, fused: bool = False) -> int:
+def bytes_per_iteration(model, fused: bool = False, check_every: int = 1) -> int:
     """Bytes one Chebyshev iteration moves (no contact, no pins): the arrays each kernel reads
     or writes, once per launch. ``fused``: strain and volume share one kernel (one read of q,
-    the tets and Dm⁻¹)."""
+    the tets and Dm⁻¹); the convergence check (energy and residual sums, best iterate) runs
+    every ``check_every`` iterations."""
     s = np.dtype(model.precision).itemsize
     n, vec3 = model.particle_count, 3 * s
     total = 0
@@ -132,7 +133,8 @@ def bytes_per_iteration(model, fused: bool = False) -> int:
     # residual: q, s, mass, pinned, contact state, incidence offsets + slots, CSR, diagonal;
     # writes Jacobi point, vertex energy, squared residual
     total += n * (2 * vec3 + s + 4 + 4 + 4 + 4 + s + vec3 + 2 * s) + slots * (4 + vec3) + nnz * (4 + s)
-    total += model.constraint_count * s + 2 * n * s  # energy and residual reductions
+    # convergence check: energy and residual sums, best iterate (read q, write best)
+    total += (model.constraint_count * s + 2 * n * s + 2 * n * vec3) / check_every
     total += 4 * n * vec3  # Chebyshev combine: three reads, one write
     return int(total)
 
@@ -199,7 +201,9 @@ def measure(vertices, tets, material: str, device: str, precision: str, iteratio
     best = int(np.argsort([r.total_ms for r in runs])[len(runs) // 2])
     median = runs[best]
     ms = median.total_ms / iterations
-    nbytes = bytes_per_iteration(model)
+    # the solver's convergence-check interval, where its version has one
+    check_every = getattr(solver, "check_every", 1)
+    nbytes = bytes_per_iteration(model, check_every=check_every)
     row = {
         "material": material, "vertices": int(model.particle_count), "tets": int(len(model.tets)),
         "constraints": int(model.constraint_count), "ms_per_iteration": ms,
@@ -208,11 +212,11 @@ def measure(vertices, tets, material: str, device: str, precision: str, iteratio
         "global_ms_per_iteration": None if median.global_ms is None else median.global_ms / iterations,
         "local_fraction": None if median.local_ms is None else median.local_ms / (median.local_ms + median.global_ms),
         "build_ms": build_ms, "warmup_ms": warmup_ms, "tuning_ms": tuning_ms,
-        "bytes_per_iteration": nbytes, "GB_per_s": nbytes / ms * 1e-6,
+        "bytes_per_iteration": nbytes, "check_every": check_every, "GB_per_s": nbytes / ms * 1e-6,
     }
     if model.group("volume") is not None:
         row["local_kernels"] = _local_kernel_times(model, start.q, repeats)
-        row["bytes_per_iteration_fused"] = bytes_per_iteration(model, fused=True)
+        row["bytes_per_iteration_fused"] = bytes_per_iteration(model, fused=True, check_every=check_every)
     return row
 
 
