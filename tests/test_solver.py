@@ -1,4 +1,5 @@
-"""Global steps against the direct solver's fixed point (float64), and the Chebyshev speed-up."""
+"""Global steps against the direct solver's fixed point (float64), the DESIGN §5 reference numbers,
+failure handling, caches, convergence checks and the tolerance stop."""
 
 import numpy as np
 import pytest
@@ -10,13 +11,16 @@ from frepd.bench.convergence import DT, normalize, stretch_and_twist
 ITERATIONS = {"jacobi": 3000, "chebyshev": 600, "direct+chebyshev": 200, "cg": 300}
 
 
+def box_model(stiffness=1e4, precision="float64", n=3):
+    rest, tets = box_tets(n, size=(1.0, 0.6, 0.4))
+    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.add_solid(rest, tets, frepd.Material(stiffness=stiffness, density=1000))
+    return builder.finalize("cpu", precision), stretch_and_twist(rest, 1.3, 0.8)
+
+
 @pytest.fixture(scope="module")
 def box_case():
-    rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
-    deformed = stretch_and_twist(rest, 1.3, 0.8)
-    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
-    builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
-    model = builder.finalize("cpu", "float64")
+    model, deformed = box_model()
     direct = frepd.PDSolver(model, "direct", iterations=400, history=True)
     out = model.state()
     stats = direct.step(model.state(deformed), out, None, DT)
@@ -40,6 +44,7 @@ def test_iterative_steps_reach_direct_fixed_point(box_case, method):
     gap = (stats.objective - e_star) / (reference.energy[0] - e_star)
     assert abs(gap) < 1e-6, f"{method}: relative energy gap {gap:.3g}"
     assert np.abs(out.positions() - q_star).max() < 1e-4
+    assert stats.converged and not stats.failed
 
 
 def iterations_to(energy, e_star, tol):
@@ -48,14 +53,34 @@ def iterations_to(energy, e_star, tol):
     return int(hit[0]) if hit.size else None
 
 
+def spot_model(spot_tets, stiffness, precision):
+    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.add_solid(normalize(spot_tets[0]), spot_tets[1], frepd.Material(stiffness=stiffness, density=1000))
+    return builder.finalize("cpu", precision)
+
+
+def test_design_reference_numbers_float64(spot_tets):
+    """DESIGN §5 at s = 1e5 on the bundled spot_tets.vtk: ε₀, ε*, and linear-ρ Chebyshev needs
+    99 / 130 / 174 iterations to a relative energy gap of 1e-2 / 1e-3 / 1e-4."""
+    model = spot_model(spot_tets, 1e5, "float64")
+    deformed = stretch_and_twist(normalize(spot_tets[0]))
+    direct = frepd.PDSolver(model, "direct", iterations=80, history=True, check_every=1).step(
+        model.state(deformed), model.state(), None, DT)
+    assert direct.energy[0] == pytest.approx(1338.98, abs=0.005)
+    assert direct.objective == pytest.approx(137.915, abs=0.0005)
+    solver = frepd.PDSolver(model, "chebyshev", iterations=180, check_every=1, history=True, guard=False)
+    mu_min, mu_max = solver.spectrum(DT)
+    assert mu_max == pytest.approx(3.297, abs=5e-4) and mu_min == pytest.approx(0.000648, rel=2e-3)
+    solver.set_parameters(rho=(mu_max - mu_min) / (mu_max + mu_min))
+    cheb = solver.step(model.state(deformed), model.state(), None, DT)
+    found = [iterations_to(cheb.energy, direct.objective, tol) for tol in (1e-2, 1e-3, 1e-4)]
+    assert found == [99, 130, 174]
+
+
 def test_chebyshev_auto_is_5x_faster_than_best_relaxed_jacobi(spot_tets):
     """spot_tets.vtk (TetGen), standard case at s = 1e4: automatic ρ/γ against a γ sweep."""
-    vertices, tets = spot_tets
-    rest = normalize(vertices)
-    deformed = stretch_and_twist(rest)
-    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
-    builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
-    model = builder.finalize("cpu", "float32")
+    model = spot_model(spot_tets, 1e4, "float32")
+    deformed = stretch_and_twist(normalize(spot_tets[0]))
     e_star = frepd.PDSolver(model, "direct", iterations=60).step(
         model.state(deformed), model.state(), None, DT).objective
     cheb = frepd.PDSolver(model, "chebyshev", iterations=150, check_every=1, history=True).step(
@@ -65,19 +90,15 @@ def test_chebyshev_auto_is_5x_faster_than_best_relaxed_jacobi(spot_tets):
     _, gamma_star = frepd.PDSolver(model, "jacobi").parameters(DT)
     for gamma in (0.5 * gamma_star, 0.8 * gamma_star, gamma_star, 1.1 * gamma_star):
         jac = frepd.PDSolver(model, "jacobi", iterations=5 * n_cheb, gamma=gamma, check_every=1,
-                           history=True).step(
-            model.state(deformed), model.state(), None, DT)
+                             history=True).step(model.state(deformed), model.state(), None, DT)
         assert iterations_to(jac.energy, e_star, 1e-3) is None, f"Jacobi γ={gamma:.3f} reached 1e-3"
 
 
 def test_guard_rescues_a_too_aggressive_rho(spot_tets):
     """Stiff material (s = 1e6) with the linear-optimal ρ: the energy rises for many iterations
     in a row; the guard restarts with a smaller ρ and converges further than without it."""
-    rest = normalize(spot_tets[0])
-    deformed = stretch_and_twist(rest)
-    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
-    builder.add_solid(rest, spot_tets[1], frepd.Material(stiffness=1e6, density=1000))
-    model = builder.finalize("cpu", "float32")
+    model = spot_model(spot_tets, 1e6, "float32")
+    deformed = stretch_and_twist(normalize(spot_tets[0]))
     mu_min, mu_max = frepd.PDSolver(model, "jacobi").spectrum(DT)
     rho = (mu_max - mu_min) / (mu_max + mu_min)
     runs = {}
@@ -89,32 +110,159 @@ def test_guard_rescues_a_too_aggressive_rho(spot_tets):
     assert runs[True].objective < runs[False].objective
 
 
+def test_forced_divergence_keeps_the_best_iterate():
+    """s = 1e6, ρ = 0.999, γ = 1.9 diverges to NaN; the step must return finite positions no worse
+    than its start, say that it failed and why (guard off), or recover (guard on)."""
+    model, deformed = box_model(stiffness=1e6, precision="float32")
+    start = model.state(deformed)
+    for guard in (False, True):
+        solver = frepd.PDSolver(model, "chebyshev", iterations=200, rho=0.999, gamma=1.9, guard=guard,
+                                history=True)
+        out = model.state()
+        stats = solver.step(start, out, None, DT)
+        q, v = out.positions(), out.velocities()
+        assert np.isfinite(q).all() and np.isfinite(v).all()
+        assert stats.objective <= stats.energy[0]
+        assert not np.isfinite(stats.energy).all() or max(stats.energy) > 10 * stats.energy[0]  # it did diverge
+        if guard:
+            assert stats.restarts >= 1 and (stats.rho < 0.999 or stats.gamma < 1.9)
+        else:
+            assert stats.failed and not stats.converged and "best iterate" in stats.reason
+        # state_out holds exactly the iterate whose objective is reported: a fresh evaluation agrees
+        check = frepd.PDSolver(model, "jacobi", iterations=1, history=True, gamma=1.0).step(
+            model.state(q), model.state(), None, DT)
+        assert np.isfinite(check.energy[0])
+
+
 def test_step_statistics_are_complete(box_case):
     model, deformed, _, _ = box_case
     stats = frepd.PDSolver(model, "chebyshev", iterations=32, history=True).step(
         model.state(deformed), model.state(), None, DT)
     d = stats.to_dict()
-    for key in ("iterations", "objective", "gradient_ratio", "rho", "gamma", "restarts", "local_ms", "global_ms"):
+    for key in ("iterations", "objective", "gradient_ratio", "rho", "gamma", "restarts", "local_ms", "global_ms",
+                "converged", "failed", "reason"):
         assert key in d
     assert d["iterations"] == 32 and 0 < d["gradient_ratio"] < 1
     assert d["local_ms"] > 0 and d["global_ms"] > 0
     assert len(stats.energy) == 5  # checks at iterations 0, 8, 16, 24, 32
     assert stats.converged and not stats.failed and stats.reason is None
+    assert stats.objective == stats.energy[-1]
 
 
-def test_manual_parameters_are_used(box_case):
+def test_chebyshev_with_rho_zero_is_relaxed_jacobi(box_case):
+    """ω = 2/(2 - ρ²) = 1 for ρ = 0: the manual ρ reaches the schedule and changes nothing else."""
     model, deformed, _, _ = box_case
-    s = frepd.PDSolver(model, "chebyshev", iterations=16, rho=0.95, gamma=0.5, guard=False)
-    stats = s.step(model.state(deformed), model.state(), None, DT)
-    assert stats.rho == pytest.approx(0.95) and stats.gamma == pytest.approx(0.5)
+    outs = []
+    for method, rho in (("chebyshev", 0.0), ("jacobi", "auto"), ("chebyshev", 0.9)):
+        out = model.state()
+        frepd.PDSolver(model, method, iterations=40, rho=rho, gamma=0.7).step(model.state(deformed), out, None, DT)
+        outs.append(out.q.numpy())
+    assert np.array_equal(outs[0], outs[1])
+    assert np.abs(outs[2] - outs[1]).max() > 1e-3
 
 
-def test_default_jacobi_is_never_unrelaxed(spot_tets):
-    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
-    builder.add_solid(normalize(spot_tets[0]), spot_tets[1], frepd.Material(stiffness=1e5, density=1000))
-    model = builder.finalize("cpu", "float32")
-    solver = frepd.PDSolver(model, "jacobi")
-    _, gamma = solver.parameters(DT)
-    mu_min, mu_max = solver.spectrum(DT)
-    assert mu_max > 3.0  # DESIGN §5: μmax ≈ 3.3 on spot, so γ = 1 would diverge
-    assert gamma * mu_max < 2.0 and gamma == pytest.approx(2 / (mu_min + mu_max))
+def test_spectrum_matches_a_dense_eigensolve():
+    model, _ = box_model(n=2)
+    A = model.system_matrix(DT).toarray()
+    d = np.diag(A)
+    w = np.linalg.eigvalsh(A / np.sqrt(np.outer(d, d)))
+    mu_min, mu_max = frepd.PDSolver(model, "jacobi").spectrum(DT)
+    assert mu_min == pytest.approx(w[0], rel=1e-9) and mu_max == pytest.approx(w[-1], rel=1e-9)
+
+
+def test_check_every_does_not_change_the_iterates(box_case):
+    model, deformed, _, _ = box_case
+    outs = {}
+    for every in (1, 8, 5):
+        out = model.state()
+        stats = frepd.PDSolver(model, "chebyshev", iterations=43, check_every=every, rho=0.6).step(
+            model.state(deformed), out, None, DT)
+        assert stats.restarts == 0 and not stats.failed
+        outs[every] = out.q.numpy()
+    assert np.array_equal(outs[1], outs[8]) and np.array_equal(outs[1], outs[5])
+
+
+def test_tolerance_stops_early_at_the_same_objective(box_case):
+    model, deformed, reference, _ = box_case
+    e_star = reference.energy[-1]
+    fixed = frepd.PDSolver(model, "chebyshev", iterations=400).step(model.state(deformed), model.state(), None, DT)
+    for tol in (1e-2, 1e-4):
+        solver = frepd.PDSolver(model, "chebyshev", iterations=400, tolerance=tol)
+        stats = solver.step(model.state(deformed), model.state(), None, DT)
+        assert stats.converged and stats.gradient_ratio <= tol
+        assert stats.iterations % 8 == 0 and stats.iterations < 400
+        gap = (stats.objective - fixed.objective) / (reference.energy[0] - e_star)
+        assert 0 <= gap <= tol
+
+
+def test_tolerance_odd_check_every_and_limit():
+    """An odd check_every swaps the iterate buffers back; max_iterations bounds a step."""
+    model, deformed = box_model()
+    a = frepd.PDSolver(model, "chebyshev", iterations=400, tolerance=1e-3, check_every=3, rho=0.6)
+    b = frepd.PDSolver(model, "chebyshev", iterations=400, check_every=3, rho=0.6)
+    out_a = model.state()
+    sa = a.step(model.state(deformed), out_a, None, DT)
+    b.set_iterations(sa.iterations)
+    out_b = model.state()
+    b.step(model.state(deformed), out_b, None, DT)
+    assert np.array_equal(out_a.q.numpy(), out_b.q.numpy())
+    capped = frepd.PDSolver(model, "chebyshev", iterations=400, tolerance=1e-9, max_iterations=20)
+    stats = capped.step(model.state(deformed), model.state(), None, DT)
+    assert stats.iterations == 24 and not stats.converged  # 20 rounded up to a multiple of 8
+
+
+def test_tuned_rho_is_keyed_by_iterations():
+    model, _ = box_model(stiffness=1e5, precision="float32")
+    solver = frepd.PDSolver(model, "chebyshev", iterations=8)
+    short = solver.parameters(DT)
+    solver.set_iterations(180)
+    assert solver.parameters(DT) == frepd.PDSolver(model, "chebyshev", iterations=180).parameters(DT)
+    assert solver.parameters(DT) != short
+
+
+def test_set_parameters_equals_a_fresh_solver(box_case):
+    model, deformed, _, _ = box_case
+    solver = frepd.PDSolver(model, "chebyshev", iterations=30)
+    solver.step(model.state(deformed), model.state(), None, DT)
+    solver.set_parameters(rho=0.5, gamma=0.8)
+    a, b = model.state(), model.state()
+    solver.step(model.state(deformed), a, None, DT)
+    frepd.PDSolver(model, "chebyshev", iterations=30, rho=0.5, gamma=0.8).step(model.state(deformed), b, None, DT)
+    assert np.array_equal(a.q.numpy(), b.q.numpy())
+
+
+def hanging_bar(precision="float32"):
+    rest, tets = box_tets(3, size=(1.0, 0.2, 0.2))
+    builder = frepd.ModelBuilder()
+    builder.add_solid(rest, tets, frepd.Material(youngs_modulus=3e4, density=500))
+    builder.add_attachment([len(rest) - 1], stiffness=100.0)
+    builder.pin(np.flatnonzero(rest[:, 0] < -0.49))
+    return builder.finalize("cpu", precision), rest
+
+
+@pytest.mark.parametrize("method", ["chebyshev", "direct", "cg"])
+def test_model_changes_between_steps_equal_a_fresh_solver(method):
+    model, rest = hanging_bar()
+    solver = frepd.PDSolver(model, method, iterations=12)
+    a, b = model.state(), model.state()
+    solver.step(a, b, None, 1 / 60)
+    model.set_pinned(np.flatnonzero(rest[:, 0] > 0.49))
+    model.set_weights("strain", 2.0 * model.group("strain").weights)
+    model.set_attachments([0], [50.0])
+    mine, fresh = model.state(), model.state()
+    solver.step(b, mine, None, 1 / 60)
+    frepd.PDSolver(model, method, iterations=12).step(b, fresh, None, 1 / 60)
+    assert np.array_equal(mine.q.numpy(), fresh.q.numpy())
+    assert not np.array_equal(mine.q.numpy(), b.q.numpy())
+
+
+def test_numpy_scalars_are_accepted_and_bad_values_refused(box_case):
+    model, deformed, _, _ = box_case
+    solver = frepd.PDSolver(model, "chebyshev", iterations=np.int64(16), check_every=np.int32(4))
+    stats = solver.step(model.state(deformed), model.state(), None, np.float32(DT))
+    assert stats.iterations == 16
+    for bad in ({"iterations": 2.5}, {"iterations": True}, {"check_every": 0}, {"tolerance": 1.5}):
+        with pytest.raises(frepd.FrepdInputError):
+            frepd.PDSolver(model, "chebyshev", **bad)
+    with pytest.raises(frepd.FrepdInputError):
+        solver.step(model.state(), model.state(), None, np.float64("nan"))

@@ -1,7 +1,7 @@
-"""Contact as a projection applied after the global step of every iteration, the same for every
-global step: a vertex inside a collider moves to its surface, and velocity-level Coulomb friction
-changes its tangential velocity relative to the collider by at most μ times the normal velocity
-change the projection made (static when the tangential velocity fits, kinetic otherwise)."""
+"""Contact applied after the global step of every iteration, the same for every global step: a
+vertex entering a collider moves to its surface with velocity-level Coulomb friction, and is held
+there while the collider pushes it, sliding when the tangential force leaves the friction cone
+(static and kinetic friction, relative to the collider's velocity)."""
 
 import warp as wp
 
@@ -76,12 +76,32 @@ def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, me
     return Real(gap * query.sign), rotation * Vec3(Real(nf[0]), Real(nf[1]), Real(nf[2]))
 
 
+@wp.func
+def deepest(kinds: wp.array(dtype=wp.int32), positions: wp.array(dtype=Vec3), rotations: wp.array(dtype=Mat33),
+            sizes: wp.array(dtype=Vec3), meshes: wp.array(dtype=wp.uint64), x: Vec3):
+    """Index, signed distance and normal of the collider x lies deepest in (-1 if none)."""
+    best = int(-1)
+    best_dist = Real(0.0)
+    best_n = Vec3()
+    for c in range(kinds.shape[0]):
+        dist, n = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], x)
+        if dist < best_dist:
+            best = c
+            best_dist = dist
+            best_n = n
+    return best, best_dist, best_n
+
+
 @wp.kernel
 def resolve_contacts(
     q: wp.array(dtype=Vec3),
     q_previous: wp.array(dtype=Vec3),
     q_start: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
+    mass: wp.array(dtype=Real),
+    diagonal: wp.array(dtype=Real),
+    inv_dt2: Real,
+    dt: Real,
     kinds: wp.array(dtype=wp.int32),
     positions: wp.array(dtype=Vec3),
     rotations: wp.array(dtype=Mat33),
@@ -89,44 +109,78 @@ def resolve_contacts(
     velocities: wp.array(dtype=Vec3),
     frictions: wp.array(dtype=Real),
     meshes: wp.array(dtype=wp.uint64),
-    dt: Real,
+    contact_force: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
+    contact_target: wp.array(dtype=Vec3),
     contact_normal: wp.array(dtype=Vec3),
     contact_friction: wp.array(dtype=Real),
 ):
-    """Project vertex i of the iterate q out of every collider, with friction.
+    """Contact of vertex i after a global step, identical for every global step.
 
-    The step's velocity of the vertex is (x - q_t)/h. Pushing x out by ``depth`` along the
-    normal n changes its normal velocity by depth/h; friction then changes its tangential
-    velocity relative to the collider (velocity v_c) by at most μ·depth/h: it sticks when the
-    tangential displacement relative to the collider, (x - q_t - h v_c)_t, is at most μ·depth,
-    and slides by the excess otherwise. The vertex's previous iterate is set to the result, so
-    the Chebyshev update carries no momentum from the correction. The vertex is re-tested at every
-    iteration (no vertex stays held once touched); ``contact_state``, ``contact_normal`` and
-    ``contact_friction`` describe the last contact for the gradient norm."""
+    A free vertex inside a collider is pushed out along the normal n by its depth; that changes
+    its normal velocity by depth/h, and friction changes its tangential velocity relative to the
+    collider (velocity v_c) by at most μ·depth/h (velocity-level Coulomb: it keeps its tangential
+    displacement (x - q_t - h v_c)_t less at most μ·depth). The vertex is then held at that
+    target: the global steps solve its neighbours against it (Jacobi point = target; the direct
+    and CG steps eliminate it like a pin) instead of pushing it back in.
+
+    A held vertex is re-tested after every global step from the force r the collider supplies
+    (the residual there), normal part λ = -r·n: it is released when λ <= 0 (the collider no
+    longer pushes). Otherwise its target moves tangentially to the Jacobi point y = x + r_t / k
+    (k = m/h² + K_ii) and is then projected onto the friction disc: with D the tangential
+    displacement of y relative to the collider over the step, it sticks (D removed) when
+    k|D| <= μλ and keeps D (1 - μλ / (k|D|)) otherwise (kinetic friction), back on the surface.
+    Its fixed points are exactly Coulomb's: r_t = -friction force, |r_t| <= μλ, equal when sliding.
+    The previous iterate is set to the result, so Chebyshev carries no momentum from it.
+    A vertex released in this step and touching again is only pushed out: its friction so far
+    came from the force rule, and a second velocity-level impulse would count it twice.
+    ``contact_state`` holds the collider index + 1 (0: free, -1: free again after a contact)."""
     i = wp.tid()
-    contact_state[i] = 0
     if pinned[i] != 0:
         return
-    x = q[i]
-    touched = bool(False)
-    for c in range(kinds.shape[0]):
-        dist, n = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], x)
-        if dist < Real(0.0):
-            touched = True
-            depth = -dist
-            x = x + n * depth
-            relative = x - q_start[i] - velocities[c] * dt
-            tangential = relative - n * wp.dot(relative, n)
-            slide = wp.length(tangential)
-            limit = frictions[c] * depth
-            if slide <= limit:
-                x = x - tangential
-            else:
-                x = x - tangential * (limit / slide)
-            contact_normal[i] = n
-            contact_friction[i] = frictions[c]
-    if touched:
+    if contact_state[i] > 0:
+        c = contact_state[i] - 1
+        x = contact_target[i]
+        n = contact_normal[i]
+        r = contact_force[i]
+        normal_force = -wp.dot(r, n)
+        if normal_force <= Real(0.0):
+            contact_state[i] = -1
+            return
+        y = x + (r + n * normal_force) / (mass[i] * inv_dt2 + diagonal[i])
+        relative = y - q_start[i] - velocities[c] * dt
+        slip = relative - n * wp.dot(relative, n)
+        length = wp.length(slip)
+        hold = contact_friction[i] * normal_force / (mass[i] * inv_dt2 + diagonal[i])
+        if length <= hold:
+            x = y - slip
+        else:
+            x = y - slip * (hold / length)
+        dist, n_new = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], x)
+        x = x - n_new * dist
+        contact_normal[i] = n_new
+        contact_target[i] = x
         q[i] = x
         q_previous[i] = x
-        contact_state[i] = 1
+        return
+    x = q[i]
+    c, dist, n = deepest(kinds, positions, rotations, sizes, meshes, x)
+    if c < 0:
+        return
+    depth = -dist
+    x = x + n * depth
+    if contact_state[i] == 0:
+        relative = x - q_start[i] - velocities[c] * dt
+        tangential = relative - n * wp.dot(relative, n)
+        slide = wp.length(tangential)
+        limit = frictions[c] * depth
+        if slide <= limit:
+            x = x - tangential
+        else:
+            x = x - tangential * (limit / slide)
+    q[i] = x
+    q_previous[i] = x
+    contact_state[i] = c + 1
+    contact_target[i] = x
+    contact_normal[i] = n
+    contact_friction[i] = frictions[c]

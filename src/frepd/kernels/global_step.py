@@ -94,6 +94,7 @@ def residual(
     pinned: wp.array(dtype=wp.int32),
     pin_targets: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
+    contact_target: wp.array(dtype=Vec3),
     contact_normal: wp.array(dtype=Vec3),
     contact_friction: wp.array(dtype=Real),
     inc_offsets: wp.array(dtype=wp.int32),
@@ -108,14 +109,16 @@ def residual(
     jacobi: wp.array(dtype=Vec3),
     vertex_energy: wp.array(dtype=Real),
     residual_sq: wp.array(dtype=Real),
+    contact_force: wp.array(dtype=Vec3),
 ):
     """r = b - A q for vertex i (r = -∇ε, N), the Jacobi point q + D⁻¹ r, and (if ``reduced``,
-    for the direct and CG steps) the right-hand side b_f - A_fp q_p of the system with the
-    pinned vertices eliminated. Pinned vertices stay at their targets.
+    for the direct and CG steps) the right-hand side b_f - A_fh q_h of the system with the held
+    vertices (pinned, or held by contact) eliminated. Held vertices stay at their targets.
 
-    ‖r‖² counts into the gradient norm, except at a vertex in contact: there the collider
-    balances the part of r that pushes into it, and friction the tangential part up to μ times
-    that normal force; only the tangential excess over the friction cone is a residual."""
+    At a vertex held by contact, r is the force the collider must supply (``contact_force``);
+    its normal part pushing into the collider is balanced, and friction balances the tangential
+    part up to μ times that: only the tangential excess over the friction cone counts into the
+    gradient norm (all of r once it pulls away from the collider)."""
     i = wp.tid()
     if pinned[i] != 0:
         rhs_reduced[i] = pin_targets[i]
@@ -135,21 +138,24 @@ def residual(
         kq = q[j] * values[e]
         aq = aq + kq
         if reduced != 0:
-            if pinned[j] != 0:
+            if pinned[j] != 0 or contact_state[j] > 0:
                 coupling = coupling + kq
     r = b - aq
-    if reduced != 0:
-        rhs_reduced[i] = b - coupling
     d = qi - s[i]
     vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)
-    jacobi[i] = qi + r / (m + diagonal[i])
     rr = wp.dot(r, r)
-    if contact_state[i] != 0:
+    if contact_state[i] > 0:
+        rhs_reduced[i] = contact_target[i]
+        jacobi[i] = contact_target[i]
+        contact_force[i] = r
         n = contact_normal[i]
         rn = wp.dot(r, n)
         if rn < Real(0.0):
             excess = wp.max(wp.length(r - n * rn) + contact_friction[i] * rn, Real(0.0))
             rr = excess * excess
+    else:
+        rhs_reduced[i] = b - coupling
+        jacobi[i] = qi + r / (m + diagonal[i])
     residual_sq[i] = rr
 
 

@@ -60,7 +60,8 @@ class _Buffers:
         self.best = zeros(n, t.Vec3)
         self.slots, self.constraint_energy = zeros(max(model.slot_count, 1), t.Vec3), zeros(nc, t.Real)
         self.vertex_energy, self.residual_sq = zeros(n, t.Real), zeros(n, t.Real)
-        self.contact_state, self.contact_normal = zeros(n, wp.int32), zeros(n, t.Vec3)
+        self.contact_state, self.contact_target = zeros(n, wp.int32), zeros(n, t.Vec3)
+        self.contact_normal, self.contact_force = zeros(n, t.Vec3), zeros(n, t.Vec3)
         self.contact_friction = zeros(n, t.Real)
         self.constraint_blocks = (nc + block - 1) // block
         self.vertex_blocks = (n + block - 1) // block
@@ -156,10 +157,12 @@ class PDSolver:
         m, b = self.model, self.buffers
         if m.collider_count:
             self.launches.launch("contact", self.contact_kernels.resolve_contacts, m.particle_count,
-                                 inputs=[q, q_previous, q_start, m.pinned, m.collider_kinds, m.collider_positions,
-                                         m.collider_rotations, m.collider_sizes, m.collider_velocities,
-                                         m.collider_frictions, m.collider_meshes, m.types.Real(dt)],
-                                 outputs=[b.contact_state, b.contact_normal, b.contact_friction])
+                                 inputs=[q, q_previous, q_start, m.pinned, m.mass, m.diagonal,
+                                         m.types.Real(1.0 / (dt * dt)), m.types.Real(dt), m.collider_kinds,
+                                         m.collider_positions, m.collider_rotations, m.collider_sizes,
+                                         m.collider_velocities, m.collider_frictions, m.collider_meshes,
+                                         b.contact_force],
+                                 outputs=[b.contact_state, b.contact_target, b.contact_normal, b.contact_friction])
 
     def _evaluate(self, q: wp.array, control: Control, inv_dt2: float, step: GlobalStep) -> None:
         """Local step and residual at iterate q: right-hand sides, Jacobi point, energy terms."""
@@ -167,10 +170,10 @@ class PDSolver:
         self.local_step.run(q, control)
         self.launches.launch("residual", self.kernels.residual, m.particle_count,
                              inputs=[q, b.prediction, m.mass, inv_dt2, m.pinned, control.pin_targets,
-                                     b.contact_state, b.contact_normal, b.contact_friction,
+                                     b.contact_state, b.contact_target, b.contact_normal, b.contact_friction,
                                      m.inc_offsets, m.inc_slot, b.slots, m.row_offsets, m.columns, m.values,
                                      m.diagonal, int(step.reduced)],
-                             outputs=[b.rhs, b.jacobi_point, b.vertex_energy, b.residual_sq])
+                             outputs=[b.rhs, b.jacobi_point, b.vertex_energy, b.residual_sq, b.contact_force])
 
     def _check(self, q: wp.array) -> None:
         """Convergence check of iterate q (block reductions, guard, best iterate, stop test)."""
@@ -201,7 +204,7 @@ class PDSolver:
             t0 = clock()
             self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(step.chebyshev)],
                                  outputs=[b.sched])
-            step.solve(cur, b.rhs, b.jacobi_point)
+            step.solve(cur, b.rhs, b.jacobi_point, b.contact_state)
             self.launches.launch("combine", g.combine, m.particle_count,
                                  inputs=[prev, cur, b.jacobi_point, b.best, b.sched, int(step.relaxed)], outputs=[])
             cur, prev = prev, cur

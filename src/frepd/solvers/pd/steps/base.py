@@ -37,9 +37,11 @@ class GlobalStep:
         """Set up what ``solve`` needs for steps of ``dt`` s on ``model`` (cached by the step
         until ``model.version`` or dt change)."""
 
-    def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array) -> None:
+    def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array, contact_state: wp.array) -> None:
         """Overwrite the Jacobi point q_hat with the step's solution for right-hand side rhs,
-        starting from the iterate q. The Jacobi-type steps keep q_hat as it is."""
+        starting from the iterate q, with the pinned vertices and those held by contact
+        (``contact_state`` != 0) at their targets (their rows of rhs). The Jacobi-type steps
+        keep q_hat as it is."""
 
     @property
     def setup_ms(self) -> float:

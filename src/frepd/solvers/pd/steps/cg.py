@@ -1,9 +1,8 @@
-"""Global step by Warp's Jacobi-preconditioned conjugate gradients on the pinned-eliminated
-system (pinned rows replaced by identity), warm-started at the current iterate."""
+"""Global step by Warp's Jacobi-preconditioned conjugate gradients on the system with the held
+vertices (pinned, or held by contact) eliminated (their rows replaced by identity), warm-started at
+the current iterate; one matrix per held set, model version and dt."""
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import scipy.sparse as sp
@@ -13,6 +12,20 @@ from warp.optim.linear import cg, preconditioner
 
 from frepd.physics.model import Model
 from frepd.solvers.pd.steps.base import GlobalStep
+from frepd.solvers.pd.steps.held import HeldSetCache
+
+
+def _reduced_matrix(model: Model, dt: float, held: np.ndarray):
+    keep = sp.diags((~held).astype(float))
+    reduced = (keep @ model.system_matrix(dt) @ keep + sp.diags(held.astype(float))).tocoo()
+    blocks = reduced.data[:, None, None] * np.eye(3)[None]
+    dev = model.device
+    matrix = wps.bsr_from_triplets(
+        model.particle_count, model.particle_count,
+        wp.array(reduced.row.astype(np.int32), dtype=wp.int32, device=dev),
+        wp.array(reduced.col.astype(np.int32), dtype=wp.int32, device=dev),
+        wp.array(blocks, dtype=model.types.Mat33, device=dev))
+    return matrix, preconditioner(matrix, "diag")
 
 
 class ConjugateGradient(GlobalStep):
@@ -22,35 +35,15 @@ class ConjugateGradient(GlobalStep):
 
     def __init__(self, cg_iterations: int = 10):
         super().__init__(cg_iterations)
-        self._key = None
-        self._matrix = None
-        self._preconditioner = None
-        self._setup_ms = 0.0
+        self._matrices = HeldSetCache(_reduced_matrix)
+        self._model = None
+        self._dt = None
 
     def prepare(self, model: Model, dt: float) -> None:
-        key = (model.version, dt)
-        if key == self._key:
-            return
-        t0 = time.perf_counter()
-        pinned = model.pinned_mask
-        keep = sp.diags((~pinned).astype(float))
-        reduced = (keep @ model.system_matrix(dt) @ keep + sp.diags(pinned.astype(float))).tocoo()
-        blocks = reduced.data[:, None, None] * np.eye(3)[None]
-        dev = model.device
-        self._matrix = wps.bsr_from_triplets(
-            model.particle_count, model.particle_count,
-            wp.array(reduced.row.astype(np.int32), dtype=wp.int32, device=dev),
-            wp.array(reduced.col.astype(np.int32), dtype=wp.int32, device=dev),
-            wp.array(blocks, dtype=model.types.Mat33, device=dev))
-        self._preconditioner = preconditioner(self._matrix, "diag")
-        self._key = key
-        self._setup_ms = 1e3 * (time.perf_counter() - t0)
+        self._model, self._dt = model, dt
+        self._matrices.get(model, dt, None)
 
-    def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array) -> None:
+    def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array, contact_state: wp.array) -> None:
+        matrix, M = self._matrices.get(self._model, self._dt, contact_state)
         wp.copy(q_hat, q)
-        cg(self._matrix, rhs, q_hat, tol=1e-12, maxiter=self.cg_iterations, M=self._preconditioner,
-           check_every=0, use_cuda_graph=False)
-
-    @property
-    def setup_ms(self) -> float:
-        return self._setup_ms
+        cg(matrix, rhs, q_hat, tol=1e-12, maxiter=self.cg_iterations, M=M, check_every=0, use_cuda_graph=False)

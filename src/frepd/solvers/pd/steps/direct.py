@@ -1,5 +1,5 @@
-"""Exact global step: A_ff q_f = b_f - A_fp q_p solved with a sparse LU factorisation of the
-free-vertex block (SciPy, on the host), refactorised when the model or dt change."""
+"""Exact global step: A_ff q_f = b_f - A_fh q_h (f free, h held: pinned or held by contact)
+solved with a sparse LU factorisation (SciPy, on the host), one per held set, model version and dt."""
 
 from __future__ import annotations
 
@@ -11,6 +11,13 @@ import warp as wp
 
 from frepd.physics.model import Model
 from frepd.solvers.pd.steps.base import GlobalStep
+from frepd.solvers.pd.steps.held import HeldSetCache
+
+
+def _factorise(model: Model, dt: float, held: np.ndarray):
+    free = np.flatnonzero(~held)
+    A = model.system_matrix(dt)
+    return free, spla.splu(A[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A")
 
 
 class Direct(GlobalStep):
@@ -20,26 +27,21 @@ class Direct(GlobalStep):
 
     def __init__(self, cg_iterations: int = 10):
         super().__init__(cg_iterations)
-        self._key = None
-        self._free = None
-        self._lu = None
+        self._factors = HeldSetCache(_factorise)
+        self._model = None
+        self._dt = None
         self._setup_ms = 0.0
 
     def prepare(self, model: Model, dt: float) -> None:
-        key = (model.version, dt)
-        if key == self._key:
-            return
         t0 = time.perf_counter()
-        free = model.free_indices
-        A = model.system_matrix(dt)
-        self._lu = spla.splu(A[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A")
-        self._free = free
-        self._key = key
+        self._model, self._dt = model, dt
+        self._factors.get(model, dt, None)
         self._setup_ms = 1e3 * (time.perf_counter() - t0)
 
-    def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array) -> None:
-        x = q_hat.numpy()
-        x[self._free] = self._lu.solve(rhs.numpy()[self._free].astype(np.float64))
+    def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array, contact_state: wp.array) -> None:
+        free, lu = self._factors.get(self._model, self._dt, contact_state)
+        x = rhs.numpy()  # held rows hold their targets
+        x[free] = lu.solve(x[free].astype(np.float64))
         q_hat.assign(x)
 
     @property
