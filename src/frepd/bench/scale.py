@@ -4,7 +4,9 @@ Boxes of n³ cubes (6 tets each, Kuhn subdivision, side 1 m) stretched and twist
 convergence test (DESIGN §5), no gravity, no contact, h = 1/30 s, float32, Chebyshev with
 fixed ρ = 0.99, γ = 0.9 (the step's parameters do not change its cost). Each row is one
 material (raw strain stiffness, or E/ν with a strain and a volume constraint per tet) and one
-vertex order; its time per iteration is the median of ``repeats`` steps after a warm-up step.
+vertex order; its time per iteration is the median (and the minimum) of ``repeats`` steps
+after a warm-up step. All rows of one mesh are measured in interleaved rounds, so that their
+ratios hold on a shared machine whose load changes (absolute times do not).
 
 Bytes per iteration are read from the data layout: every array each kernel of one iteration
 reads or writes, counted once per launch (an ideal cache), over the copy bandwidth of a Warp
@@ -139,90 +141,117 @@ def bytes_per_iteration(model, fused: bool = False, check_every: int = 1) -> int
     return int(total)
 
 
-def _local_kernel_times(model, q, repeats: int) -> dict:
-    """Median ms of the strain + volume projections: two project_tets launches, and the fused kernel."""
+class LocalKernels:
+    """The strain + volume projections of a model at one iterate, launched as two project_tets
+    (``separate``) or as one project_strain_volume (``fused``)."""
+
+    def __init__(self, model, q):
+        import warp as wp
+
+        self.model, self.q = model, q
+        self.c = kernel_module("constraints", model.precision)
+        self.strain, self.volume = model.group("strain"), model.group("volume")
+        self.slots = wp.zeros(model.slot_count, dtype=model.types.Vec3, device=model.device)
+        self.energy = wp.zeros(model.constraint_count, dtype=model.types.Real, device=model.device)
+        self.index = wp.array(self.c.volume_index_of(self.strain.vertices, self.volume.vertices), dtype=wp.int32,
+                              device=model.device)
+
+    def separate(self) -> None:
+        import warp as wp
+
+        m, c = self.model, self.c
+        for k, g in enumerate((self.strain, self.volume)):
+            d = m.device_groups[g.kind]
+            wp.launch(c.project_tets, g.count, device=m.device, outputs=[self.slots, self.energy],
+                      inputs=[self.q, d["tets"], d["dm_inv"], d["weights"], d["limits"], (c.STRAIN, c.VOLUME)[k],
+                              k * self.strain.count, m.slot_offsets[g.kind]])
+
+    def fused(self) -> None:
+        import warp as wp
+
+        m, s, v = self.model, self.model.device_groups["strain"], self.model.device_groups["volume"]
+        wp.launch(self.c.project_strain_volume, self.strain.count, device=m.device, outputs=[self.slots, self.energy],
+                  inputs=[self.q, s["tets"], s["dm_inv"], s["weights"], s["limits"], self.index, v["weights"],
+                          v["limits"], 0, m.slot_offsets["strain"], self.strain.count, m.slot_offsets["volume"]])
+
+
+def _timed_ms(action, device) -> float:
     import warp as wp
 
-    c = kernel_module("constraints", model.precision)
-    strain, volume = model.group("strain"), model.group("volume")
-    s, v = model.device_groups["strain"], model.device_groups["volume"]
-    slots = wp.zeros(model.slot_count, dtype=model.types.Vec3, device=model.device)
-    energy = wp.zeros(model.constraint_count, dtype=model.types.Real, device=model.device)
-    index = wp.array(c.volume_index_of(strain.vertices, volume.vertices), dtype=wp.int32, device=model.device)
-
-    def separate():
-        for k, (g, d) in enumerate(((strain, s), (volume, v))):
-            wp.launch(c.project_tets, g.count, device=model.device, outputs=[slots, energy],
-                      inputs=[q, d["tets"], d["dm_inv"], d["weights"], d["limits"], (c.STRAIN, c.VOLUME)[k],
-                              k * strain.count, model.slot_offsets[g.kind]])
-
-    def fused():
-        wp.launch(c.project_strain_volume, strain.count, device=model.device, outputs=[slots, energy],
-                  inputs=[q, s["tets"], s["dm_inv"], s["weights"], s["limits"], index, v["weights"], v["limits"],
-                          0, model.slot_offsets["strain"], strain.count, model.slot_offsets["volume"]])
-
-    out = {}
-    for name, action in (("separate_ms", separate), ("fused_ms", fused)):
-        times = []
-        for k in range(repeats + 1):
-            wp.synchronize_device(model.device)
-            t0 = time.perf_counter()
-            action()
-            wp.synchronize_device(model.device)
-            if k:
-                times.append(1e3 * (time.perf_counter() - t0))
-        out[name] = float(np.median(times))
-    out["speedup"] = out["separate_ms"] / out["fused_ms"]
-    return out
-
-
-def measure(vertices, tets, material: str, device: str, precision: str, iterations: int, repeats: int,
-            tune: bool) -> dict:
-    """One row: build, (tune), time ``repeats`` steps of ``iterations`` iterations."""
+    wp.synchronize_device(device)
     t0 = time.perf_counter()
-    rest = normalize(vertices)
-    builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
-    builder.add_solid(rest, tets, MATERIALS[material])
-    model = builder.finalize(device=device, precision=precision)
-    build_ms = 1e3 * (time.perf_counter() - t0)
-    tuning_ms = None
-    if tune:
-        tuner = PDSolver(model, "chebyshev", iterations=iterations)
+    action()
+    wp.synchronize_device(device)
+    return 1e3 * (time.perf_counter() - t0)
+
+
+class Variant:
+    """One (mesh order, material) case of a mesh: its model, solver, start state and timings."""
+
+    def __init__(self, vertices, tets, material: str, device: str, precision: str, iterations: int, tune: bool):
         t0 = time.perf_counter()
-        tuner.parameters(DT)
-        tuning_ms = 1e3 * (time.perf_counter() - t0)
-    solver = PDSolver(model, "chebyshev", iterations=iterations, rho=RHO, gamma=GAMMA)
-    start = model.state(stretch_and_twist(rest))
-    out = model.state()
-    t0 = time.perf_counter()
-    solver.step(start, out, None, DT)
-    warmup_ms = 1e3 * (time.perf_counter() - t0)
-    runs = [solver.step(start, out, None, DT) for _ in range(repeats)]
-    best = int(np.argsort([r.total_ms for r in runs])[len(runs) // 2])
-    median = runs[best]
-    ms = median.total_ms / iterations
-    # the solver's convergence-check interval, where its version has one
-    check_every = getattr(solver, "check_every", 1)
-    nbytes = bytes_per_iteration(model, check_every=check_every)
-    row = {
-        "material": material, "vertices": int(model.particle_count), "tets": int(len(model.tets)),
-        "constraints": int(model.constraint_count), "ms_per_iteration": ms,
-        "ns_per_tet_iteration": 1e6 * ms / len(model.tets),
-        "local_ms_per_iteration": None if median.local_ms is None else median.local_ms / iterations,
-        "global_ms_per_iteration": None if median.global_ms is None else median.global_ms / iterations,
-        "local_fraction": None if median.local_ms is None else median.local_ms / (median.local_ms + median.global_ms),
-        "build_ms": build_ms, "warmup_ms": warmup_ms, "tuning_ms": tuning_ms,
-        "bytes_per_iteration": nbytes, "check_every": check_every, "GB_per_s": nbytes / ms * 1e-6,
-    }
-    if model.group("volume") is not None:
-        row["local_kernels"] = _local_kernel_times(model, start.q, repeats)
-        row["bytes_per_iteration_fused"] = bytes_per_iteration(model, fused=True, check_every=check_every)
-    return row
+        rest = normalize(vertices)
+        builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        builder.add_solid(rest, tets, MATERIALS[material])
+        self.model = builder.finalize(device=device, precision=precision)
+        self.build_ms = 1e3 * (time.perf_counter() - t0)
+        self.material, self.iterations, self.tuning_ms = material, iterations, None
+        if tune:
+            tuner = PDSolver(self.model, "chebyshev", iterations=iterations)
+            t0 = time.perf_counter()
+            tuner.parameters(DT)
+            self.tuning_ms = 1e3 * (time.perf_counter() - t0)
+        self.solver = PDSolver(self.model, "chebyshev", iterations=iterations, rho=RHO, gamma=GAMMA)
+        self.start, self.out = self.model.state(stretch_and_twist(rest)), self.model.state()
+        self.local = LocalKernels(self.model, self.start.q) if self.model.group("volume") is not None else None
+        t0 = time.perf_counter()
+        self.step()
+        if self.local is not None:
+            self.local.separate()
+            self.local.fused()
+        self.warmup_ms = 1e3 * (time.perf_counter() - t0)
+        self.runs, self.separate_ms, self.fused_ms = [], [], []
+
+    def step(self):
+        return self.solver.step(self.start, self.out, None, DT)
+
+    def measure_once(self) -> None:
+        """One timed step, and one timed launch of each local-kernel variant."""
+        self.runs.append(self.step())
+        if self.local is not None:
+            self.separate_ms.append(_timed_ms(self.local.separate, self.model.device))
+            self.fused_ms.append(_timed_ms(self.local.fused, self.model.device))
+
+    def row(self, copy_bandwidth_gbps: float) -> dict:
+        m, k = self.model, self.iterations
+        median = self.runs[int(np.argsort([r.total_ms for r in self.runs])[len(self.runs) // 2])]
+        ms = median.total_ms / k
+        fastest = min(r.total_ms for r in self.runs) / k
+        check_every = getattr(self.solver, "check_every", 1)  # the solver's check interval, where it has one
+        nbytes = bytes_per_iteration(m, check_every=check_every)
+        local = None if median.local_ms is None else median.local_ms / (median.local_ms + median.global_ms)
+        row = {
+            "material": self.material, "vertices": int(m.particle_count), "tets": int(len(m.tets)),
+            "constraints": int(m.constraint_count), "ms_per_iteration": ms, "min_ms_per_iteration": fastest,
+            "ns_per_tet_iteration": 1e6 * ms / len(m.tets), "min_ns_per_tet_iteration": 1e6 * fastest / len(m.tets),
+            "local_ms_per_iteration": None if median.local_ms is None else median.local_ms / k,
+            "global_ms_per_iteration": None if median.global_ms is None else median.global_ms / k,
+            "local_fraction": local,
+            "build_ms": self.build_ms, "warmup_ms": self.warmup_ms, "tuning_ms": self.tuning_ms,
+            "bytes_per_iteration": nbytes, "check_every": check_every, "GB_per_s": nbytes / ms * 1e-6,
+            "roofline_fraction": nbytes / ms * 1e-6 / copy_bandwidth_gbps,
+        }
+        if self.local is not None:
+            separate, fused = float(np.median(self.separate_ms)), float(np.median(self.fused_ms))
+            row["local_kernels"] = {"separate_ms": separate, "fused_ms": fused, "speedup": separate / fused,
+                                    "min_separate_ms": min(self.separate_ms), "min_fused_ms": min(self.fused_ms)}
+            row["bytes_per_iteration_fused"] = bytes_per_iteration(m, fused=True, check_every=check_every)
+        return row
 
 
 def run_scale(device: str = "cpu", precision: str = "float32", max_tets: int = DEFAULT_MAX_TETS,
               materials=("strain", "E/nu"), orders=("as-built",), mesh: str | Path | None = None,
-              iterations: int = 32, repeats: int = 3, tune_max_tets: int = DEFAULT_TUNE_MAX_TETS,
+              iterations: int = 32, repeats: int = 5, tune_max_tets: int = DEFAULT_TUNE_MAX_TETS,
               time_limit: float = 600.0, progress=None) -> dict:
     """Rows for every box size up to ``max_tets`` (and ``mesh``, if given) × material × order.
 
@@ -255,14 +284,22 @@ def run_scale(device: str = "cpu", precision: str = "float32", max_tets: int = D
         if time.perf_counter() - started > time_limit:
             result["skipped"].append(name)
             continue
+        variants = {}
         for order in orders:
             X, T = ordered(vertices, tets, order)
             for material in materials:
                 if progress:
-                    progress(f"{name}, {order}, {material}")
-                row = measure(X, T, material, device, precision, iterations, repeats, len(T) <= tune_max_tets)
-                row["roofline_fraction"] = row["GB_per_s"] / result["copy_bandwidth_GB_per_s"]
-                result["rows"].append({"mesh": name, "order": order, **row})
+                    progress(f"{name}, {order}, {material}: build and warm up")
+                variants[order, material] = Variant(X, T, material, device, precision, iterations,
+                                                    len(T) <= tune_max_tets)
+        for r in range(repeats):  # rounds over all variants: each sees the same machine load
+            if progress:
+                progress(f"{name}: round {r + 1} of {repeats}")
+            for variant in variants.values():
+                variant.measure_once()
+        for (order, _), variant in variants.items():
+            result["rows"].append({"mesh": name, "order": order, **variant.row(result["copy_bandwidth_GB_per_s"])})
+        del variants  # free this size's models before the next
     result["seconds"] = time.perf_counter() - started
     return result
 
