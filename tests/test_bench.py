@@ -193,3 +193,15 @@ def test_reordering_changes_no_result():
         results.append(a.positions()[inverse_permutation(order)])
     assert np.abs(results[0] - X).max() > 1e-3  # it moved
     np.testing.assert_allclose(results[1], results[0], rtol=0, atol=1e-10)
+
+
+def test_vertex_order_of_mixed_elements_and_unknown_method():
+    from frepd.errors import FrepdInputError
+    from frepd.reorder import vertex_order
+
+    X, T = box_tets(2)
+    triangles = np.array([[0, 1, 2], [24, 25, 26]])
+    order = vertex_order(X, [T, triangles], "rcm")
+    assert sorted(order.tolist()) == list(range(len(X)))
+    with pytest.raises(FrepdInputError, match="unknown vertex order 'hilbert'"):
+        vertex_order(X, [T], "hilbert")

@@ -9,11 +9,18 @@ in the mesh are neighbours in memory. Two orders of the vertices:
 * ``"rcm"``: reverse Cuthill–McKee on the vertex adjacency graph (scipy), which minimises
   the bandwidth of the system matrix.
 
-Elements are then sorted by the Morton code (or the smallest new vertex index, for RCM) of
-their vertices, so consecutive elements share vertices.
+Elements are then sorted by the Morton code of their centroids (or by their smallest new
+vertex index, for RCM), so consecutive elements share vertices.
+
+Wiring it into a builder: ``order = vertex_order(X, [tets, triangles, ...])``, ``rank =
+inverse_permutation(order)``; the model stores ``X[order]``, masses ``[order]``, every element
+and pin/attachment index array through ``rank[...]`` (elements re-sorted with
+:func:`element_order`), and maps positions back to the user's order with ``q[rank]``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -42,18 +49,25 @@ def morton_codes(points: np.ndarray) -> np.ndarray:
         _spread_bits(cells[:, 2]) << np.uint64(2))
 
 
-def _adjacency(vertex_count: int, elements: np.ndarray):
+def _adjacency(vertex_count: int, elements: Sequence[np.ndarray]):
     import scipy.sparse as sp
 
-    k = elements.shape[1]
-    rows = np.repeat(elements, k, axis=1).reshape(-1)
-    cols = np.tile(elements, (1, k)).reshape(-1)
+    rows, cols = [], []
+    for e in elements:
+        e = np.asarray(e, dtype=np.int64)
+        k = e.shape[1]
+        rows.append(np.repeat(e, k, axis=1).reshape(-1))
+        cols.append(np.tile(e, (1, k)).reshape(-1))
+    rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
     return sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(vertex_count, vertex_count))
 
 
-def vertex_order(vertices: np.ndarray, elements: np.ndarray, method: str = "morton") -> np.ndarray:
-    """Permutation of the vertices (N×3, m) of a mesh whose elements are ``elements`` (M×k,
-    k = 3 or 4): new vertex i is old vertex ``order[i]``."""
+def vertex_order(vertices: np.ndarray, elements: Sequence[np.ndarray] = (), method: str = "morton") -> np.ndarray:
+    """Permutation of the vertices (N×3, m) of a mesh: new vertex i is old vertex ``order[i]``.
+
+    ``elements`` are the mesh's element arrays (M×k each: tets, triangles, hinges, ...); RCM
+    orders the graph they connect, Morton needs only the positions."""
     if method not in METHODS:
         raise FrepdInputError(f"unknown vertex order '{method}'; choose one of {', '.join(METHODS)}")
     if method == "morton":
@@ -62,6 +76,17 @@ def vertex_order(vertices: np.ndarray, elements: np.ndarray, method: str = "mort
 
     return np.asarray(reverse_cuthill_mckee(_adjacency(len(vertices), elements), symmetric_mode=True),
                       dtype=np.int64)
+
+
+def element_order(vertices: np.ndarray, elements: np.ndarray, method: str = "morton") -> np.ndarray:
+    """Permutation of ``elements`` (M×k, indexing ``vertices`` already in ``method`` order) that
+    follows the vertex order: by the Morton code of the centroids, or (RCM) by the smallest
+    vertex index. New element e is old element ``order[e]``."""
+    E = np.asarray(elements, dtype=np.int64)
+    if len(E) == 0:
+        return np.zeros(0, dtype=np.int64)
+    key = morton_codes(np.asarray(vertices)[E].mean(axis=1)) if method == "morton" else E.min(axis=1)
+    return np.argsort(key, kind="stable")
 
 
 def inverse_permutation(order: np.ndarray) -> np.ndarray:
@@ -81,12 +106,7 @@ def reorder_mesh(vertices: np.ndarray, elements: np.ndarray, method: str = "mort
     back with ``positions_new[inverse_permutation(order)]``."""
     X = np.asarray(vertices, dtype=np.float64)
     E = np.asarray(elements, dtype=np.int64)
-    order = vertex_order(X, E, method)
-    rank = inverse_permutation(order)
-    renamed = rank[E]
-    if method == "morton":
-        key = morton_codes(X[E].mean(axis=1))
-    else:
-        key = renamed.min(axis=1)
-    element_order = np.argsort(key, kind="stable")
-    return X[order], renamed[element_order], order, element_order
+    order = vertex_order(X, [E], method)
+    renamed = inverse_permutation(order)[E]
+    elements_order = element_order(X[order], renamed, method)
+    return X[order], renamed[elements_order], order, elements_order
