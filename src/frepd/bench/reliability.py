@@ -1,0 +1,248 @@
+"""Reliability measurements: a long soak of a bundled scene, the hostile-input corpus, killed
+and resumed runs, and the Markdown page (docs/reliability.md) that reports them."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+import warnings
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from frepd.bench import machine_description
+from frepd.errors import FrepdInputError
+
+DRIFT_LIMIT_M = 1e-3  # a resting object moves less than this over the soak
+ENERGY_GROWTH_LIMIT = 0.01  # of M·|g|·(object height): the total energy never rises above its start by more
+
+
+def mechanical_energy(masses: np.ndarray, gravity: np.ndarray, q: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+    """(kinetic, gravitational potential) energy in J of particles (masses kg, q m, v m/s);
+    the potential is zero at the origin."""
+    kinetic = 0.5 * float(np.sum(masses * np.einsum("ij,ij->i", v, v)))
+    return kinetic, -float(np.sum(masses * (q @ gravity)))
+
+
+def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | None = None, device: str = "cpu",
+         settle_s: float = 5.0, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Run ``steps`` PD steps of a bundled scene (or .toml) with no input after the start and
+    check it: every state finite, the mechanical energy never above its start by more than
+    ENERGY_GROWTH_LIMIT of M·|g|·height, and after ``settle_s`` seconds the object at rest
+    (largest vertex displacement from then to the end below DRIFT_LIMIT_M). Returns the record
+    (per-frame series subsampled to at most 500 points)."""
+    from frepd.scene import SceneSim, StepFailed, load_scene
+
+    if steps < 1:
+        raise FrepdInputError(f"--steps {steps}: give at least 1 step")
+    sim = SceneSim(load_scene(scene_name, overrides), device)
+    frames = math.ceil(steps / sim.substeps)
+    settle_frame = min(int(math.ceil(settle_s * sim.fps)), frames)
+    masses, gravity = sim.model.masses, np.asarray(sim.model.gravity, dtype=np.float64)
+    g = float(np.linalg.norm(gravity))
+    height = float(np.ptp(sim.positions() @ gravity)) / g if g > 0 else 0.0
+    scale = float(masses.sum()) * max(g, 1.0) * max(height, 1e-3)  # J: the energy of lifting it by its height
+    kinetic, potential, iterations, failed_steps = [], [], [], 0
+    first_nan, failure, settled = None, None, None
+    t0 = time.perf_counter()
+    for frame in range(frames + 1):
+        if frame > 0:
+            try:
+                stats = sim.step_frame()
+            except StepFailed as exc:
+                failure = str(exc)
+                break
+            iterations.append(float(np.mean([s.iterations for s in stats])))
+            failed_steps += sum(bool(getattr(s, "failed", False)) for s in stats)
+        q, v = sim.state.positions(), sim.state.velocities()
+        if first_nan is None and not (np.isfinite(q).all() and np.isfinite(v).all()):
+            first_nan = frame
+            break
+        ke, pe = mechanical_energy(masses, gravity, q, v)
+        kinetic.append(ke)
+        potential.append(pe)
+        if frame == settle_frame:
+            settled = q
+        if progress is not None:
+            progress(frame, frames)
+    wall_s = time.perf_counter() - t0
+    total = np.asarray(kinetic) + np.asarray(potential)
+    done_frames = len(total) - 1
+    drift = float(np.linalg.norm(q - settled, axis=1).max()) if settled is not None and first_nan is None else None
+    growth = float(total.max() - total[0]) / scale
+    every = max(1, len(total) // 500)
+    result = {
+        "scene": scene_name, "overrides": overrides or {}, "device": device, "machine": machine_description(),
+        "steps": done_frames * sim.substeps, "requested_steps": steps, "substeps": sim.substeps, "dt": sim.dt,
+        "fps": sim.fps, "particles": sim.model.particle_count, "settle_s": settle_frame / sim.fps,
+        "wall_s": wall_s, "ms_per_step": 1e3 * wall_s / max(done_frames * sim.substeps, 1),
+        "mean_iterations": float(np.mean(iterations)) if iterations else None,
+        "failed_steps": failed_steps, "failure": failure, "first_nan_frame": first_nan,
+        "energy_start_j": float(total[0]), "energy_max_j": float(total.max()), "energy_end_j": float(total[-1]),
+        "energy_scale_j": scale, "energy_growth": growth, "kinetic_end_j": float(kinetic[-1]),
+        "drift_m": drift,
+        "series": {"frame": list(range(0, len(total), every)), "kinetic_j": kinetic[::every],
+                   "potential_j": potential[::every]},
+    }
+    result["passed"] = bool(first_nan is None and failure is None and done_frames == frames
+                            and growth <= ENERGY_GROWTH_LIMIT and drift is not None and drift < DRIFT_LIMIT_M)
+    return result
+
+
+def hostile_corpus(folder: str | Path) -> dict:
+    """Load every file of a hostile-input corpus (``expected.toml`` beside the files, as in
+    tests/data/hostile) and record what happened: refused with the expected cause, refused
+    with another message, loaded, or an exception other than FrepdInputError."""
+    from frepd.io.frep_format import load_frep
+    from frepd.io.meshes import load_solid, load_surface, load_tet_mesh
+
+    folder = Path(folder)
+    manifest = folder / "expected.toml"
+    if not manifest.is_file():
+        raise FrepdInputError(f"--corpus {folder}: no expected.toml there; give the hostile-input folder "
+                              "(tests/data/hostile)")
+    loaders = {"surface": load_surface, "solid": load_solid, "tet": load_tet_mesh, "frep": load_frep}
+    cases = []
+    for case in tomllib.loads(manifest.read_text())["case"]:
+        t0 = time.perf_counter()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                loaders[case["as"]](folder / case["file"])
+                outcome, message = "loaded", "; ".join(str(w.message) for w in caught) or None
+            except FrepdInputError as exc:
+                message = str(exc)
+                outcome = "refused with its cause" if case.get("expect", "\0") in message else "refused, other cause"
+            except Exception as exc:  # what the corpus exists to find
+                outcome, message = "crashed", f"{type(exc).__name__}: {exc}"
+        wanted = "loaded" if case.get("loads") else "refused with its cause"
+        cases.append({"file": case["file"], "as": case["as"], "kind": case["kind"], "outcome": outcome,
+                      "as_expected": outcome == wanted, "message": message,
+                      "ms": 1e3 * (time.perf_counter() - t0)})
+    return {"cases": cases, "passed": all(c["as_expected"] for c in cases)}
+
+
+def kill_and_resume(scene_name: str = "beam-twist", frames: int = 40, kill_after: tuple[int, ...] = (10, 20, 30),
+                    checkpoint_every: int = 8, timeout_s: float = 600.0) -> dict:
+    """Run ``frepd run`` once through, then once per entry of ``kill_after``: SIGKILL the
+    process once that many frames are logged, resume with --resume, and compare the states
+    with the uninterrupted run bit for bit."""
+    sets = {"render.width": 32, "render.height": 24, "output.checkpoint_every": checkpoint_every}
+    set_args = [arg for key, value in sets.items() for arg in ("--set", f"{key}={value}")]
+
+    def command(out: Path, *extra: str) -> list[str]:
+        return [sys.executable, "-c", "from frepd.cli import app; app()", "run", scene_name, "--out", str(out),
+                "--frames", str(frames), "--quiet", "--device", "cpu", *set_args, *extra]
+
+    trials = []
+    with tempfile.TemporaryDirectory(prefix="frepd-resume-") as folder:
+        reference = Path(folder) / "reference"
+        subprocess.run(command(reference), check=True, capture_output=True, timeout=timeout_s)
+        expected = np.load(reference / "states.npz")["frames"]
+        for after in kill_after:
+            out = Path(folder) / f"killed_{after}"
+            process = subprocess.Popen(command(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            log, deadline = out / "stats.jsonl", time.monotonic() + timeout_s
+            while process.poll() is None and time.monotonic() < deadline:
+                if log.exists() and len(log.read_text().splitlines()) >= after:
+                    break
+                time.sleep(0.01)
+            killed = process.poll() is None
+            if killed:
+                os.kill(process.pid, signal.SIGKILL)
+            process.wait()
+            logged = len(log.read_text().splitlines()) if log.exists() else 0
+            resumed = subprocess.run(command(out, "--resume"), capture_output=True, text=True, timeout=timeout_s)
+            states = np.load(out / "states.npz")["frames"] if (out / "states.npz").exists() else None
+            trials.append({"kill_after_frames": after, "killed": killed, "frames_logged_at_kill": logged,
+                           "resume_exit_code": resumed.returncode,
+                           "bitwise_equal": bool(states is not None and np.array_equal(states, expected))})
+    return {"scene": scene_name, "frames": frames, "checkpoint_every": checkpoint_every, "trials": trials,
+            "passed": all(t["killed"] and t["resume_exit_code"] == 0 and t["bitwise_equal"] for t in trials)}
+
+
+def _table(header: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _number(x, digits: int = 3) -> str:
+    return "—" if x is None else f"{x:.{digits}g}"
+
+
+def markdown(report: dict) -> str:
+    """docs/reliability.md from a reliability report (see :func:`frepd.cli.bench_reliability`)."""
+    out = ["# Reliability", "",
+           "What was tried against frepd and what happened. Regenerate this page with",
+           "", "```bash", report["command"], "```", "",
+           f"Machine: {report['machine']}; frepd {report['version']}; written {report['date']}.", ""]
+    corpus = report.get("hostile")
+    if corpus:
+        kinds = Counter(c["kind"] for c in corpus["cases"])
+        good = Counter(c["kind"] for c in corpus["cases"] if c["as_expected"])
+        out += ["## Hostile inputs", "",
+                f"{len(corpus['cases'])} files of `tests/data/hostile/` (each with the message fragment it must be "
+                "refused with in `expected.toml`), loaded as surfaces, solids (TetGen in a child process), tet "
+                "meshes or `.frep` files. The same files go through `frepd make` / `frepd export` in "
+                "`tests/test_hostile.py` (exit code 2, one line, nothing written).", "",
+                _table(["kind of input", "files", "handled as expected"],
+                       [[k, n, good[k]] for k, n in sorted(kinds.items())]), "",
+                "Every outcome:", "",
+                _table(["file", "loaded as", "outcome", "message"],
+                       [[c["file"], c["as"], c["outcome"], (c["message"] or "")[:160]] for c in corpus["cases"]]),
+                ""]
+    soak_record = report.get("soak")
+    if soak_record:
+        s = soak_record
+        out += ["## Soak", "",
+                f"`{s['scene']}` for {s['steps']} PD steps (dt = {s['dt']:.4g} s, {s['particles']} particles, "
+                f"{s['device']}, {s['ms_per_step']:.1f} ms per step, {s['wall_s'] / 60:.1f} min), no input after the "
+                f"start. Passed: **{'yes' if s['passed'] else 'no'}**.", "",
+                _table(["check", "measured", "limit"], [
+                    ["non-finite state", "none" if s["first_nan_frame"] is None else f"frame {s['first_nan_frame']}",
+                     "none"],
+                    ["failed steps", s["failed_steps"], "reported in the stats, state kept finite"],
+                    ["energy rise above the start (of M·g·height)", _number(s["energy_growth"]),
+                     f"{ENERGY_GROWTH_LIMIT:g}"],
+                    [f"drift of the resting object after {s['settle_s']:.3g} s (m)", _number(s["drift_m"]),
+                     f"{DRIFT_LIMIT_M:g}"],
+                    ["kinetic energy at the end (J)", _number(s["kinetic_end_j"]), "—"],
+                    ["mean iterations per step", _number(s["mean_iterations"]), "—"]]), ""]
+    resume = report.get("resume")
+    if resume:
+        out += ["## Kill and resume", "",
+                f"`frepd run {resume['scene']}` for {resume['frames']} frames (checkpoint every "
+                f"{resume['checkpoint_every']} frames), killed with SIGKILL, then `--resume`d; the states compared "
+                "bit for bit with an uninterrupted run.", "",
+                _table(["killed after (frames logged)", "killed", "resume exit code", "states bitwise equal"],
+                       [[t["frames_logged_at_kill"], t["killed"], t["resume_exit_code"], t["bitwise_equal"]]
+                        for t in resume["trials"]]), ""]
+    out += ["## Extreme parameters", ""]
+    grid = report.get("grid")
+    if grid:
+        header = list(grid[0].keys())
+        out += ["The solver's parameter grid (engineer A's measurements):", "",
+                _table(header, [[_number(r[h]) if isinstance(r[h], float) else r[h] for h in header] for r in grid]),
+                ""]
+    else:
+        out += ["> **TO BE FILLED BY THE LEAD** from the solver grid (E = 1e3 … 1e9 Pa, dt = 1/600 … 1/10 s, "
+                "solids and shells, inverted / crushed starts, pins pulled apart): finite or not, energy bounded, "
+                "inverted elements, height ratio at rest. Pass the grid's JSON rows with `--grid FILE.json` to "
+                "put them here.", "",
+                _table(["E (Pa)", "dt (s)", "body", "start", "finite", "energy bounded", "inverted tets",
+                        "height ratio"], [["…", "…", "…", "…", "…", "…", "…", "…"]]), ""]
+    out += ["## Fuzzing", "",
+            "`tests/test_fuzz.py` (hypothesis): random `.frep` documents and mutations of valid ones, random "
+            "surface and tet-mesh files (malformed ones refused with FrepdInputError, valid ones load), scene "
+            "files with random overrides, and property tests of the polar decomposition (against numpy's SVD in "
+            "float64), the surface height over a point (against a dense float64 search) and the patch frames.", ""]
+    return "\n".join(out)

@@ -1,0 +1,116 @@
+"""``frepd bench soak`` and ``frepd bench reliability``: a long run of a bundled scene, and the
+reliability report (hostile inputs, soak, kill-and-resume) written as JSON and docs/reliability.md."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import typer
+
+from frepd.cli.app import bench_app, console, guard, resolve_device
+from frepd.errors import FrepdInputError
+
+SOAK_OVERRIDES = {"output.video": False}
+
+
+def _print_soak(result: dict) -> None:
+    console.print(f"{result['scene']}: {result['steps']} steps on {result['device']} in {result['wall_s']:.0f} s "
+                  f"({result['ms_per_step']:.1f} ms per step, {result['mean_iterations']} iterations)")
+    console.print(f"  first non-finite frame: {result['first_nan_frame']}, failed steps: {result['failed_steps']}, "
+                  f"energy rise: {result['energy_growth']:.3g} of M·g·h, drift after {result['settle_s']:.3g} s: "
+                  f"{result['drift_m']} m — {'passed' if result['passed'] else 'FAILED'}")
+
+
+@bench_app.command("soak")
+def bench_soak(
+    scene: str = typer.Option("spot-drop", help="A bundled scene name or a scene .toml file."),
+    steps: int = typer.Option(10_000, help="PD steps to run."),
+    settle: float = typer.Option(5.0, help="Seconds after which the object must rest (drift measured from then)."),
+    iterations: int | None = typer.Option(None, help="PD iterations per step (default: the scene's)."),
+    device: str = typer.Option("cpu", help="cpu, cuda or auto."),
+    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON record."),
+) -> None:
+    """Run a bundled scene for many steps with no input: no NaN, bounded energy, no drift at rest."""
+    from rich.progress import Progress
+
+    from frepd.bench.reliability import soak
+    from frepd.io.atomic import check_output_path, write_json_atomic
+
+    def action():
+        check_output_path(json_path, (".json",), option="--json")
+        if not 0 < steps <= 10_000_000:
+            raise FrepdInputError(f"--steps {steps}: give 1 to 10000000 steps")
+        if not 0 <= settle < 1e6:
+            raise FrepdInputError(f"--settle {settle}: give seconds from 0")
+        overrides = dict(SOAK_OVERRIDES)
+        if iterations is not None:
+            overrides["solver.iterations"] = iterations
+        with Progress(console=console, transient=True) as bar:
+            task = bar.add_task("soaking", total=None)
+            result = soak(scene, steps, overrides, resolve_device(device), settle,
+                          progress=lambda done, total: bar.update(task, completed=done, total=total))
+        write_json_atomic(json_path, result)
+        _print_soak(result)
+        console.print(f"wrote {json_path}")
+
+    guard(action)
+
+
+@bench_app.command("reliability")
+def bench_reliability(
+    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON report."),
+    markdown_path: Path | None = typer.Option(None, "--markdown", help="The page to write (docs/reliability.md)."),
+    corpus: Path = typer.Option(Path("tests/data/hostile"), help="The hostile-input folder (with expected.toml)."),
+    soak_json: Path | None = typer.Option(None, "--soak", help="A `frepd bench soak` record to include."),
+    grid_json: Path | None = typer.Option(None, "--grid", help="The solver's parameter grid: a JSON list of rows."),
+    resume: bool = typer.Option(True, help="Kill and resume a `frepd run` (beam-twist, 40 frames) three times."),
+) -> None:
+    """Hostile inputs, the soak and kill-and-resume, as JSON and as docs/reliability.md."""
+    import frepd
+    from frepd.bench import machine_description
+    from frepd.bench.reliability import hostile_corpus, kill_and_resume, markdown
+    from frepd.io.atomic import check_output_path, write_json_atomic, write_text_atomic
+    from frepd.io.meshes import existing_file
+
+    def read_json(path: Path, option: str):
+        try:
+            return json.loads(existing_file(path, f"{option} file").read_text())
+        except json.JSONDecodeError as exc:
+            raise FrepdInputError(f"{option} {path} is not JSON ({exc.msg} at line {exc.lineno})") from None
+
+    def action():
+        check_output_path(json_path, (".json",), option="--json")
+        if markdown_path is not None:
+            check_output_path(markdown_path, (".md",), option="--markdown")
+        soak_record = None if soak_json is None else read_json(soak_json, "--soak")
+        grid = None if grid_json is None else read_json(grid_json, "--grid")
+        if grid is not None and not (isinstance(grid, list) and grid and all(isinstance(r, dict) for r in grid)):
+            raise FrepdInputError(f"--grid {grid_json} must hold a non-empty JSON list of rows (objects)")
+        console.print("hostile inputs ...")
+        report = {"command": "frepd " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+                  "machine": machine_description(), "version": frepd.__version__,
+                  "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+                  "hostile": hostile_corpus(corpus), "soak": soak_record, "grid": grid}
+        if resume:
+            console.print("kill and resume ...")
+            report["resume"] = kill_and_resume()
+        write_json_atomic(json_path, report)
+        if markdown_path is not None:
+            write_text_atomic(markdown_path, markdown(report))
+        cases = report["hostile"]["cases"]
+        console.print(f"hostile inputs: {sum(c['as_expected'] for c in cases)} of {len(cases)} as expected")
+        for c in cases:
+            if not c["as_expected"]:
+                console.print(f"  {c['file']}: {c['outcome']}: {c['message']}", highlight=False, markup=False)
+        if resume:
+            console.print(f"kill and resume: {'bitwise equal' if report['resume']['passed'] else 'FAILED'} in "
+                          f"{len(report['resume']['trials'])} trials")
+        if soak_record is not None:
+            _print_soak(soak_record)
+        console.print(f"wrote {json_path}" + (f" and {markdown_path}" if markdown_path else ""))
+
+    guard(action)
