@@ -162,9 +162,13 @@ def kill_and_resume(scene_name: str = "beam-twist", frames: int = 40, kill_after
             logged = len(log.read_text().splitlines()) if log.exists() else 0
             resumed = subprocess.run(command(out, "--resume"), capture_output=True, text=True, timeout=timeout_s)
             states = np.load(out / "states.npz")["frames"] if (out / "states.npz").exists() else None
+            same_shape = states is not None and states.shape == expected.shape
+            differs = np.flatnonzero((states != expected).any(axis=(1, 2))) if same_shape else np.zeros(0, int)
             trials.append({"kill_after_frames": after, "killed": killed, "frames_logged_at_kill": logged,
                            "resume_exit_code": resumed.returncode,
-                           "bitwise_equal": bool(states is not None and np.array_equal(states, expected))})
+                           "bitwise_equal": bool(same_shape and differs.size == 0),
+                           "first_differing_frame": int(differs[0]) if differs.size else None,
+                           "max_difference_m": float(np.abs(states - expected).max()) if same_shape else None})
     return {"scene": scene_name, "frames": frames, "checkpoint_every": checkpoint_every, "trials": trials,
             "passed": all(t["killed"] and t["resume_exit_code"] == 0 and t["bitwise_equal"] for t in trials)}
 
@@ -223,9 +227,10 @@ def markdown(report: dict) -> str:
                 f"`frepd run {resume['scene']}` for {resume['frames']} frames (checkpoint every "
                 f"{resume['checkpoint_every']} frames), killed with SIGKILL, then `--resume`d; the states compared "
                 "bit for bit with an uninterrupted run.", "",
-                _table(["killed after (frames logged)", "killed", "resume exit code", "states bitwise equal"],
-                       [[t["frames_logged_at_kill"], t["killed"], t["resume_exit_code"], t["bitwise_equal"]]
-                        for t in resume["trials"]]), ""]
+                _table(["killed after (frames logged)", "killed", "resume exit code", "states bitwise equal",
+                        "first differing frame", "largest difference (m)"],
+                       [[t["frames_logged_at_kill"], t["killed"], t["resume_exit_code"], t["bitwise_equal"],
+                         t["first_differing_frame"], _number(t["max_difference_m"])] for t in resume["trials"]]), ""]
     out += ["## Extreme parameters", ""]
     grid = report.get("grid")
     if grid:
