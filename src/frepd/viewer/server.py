@@ -124,11 +124,19 @@ class Viewer:
 
     # -- scene ----------------------------------------------------------------------------
     def _frame_camera(self, q: np.ndarray) -> None:
+        """The scene's camera when the simulation has one (``sim.camera``, a frepd Camera), else a
+        view of the positions ``q`` from above and in front."""
+        camera = getattr(self.sim, "camera", None)
+        initial = self.server.initial_camera
+        if camera is not None:
+            initial.position, initial.look_at, initial.up = camera.eye, camera.target, camera.up
+            initial.fov = np.radians(camera.fov)
+            return
         lo, hi = q.min(axis=0), q.max(axis=0)
         center, size = 0.5 * (lo + hi), float(np.linalg.norm(hi - lo))
-        self.server.initial_camera.look_at = tuple(center)
-        self.server.initial_camera.position = tuple(center + size * np.array([0.35, 0.75, 0.9]))
-        self.server.initial_camera.up = (0.0, 1.0, 0.0)
+        initial.look_at = tuple(center)
+        initial.position = tuple(center + size * np.array([0.35, 0.75, 0.9]))
+        initial.up = (0.0, 1.0, 0.0)
 
     def _add_colliders(self) -> None:
         """One node per collider of the model, in the model's order, posed from each frame."""
@@ -198,7 +206,7 @@ class Viewer:
             self._last_mesh = (np.concatenate(V_all), np.concatenate(F_all))
             size = float(np.linalg.norm(np.ptp(self._last_mesh[0], axis=0)))
             self._marker("/pins", frame.pins, PIN_COLOR, 0.012 * size)
-            self._marker("/handles", frame.attachment_targets, HANDLE_COLOR, 0.02 * size)
+            self._marker("/handles", frame.attachment_targets, HANDLE_COLOR, 0.012 * size)
             self._marker("/handle_lines", np.stack([frame.attached, frame.attachment_targets], axis=1),
                          HANDLE_COLOR, 0.003 * size)
             self._pose_colliders(frame.collider_positions, frame.collider_rotations)
@@ -338,12 +346,16 @@ class Viewer:
     # -- controls -------------------------------------------------------------------------
     def _build_gui(self) -> None:
         gui, loop, sim = self.server.gui, self.loop, self.sim
+        with gui.add_folder("Statistics"):
+            self._overlay = gui.add_markdown("starting…")
         with gui.add_folder("Simulation"):
             pause = gui.add_button("Pause")
             step = gui.add_button("Step one frame")
             reset = gui.add_button("Reset")
             realtime = gui.add_checkbox("Real time", initial_value=loop.realtime,
                                         hint="Pace frames to simulated time; off: as fast as it runs.")
+
+        self._pause_button = pause
 
         @pause.on_click
         def _(_event) -> None:
@@ -421,16 +433,12 @@ class Viewer:
         level.on_update(lambda _event: self.mesher.set_level(int(level.value)))
 
         with gui.add_folder("Grabbing"):
-            gui.add_markdown("Click the surface to grab it with a gizmo; drag the surface to pull it "
-                             "until you let go.")
+            gui.add_markdown("Click the surface: a grab with a gizmo. Drag the surface: a pull until you let go.")
             self._gui_grab_stiffness = gui.add_number("Grab stiffness (N/m)", initial_value=0.0, min=0.0,
                                                       hint="0: the scene's default.")
             release_all = gui.add_button("Release all grabs")
             self._grab_folder = gui.add_folder("Grabs")
         release_all.on_click(lambda _event: self.release_all())
-
-        with gui.add_folder("Statistics"):
-            self._overlay = gui.add_markdown("starting…")
 
     def _report(self, future) -> None:
         """Show the error of a queued control change, if it raises, in the overlay."""
@@ -456,6 +464,7 @@ class Viewer:
                          f"L = {surface.level}, {vertices} vertices |")
         if frame is not None:
             lines.append(f"| frame / time | {frame.number} / {frame.time:.2f} s |")
+        self._pause_button.label = "Resume" if self.loop.paused else "Pause"  # the loop pauses itself on errors
         state = "paused" if self.loop.paused else "running"
         if self.loop.error:
             state = f"stopped: {self.loop.error}"
