@@ -87,18 +87,19 @@ def test_existing_run_is_not_overwritten_without_asking(tmp_path):
 def test_spot_drop_settles_as_an_elastic_solid(tmp_path):
     out = tmp_path / "spot"
     summary = run_scene(load_scene("spot-drop", NO_PICTURES), out, frames=45)
+    assert summary["status"] == "finished", summary["reason"]
     q = states(out)
     rest_height = np.ptp(q[0, :, 1])
     assert q[:, :, 1].min() < 0.01  # it reached the ground
     assert np.ptp(q[-1, :, 1]) >= 0.9 * rest_height
     assert summary["inverted_elements"] == 0
-    assert np.abs(q[-1] - q[-2]).max() < 0.01  # at rest: under 1 cm per frame
+    assert np.abs(q[-1, :, 1] - q[-2, :, 1]).max() < 0.005  # come to rest vertically (it may still slide)
 
 
 def test_beam_twist_follows_the_handle_while_held(tmp_path):
     out = tmp_path / "beam"
     scene = load_scene("beam-twist", NO_PICTURES)
-    run_scene(scene, out, frames=41)
+    assert run_scene(scene, out, frames=41)["status"] == "finished"
     q = states(out)
     end = np.flatnonzero(q[0, :, 0] > 0.49)
     handle = scene.objects[0].handles[0]
@@ -114,7 +115,8 @@ def test_beam_twist_follows_the_handle_while_held(tmp_path):
 def test_sheet_drape_rests_on_the_sphere(tmp_path):
     out = tmp_path / "sheet"
     scene = load_scene("sheet-drape", NO_PICTURES)
-    run_scene(scene, out, frames=scene.simulation.frames)
+    summary = run_scene(scene, out, frames=scene.simulation.frames)
+    assert summary["status"] == "finished", summary["reason"]
     sphere = scene.colliders[0]
     q = states(out)
     distance = np.linalg.norm(q - np.asarray(sphere.center), axis=2)
@@ -130,7 +132,8 @@ def test_organ_poke_indents_without_entering_the_tool(tmp_path):
     scene = load_scene("organ-poke", NO_PICTURES)
     tool = scene.colliders[1]
     pressed = 42  # frame 1.4 s: the tool is at its lowest (keys 1.0 s to 1.5 s)
-    run_scene(scene, out, frames=pressed + 1)
+    summary = run_scene(scene, out, frames=pressed + 1)
+    assert summary["status"] == "finished", summary["reason"]
     q = states(out)
     move, _ = motion_at(tool.keys, pressed / scene.simulation.fps)
     axis = rotation_matrix(tool.rotate_deg) @ np.array([0.0, 1.0, 0.0])

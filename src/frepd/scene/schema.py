@@ -74,6 +74,8 @@ class Solver(Section):
     tolerance: Positive | None = Field(None, description="Stop a step early once the gradient ratio is below this "
                                                          "(solvers that support it).")
     max_iterations: int | None = Field(None, gt=0, description="Upper bound on iterations with a tolerance.")
+    check_every: int = Field(8, gt=0, description="Iterations between convergence checks.")
+    cg_iterations: int = Field(10, gt=0, description="CG iterations per global step of the cg method.")
 
 
 class Perturbations(Section):

@@ -3,7 +3,6 @@ frame, with handles and moving colliders following their keys, and grab slots fo
 
 from __future__ import annotations
 
-import inspect
 from pathlib import Path
 
 import numpy as np
@@ -118,16 +117,9 @@ class SceneSim:
 
     def _make_solver(self) -> PDSolver:
         s = self.scene.solver
-        options = {"rho": s.rho, "gamma": s.gamma, "delay": s.delay, "guard": s.guard}
-        accepted = inspect.signature(PDSolver).parameters
-        for name in ("tolerance", "max_iterations"):
-            value = getattr(s, name)
-            if value is not None:
-                if name not in accepted:
-                    raise FrepdInputError(f"{self.scene.path}: solver.{name}: this frepd's solver has no {name} "
-                                          "option yet; remove the key")
-                options[name] = value
-        return PDSolver(self.model, s.method, s.iterations, **options)
+        return PDSolver(self.model, s.method, s.iterations, rho=s.rho, gamma=s.gamma, delay=s.delay, guard=s.guard,
+                        tolerance=s.tolerance, max_iterations=s.max_iterations, check_every=s.check_every,
+                        cg_iterations=s.cg_iterations)
 
     def _camera(self) -> Camera:
         c = self.scene.camera
@@ -176,10 +168,7 @@ class SceneSim:
     def set_parameters(self, rho: float, gamma: float) -> None:
         """Use exactly these (ρ, γ) from now on (a checkpoint's, or tuned ones)."""
         self.parameters = (float(rho), float(gamma))
-        if hasattr(self.solver, "set_parameters"):
-            self.solver.set_parameters(rho=float(rho), gamma=float(gamma))
-        else:  # until the solver's set_parameters lands: the attributes it keys its cache on
-            self.solver.rho, self.solver.gamma = float(rho), float(gamma)
+        self.solver.set_parameters(rho=float(rho), gamma=float(gamma))
 
     # -- controls -------------------------------------------------------------------------
     def _release_handles(self, t: float) -> bool:
@@ -229,8 +218,8 @@ class SceneSim:
             self._update_controls(t_start, t_end)
             s = self.solver.step(self.state, self._spare, self.control, self.dt)
             stats.append(s)
-            if getattr(s, "failed", False):
-                raise StepFailed(self.frame + 1, k, getattr(s, "reason", None) or "no reason given")
+            if s.failed:
+                raise StepFailed(self.frame + 1, k, s.reason or "no reason given")
             self.state, self._spare = self._spare, self.state
         self.frame += 1
         self.time = self.frame / self.fps
