@@ -12,17 +12,21 @@ from pathlib import Path
 import typer
 
 from frepd.cli.app import bench_app, console, guard, resolve_device
+from frepd.cli.run import SET_HELP, parse_overrides
 from frepd.errors import FrepdInputError
 
 SOAK_OVERRIDES = {"output.video": False}
 
 
 def _print_soak(result: dict) -> None:
-    console.print(f"{result['scene']}: {result['steps']} steps on {result['device']} in {result['wall_s']:.0f} s "
-                  f"({result['ms_per_step']:.1f} ms per step, {result['mean_iterations']} iterations)")
+    console.print(f"{result['scene']}: {result['steps']} of {result['requested_steps']} steps on {result['device']} "
+                  f"in {result['wall_s']:.0f} s ({result['ms_per_step']:.1f} ms per step, mean iterations "
+                  f"{result['mean_iterations']})")
     console.print(f"  first non-finite frame: {result['first_nan_frame']}, failed steps: {result['failed_steps']}, "
                   f"energy rise: {result['energy_growth']:.3g} of M·g·h, drift after {result['settle_s']:.3g} s: "
-                  f"{result['drift_m']} m — {'passed' if result['passed'] else 'FAILED'}")
+                  f"{result['drift_m']} m — {'passed' if result['passed'] else 'FAILED'}", highlight=False)
+    if result["failure"]:
+        console.print(f"  stopped: {result['failure']}", highlight=False, markup=False)
 
 
 @bench_app.command("soak")
@@ -30,9 +34,9 @@ def bench_soak(
     scene: str = typer.Option("spot-drop", help="A bundled scene name or a scene .toml file."),
     steps: int = typer.Option(10_000, help="PD steps to run."),
     settle: float = typer.Option(5.0, help="Seconds after which the object must rest (drift measured from then)."),
-    iterations: int | None = typer.Option(None, help="PD iterations per step (default: the scene's)."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
     json_path: Path = typer.Option(..., "--json", help="Where to write the JSON record."),
+    overrides: list[str] = typer.Option([], "--set", help=SET_HELP),
 ) -> None:
     """Run a bundled scene for many steps with no input: no NaN, bounded energy, no drift at rest."""
     from rich.progress import Progress
@@ -46,13 +50,10 @@ def bench_soak(
             raise FrepdInputError(f"--steps {steps}: give 1 to 10000000 steps")
         if not 0 <= settle < 1e6:
             raise FrepdInputError(f"--settle {settle}: give seconds from 0")
-        overrides = dict(SOAK_OVERRIDES)
-        if iterations is not None:
-            overrides["solver.iterations"] = iterations
         with Progress(console=console, transient=True) as bar:
             task = bar.add_task("soaking", total=None)
-            result = soak(scene, steps, overrides, resolve_device(device), settle,
-                          progress=lambda done, total: bar.update(task, completed=done, total=total))
+            result = soak(scene, steps, {**SOAK_OVERRIDES, **parse_overrides(overrides)}, resolve_device(device),
+                          settle, progress=lambda done, total: bar.update(task, completed=done, total=total))
         write_json_atomic(json_path, result)
         _print_soak(result)
         console.print(f"wrote {json_path}")
