@@ -2,6 +2,7 @@
 (or loads, where the manifest says so), through the API and the command line, leaving nothing
 behind; a crashing mesher does not take the process down."""
 
+import json
 import subprocess
 import sys
 import tomllib
@@ -13,6 +14,7 @@ import trimesh
 from conftest import DATA
 from typer.testing import CliRunner
 
+from frepd.bench.reliability import DRIFT_LIMIT_M, ENERGY_GROWTH_LIMIT, soak
 from frepd.cli import app
 from frepd.errors import FrepdInputError
 from frepd.io.frep_format import load_frep
@@ -119,3 +121,28 @@ def test_ftetwild_meshes_the_overlapping_cubes_as_their_union(tmp_path):
     volume = np.linalg.det(np.stack([V[T[:, k]] - V[T[:, 0]] for k in (1, 2, 3)], axis=2)).sum() / 6
     assert abs(volume - 1.79) < 0.02 * 1.79
     assert [p.name for p in tmp_path.iterdir()] == ["cubes.frep"]
+
+
+def test_reliability_report_counts_the_corpus(tmp_path):
+    """`frepd bench reliability` re-runs the corpus: every file as expected, counted per kind on the page."""
+    out, page = tmp_path / "r.json", tmp_path / "r.md"
+    result = runner.invoke(app, ["bench", "reliability", "--no-resume", "--corpus", str(HOSTILE), "--json", str(out),
+                                 "--markdown", str(page)])
+    assert result.exit_code == 0, result.output
+    report = json.loads(out.read_text())
+    assert report["hostile"]["passed"] and len(report["hostile"]["cases"]) == len(CASES)
+    text = page.read_text()
+    kinds = {c["kind"] for c in CASES}
+    assert all(f"| {kind} | " in text for kind in kinds)
+    assert "TO BE FILLED BY THE LEAD" in text  # no grid given
+
+
+@pytest.mark.slow
+def test_ten_thousand_steps_of_spot_drop_stay_finite_bounded_and_at_rest():
+    """The soak of issue 10: 10 000 PD steps of the bundled spot-drop scene on the CPU; no NaN, the
+    energy never rises above its start, and once settled the object drifts less than 1 mm."""
+    record = soak("spot-drop", steps=10_000, overrides={"output.video": False}, device="cpu", settle_s=5.0)
+    assert record["failure"] is None and record["first_nan_frame"] is None
+    assert record["steps"] == 10_000
+    assert record["energy_growth"] <= ENERGY_GROWTH_LIMIT
+    assert record["drift_m"] < DRIFT_LIMIT_M
