@@ -68,12 +68,27 @@ def test_bad_scene_is_one_clear_message_exit_2_and_no_run_directory(tmp_path, ca
     assert not out.exists()
 
 
-def test_valid_scene_runs(tmp_path):
+def test_valid_scene_with_a_mesh_collider_runs_and_writes_usd(tmp_path):
+    import trimesh
+
+    trimesh.creation.icosphere(subdivisions=2, radius=0.1).export(tmp_path / "ball.obj")
     out = tmp_path / "run"
-    result = runner.invoke(app, ["run", str(write_scene(tmp_path, VALID)), "--out", str(out), "--quiet",
+    text = VALID + """
+[[colliders]]
+kind = "mesh"
+source = "ball.obj"
+transform = { translate = [0.1, 0.3, 0.0] }
+
+[output]
+usd = true
+usd_level = 1
+"""
+    result = runner.invoke(app, ["run", str(write_scene(tmp_path, text)), "--out", str(out), "--quiet",
                                  "--set", "render.width=24", "--set", "render.height=16"])
     assert result.exit_code == 0, result.output
-    assert json.loads((out / "summary.json").read_text())["status"] == "finished"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "finished" and summary["files"]["usd"] == "scene.usda"
+    assert (out / "scene.usda").read_text().count("timeSamples") >= 1
 
 
 def test_overrides_apply_before_validation_and_name_bad_paths(tmp_path):
