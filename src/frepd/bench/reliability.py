@@ -35,8 +35,9 @@ def mechanical_energy(masses: np.ndarray, gravity: np.ndarray, q: np.ndarray, v:
 def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | None = None, device: str = "cpu",
          settle_s: float = 5.0, progress: Callable[[int, int], None] | None = None) -> dict:
     """Run ``steps`` PD steps of a bundled scene (or .toml) with no input after the start and
-    check it: every state finite, the mechanical energy never above its start by more than
-    ENERGY_GROWTH_LIMIT of M·|g|·height, and after ``settle_s`` seconds the object at rest
+    check it: every state finite, the mechanical energy never above its start, nor above its
+    value at ``settle_s``, by more than ENERGY_GROWTH_LIMIT of M·|g|·height (``energy_growth``,
+    the larger rise), and after ``settle_s`` seconds the object at rest
     (largest vertex displacement from then to the end below DRIFT_LIMIT_M). Returns the record
     (per-frame series subsampled to at most 500 points)."""
     from frepd.scene import SceneSim, StepFailed, load_scene
@@ -77,7 +78,8 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
     total = np.asarray(kinetic) + np.asarray(potential)
     done_frames = len(total) - 1
     drift = float(np.linalg.norm(q - settled, axis=1).max()) if settled is not None and first_nan is None else None
-    growth = float(total.max() - total[0]) / scale
+    rest = total[min(settle_frame, len(total) - 1):]
+    growth = float(max(total.max() - total[0], rest.max() - rest[0])) / scale
     every = max(1, len(total) // 500)
     result = {
         "scene": scene_name, "overrides": overrides or {}, "device": device, "machine": machine_description(),
