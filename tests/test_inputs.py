@@ -120,3 +120,26 @@ def test_massless_vertex_and_empty_model():
         b.finalize()
     with pytest.raises(FrepdInputError, match="empty"):
         frepd.ModelBuilder().finalize()
+
+
+def test_a_missing_dependency_names_the_package_to_install(tmp_path, monkeypatch):
+    """trimesh reads text meshes through charset_normalizer: without it the sentence names the
+    pip package, not the exception class."""
+    import trimesh
+
+    def without_charset_normalizer(*args, **kwargs):
+        raise ModuleNotFoundError("No module named 'charset_normalizer'", name="charset_normalizer")
+
+    monkeypatch.setattr(trimesh, "load", without_charset_normalizer)
+    with pytest.raises(FrepdInputError) as e:
+        load_surface(DATA / "spot_open.obj")
+    msg = one_sentence(e)
+    assert "pip install 'charset-normalizer'" in msg and "spot_open.obj" in msg
+
+
+def test_numpy_scalars_are_numbers_and_strings_are_not():
+    assert frepd.Material(youngs_modulus=np.float32(1e5), poisson_ratio=np.float64(0.3)).lame[0] > 0
+    with pytest.raises(FrepdInputError, match="youngs_modulus"):
+        frepd.Material(youngs_modulus="1e5")
+    with pytest.raises(FrepdInputError, match="poisson_ratio"):
+        frepd.Material(youngs_modulus=1e5, poisson_ratio=True)

@@ -12,6 +12,7 @@ import numpy as np
 
 from frepd.errors import FrepdInputError
 from frepd.io.atomic import atomic_path, temporary_sibling
+from frepd.io.meshes import missing_dependency
 
 IMAGE_SUFFIXES = (".png",)
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -68,11 +69,18 @@ class VideoWriter:
             raise FrepdInputError(f"cannot write video '{self.path.name}'; use {', '.join(VIDEO_SUFFIXES)}")
         fps = check_fps(fps, self.suffix, "fps")
         self._tmp = temporary_sibling(self.path)
-        if self.suffix == ".mp4":
-            self._writer = imageio.get_writer(self._tmp, format="FFMPEG", fps=fps, codec="libx264", quality=8,
-                                              macro_block_size=1, ffmpeg_log_level="error")
-        else:
-            self._writer = imageio.get_writer(self._tmp, format="GIF", mode="I", duration=1000.0 / fps, loop=0)
+        try:
+            if self.suffix == ".mp4":
+                self._writer = imageio.get_writer(self._tmp, format="FFMPEG", fps=fps, codec="libx264", quality=8,
+                                                  macro_block_size=1, ffmpeg_log_level="error")
+            else:
+                self._writer = imageio.get_writer(self._tmp, format="GIF", mode="I", duration=1000.0 / fps, loop=0)
+        except ModuleNotFoundError as exc:
+            self._tmp.unlink(missing_ok=True)
+            raise missing_dependency(exc, f"writing the video '{self.path}'") from None
+        except BaseException:
+            self._tmp.unlink(missing_ok=True)
+            raise
         self.frames = 0
         self.shape: tuple[int, ...] | None = None
 
