@@ -39,6 +39,7 @@ def test_bench_scale_json(tmp_path):
         assert row["tets"] == 1296 and row["vertices"] == 7**3
         assert row["constraints"] == (1296 if row["material"] == "strain" else 2 * 1296)
         assert row["ms_per_iteration"] > 0 and row["ns_per_tet_iteration"] > 0 and row["tuning_ms"] > 0
+        assert row["cpu_ns_per_tet_iteration"] > 0 and row["min_ms_per_iteration"] <= row["ms_per_iteration"]
         assert 0 < row["local_fraction"] < 1
         assert row["bytes_per_iteration"] > 0 and 0 < row["roofline_fraction"]
         if row["material"] == "E/nu":
@@ -72,7 +73,8 @@ def test_bench_frames_json(tmp_path):
     assert row["test"] == 3 and row["patches"] == 200 and row["perturbations"] == 664
     assert row["iterations"] == 64 and row["particles"] == 121 and row["pinned"] == 11
     assert row["constraints"] == sum(row["constraint_kinds"].values()) > 0
-    for key in ("simulation_ms", "tessellation_ms", "render_ms", "tuning_ms", "first_frame_ms"):
+    for key in ("simulation_ms", "tessellation_ms", "render_ms", "tuning_ms", "first_frame_ms", "simulation_cpu_ms",
+                "tessellation_cpu_ms", "render_cpu_ms"):
         assert row[key] > 0
     assert row["total_ms"] == pytest.approx(row["simulation_ms"] + row["tessellation_ms"] + row["render_ms"])
     assert row["fps"] == pytest.approx(1e3 / row["total_ms"])
@@ -98,7 +100,7 @@ def test_bench_peers_json(tmp_path, box_file):
     assert doc["tets"] == 48 and doc["vertices"] == 27
     assert set(doc["solvers"]) == {"frepd:direct", "frepd:chebyshev", "newton:vbd", "newton:xpbd"}
     for name, run in doc["solvers"].items():
-        assert run["ms_per_iteration"] > 0, name
+        assert run["ms_per_iteration"] > 0 and run["cpu_ms_per_iteration"] > 0, name
         assert set(run["iterations_to"]) == {"1e-2", "1e-3"}
         errors = [run["errors"][k] for k in sorted(run["errors"], key=int)]
         assert errors[-1] < errors[0] <= 1.0 + 1e-6, name  # every solver moves towards its own x*

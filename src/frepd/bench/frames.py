@@ -4,8 +4,9 @@ Each bundled object ``paper_test{1,2,3}.frep`` is a flat shell (y = 0) pinned al
 of lowest x and hanging under gravity: Young's modulus 100 kPa, Poisson ratio 0.3, 1 cm thick,
 1000 kg/m³; one implicit-Euler step of h = 1/60 s per frame with 64 Chebyshev iterations
 (automatic ρ/γ), then the surface is tessellated at level 8 and ray cast exactly at 640×480.
-Every column is the median over ``frames`` frames after ``warmup`` frames; kernel compilation
-(the first frame) and the automatic ρ/γ are timed apart.
+Every column is the median over ``frames`` frames after ``warmup`` frames, in wall-clock time
+and (CPU device) in process CPU time, which leaves out waiting for a core on a shared machine;
+kernel compilation (the first frame) and the automatic ρ/γ are timed apart.
 """
 
 from __future__ import annotations
@@ -71,34 +72,39 @@ def run_test(test: int, device: str, precision: str, frames: int, warmup: int) -
     solver.parameters(DT)
     tuning_ms = 1e3 * (time.perf_counter() - t0)
     state, spare, control = model.state(), model.state(), model.control()
-    times = {"simulation_ms": [], "tessellation_ms": [], "render_ms": []}
+    parts = ("simulation", "tessellation", "render")
+    times = {f"{p}_{clock}": [] for p in parts for clock in ("ms", "cpu_ms")}
     first_frame_ms = None
     for frame in range(warmup + frames):
-        t0 = time.perf_counter()
+        marks = [(time.perf_counter(), time.process_time())]
         stats = solver.step(state, spare, control, DT)
         state, spare = spare, state
-        t1 = time.perf_counter()
+        marks.append((time.perf_counter(), time.process_time()))
         field.update_frames(state.q)
         tessellator.run()
         tessellator.positions.numpy()  # waits for the device
-        t2 = time.perf_counter()
+        marks.append((time.perf_counter(), time.process_time()))
         image, _ = renderer.render(WIDTH, HEIGHT, camera)
-        t3 = time.perf_counter()
+        marks.append((time.perf_counter(), time.process_time()))
         if frame == 0:
-            first_frame_ms = 1e3 * (t3 - t0)
+            first_frame_ms = 1e3 * (marks[-1][0] - marks[0][0])
         if frame >= warmup:
-            for key, dt_s in (("simulation_ms", t1 - t0), ("tessellation_ms", t2 - t1), ("render_ms", t3 - t2)):
-                times[key].append(1e3 * dt_s)
+            for p, (a, b) in zip(parts, zip(marks[:-1], marks[1:], strict=True), strict=True):
+                times[f"{p}_ms"].append(1e3 * (b[0] - a[0]))
+                times[f"{p}_cpu_ms"].append(1e3 * (b[1] - a[1]))
     q = state.positions()
     median = {k: float(np.median(v)) for k, v in times.items()}
-    total = sum(median.values())
+    if model.device.is_cuda:  # host CPU time says nothing about GPU work
+        median = {k: (None if "cpu" in k else v) for k, v in median.items()}
+    total = sum(median[f"{p}_ms"] for p in parts)
+    cpu_total = None if model.device.is_cuda else sum(median[f"{p}_cpu_ms"] for p in parts)
     return {
         "test": test, "object": f"paper_test{test}.frep", "patches": obj.patch_count,
         "perturbations": obj.perturbation_count, "iterations": ITERATIONS, "particles": int(model.particle_count),
         "pinned": int(model.pinned_mask.sum()), "constraints": int(model.constraint_count),
         "constraint_kinds": {g.kind: int(g.count) for g in model.groups},
-        **median, "total_ms": total, "fps": 1e3 / total,
-        "simulation_fps": 1e3 / median["simulation_ms"],
+        **median, "total_ms": total, "fps": 1e3 / total, "simulation_fps": 1e3 / median["simulation_ms"],
+        "total_cpu_ms": cpu_total, "cpu_fps": None if cpu_total is None else 1e3 / cpu_total,
         "setup_ms": setup_ms, "tuning_ms": tuning_ms, "first_frame_ms": first_frame_ms,
         "rho": stats.rho, "gamma": stats.gamma,
         "lowest_point_m": float(q[:, 1].min()), "finite": bool(np.all(np.isfinite(q))),

@@ -16,7 +16,9 @@ same solver run for ``reference_factor`` × ``iterations`` iterations (frepd's C
 against frepd's direct solver's, the same fixed point of the same energy). The position error
 after k iterations is ‖x_k − x*‖/‖x_0 − x*‖ (x_k: a fresh step of k iterations; every solver
 here is deterministic). Iterations to a tolerance: the first of a log-spaced grid of k that
-reaches it, refined by bisection between it and the previous grid point.
+reaches it, refined by bisection between it and the previous grid point. Times per iteration
+are medians of three steps of ``iterations`` iterations, wall-clock and (CPU device) process
+CPU time.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import numpy as np
 
 from frepd.bench import machine_description
 from frepd.bench.convergence import normalize, stretch_and_twist
-from frepd.bench.scale import run_context
+from frepd.bench.scale import run_context, timed
 from frepd.errors import FrepdInputError
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
@@ -69,15 +71,15 @@ class FrepdRunner:
         self.setup_ms = 1e3 * (time.perf_counter() - t0)
         self._solvers: dict = {}
 
-    def run(self, k: int) -> tuple[np.ndarray, float]:
-        """Positions (N×3, m) after a step of k iterations, and the step's time (ms)."""
+    def run(self, k: int) -> tuple[np.ndarray, float, float]:
+        """Positions (N×3, m) after a step of k iterations, and the step's wall-clock and CPU ms."""
         from frepd.solvers.pd import PDSolver
 
         if k not in self._solvers:
             self._solvers = {k: PDSolver(self.model, self.method, iterations=k, rho=self.rho, gamma=self.gamma)}
-        out = self.model.state()
-        stats = self._solvers[k].step(self.model.state(self.deformed), out, None, DT)
-        return out.positions(), stats.total_ms
+        start, out = self.model.state(self.deformed), self.model.state()
+        wall, cpu = timed(lambda: self._solvers[k].step(start, out, None, DT), self.model.device)
+        return out.positions(), wall, cpu
 
 
 class NewtonRunner:
@@ -109,19 +111,14 @@ class NewtonRunner:
         self.device = device
         self.control = self.model.control()
 
-    def run(self, k: int) -> tuple[np.ndarray, float]:
-        import warp as wp
-
+    def run(self, k: int) -> tuple[np.ndarray, float, float]:
         a, b = self.model.state(), self.model.state()
         a.particle_q.assign(self.deformed)
         a.particle_qd.zero_()
         a.clear_forces()
         self.solver.iterations = k
-        wp.synchronize_device(self.device)
-        t0 = time.perf_counter()
-        self.solver.step(a, b, self.control, None, DT)
-        wp.synchronize_device(self.device)
-        return b.particle_q.numpy().astype(np.float64), 1e3 * (time.perf_counter() - t0)
+        wall, cpu = timed(lambda: self.solver.step(a, b, self.control, None, DT), self.device)
+        return b.particle_q.numpy().astype(np.float64), wall, cpu
 
 
 def _error(x: np.ndarray, x_star: np.ndarray, x0: np.ndarray) -> float:
@@ -135,7 +132,7 @@ def convergence(runner, iterations: int, x_star: np.ndarray, x0: np.ndarray) -> 
 
     def error(k: int) -> float:
         if k not in errors:
-            x, _ = runner.run(k)
+            x = runner.run(k)[0]
             errors[k] = _error(x, x_star, x0) if np.all(np.isfinite(x)) else float("inf")
         return errors[k]
 
@@ -203,14 +200,18 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
         runner.run(iterations)  # compiles kernels (and factorises, for direct)
         if progress:
             progress(f"{name}: timing")
-        times = [runner.run(iterations)[1] for _ in range(3)]
-        ms_per_iteration = float(np.median(times)) / iterations
+        times = np.array([runner.run(iterations)[1:] for _ in range(3)])
+        ms_per_iteration, cpu_ms_per_iteration = np.median(times, axis=0) / iterations
+        cpu_ms_per_iteration = None if wp.get_device(device).is_cuda else float(cpu_ms_per_iteration)
         if progress:
             progress(f"{name}: convergence")
         curve = convergence(runner, iterations, x_star, deformed)
-        entry = {"ms_per_iteration": ms_per_iteration, "setup_ms": runner.setup_ms, "reference": reference_key,
-                 **curve, "ms_to": {t: None if k is None else k * ms_per_iteration
-                                    for t, k in curve["iterations_to"].items()}}
+        entry = {"ms_per_iteration": float(ms_per_iteration), "cpu_ms_per_iteration": cpu_ms_per_iteration,
+                 "setup_ms": runner.setup_ms, "reference": reference_key,
+                 **curve, "ms_to": {t: None if k is None else k * float(ms_per_iteration)
+                                    for t, k in curve["iterations_to"].items()},
+                 "cpu_ms_to": {t: None if k is None or cpu_ms_per_iteration is None else k * cpu_ms_per_iteration
+                               for t, k in curve["iterations_to"].items()}}
         if family == "frepd":
             entry.update(rho=runner.rho, gamma=runner.gamma)
         result["solvers"][name] = entry

@@ -5,8 +5,9 @@ convergence test (DESIGN §5), no gravity, no contact, h = 1/30 s, float32, Cheb
 fixed ρ = 0.99, γ = 0.9 (the step's parameters do not change its cost). Each row is one
 material (raw strain stiffness, or E/ν with a strain and a volume constraint per tet) and one
 vertex order; its time per iteration is the median (and the minimum) of ``repeats`` steps
-after a warm-up step. All rows of one mesh are measured in interleaved rounds, so that their
-ratios hold on a shared machine whose load changes (absolute times do not).
+after a warm-up step, in wall-clock time and (CPU device) in process CPU time. All rows of
+one mesh are measured in interleaved rounds, so that their ratios hold on a shared machine
+whose load changes (absolute wall-clock times do not).
 
 Bytes per iteration are read from the data layout: every array each kernel of one iteration
 reads or writes, counted once per launch (an ideal cache), over the copy bandwidth of a Warp
@@ -175,14 +176,17 @@ class LocalKernels:
                           v["limits"], 0, m.slot_offsets["strain"], self.strain.count, m.slot_offsets["volume"]])
 
 
-def _timed_ms(action, device) -> float:
+def timed(action, device) -> tuple[float, float]:
+    """(wall-clock ms, process CPU ms) of ``action`` with the device synchronised. On a CPU
+    device the CPU time leaves out the time the process waited for a core: on a shared,
+    oversubscribed machine it estimates what an idle core would take."""
     import warp as wp
 
     wp.synchronize_device(device)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     action()
     wp.synchronize_device(device)
-    return 1e3 * (time.perf_counter() - t0)
+    return 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
 
 
 class Variant:
@@ -210,17 +214,20 @@ class Variant:
             self.local.separate()
             self.local.fused()
         self.warmup_ms = 1e3 * (time.perf_counter() - t0)
-        self.runs, self.separate_ms, self.fused_ms = [], [], []
+        self.runs, self.cpu_ms, self.separate_ms, self.fused_ms = [], [], [], []
 
     def step(self):
         return self.solver.step(self.start, self.out, None, DT)
 
     def measure_once(self) -> None:
         """One timed step, and one timed launch of each local-kernel variant."""
-        self.runs.append(self.step())
+        runs = []
+        _, cpu_ms = timed(lambda: runs.append(self.step()), self.model.device)
+        self.runs.append(runs[0])
+        self.cpu_ms.append(cpu_ms)
         if self.local is not None:
-            self.separate_ms.append(_timed_ms(self.local.separate, self.model.device))
-            self.fused_ms.append(_timed_ms(self.local.fused, self.model.device))
+            self.separate_ms.append(timed(self.local.separate, self.model.device))
+            self.fused_ms.append(timed(self.local.fused, self.model.device))
 
     def row(self, copy_bandwidth_gbps: float) -> dict:
         m, k = self.model, self.iterations
@@ -230,10 +237,12 @@ class Variant:
         check_every = getattr(self.solver, "check_every", 1)  # the solver's check interval, where it has one
         nbytes = bytes_per_iteration(m, check_every=check_every)
         local = None if median.local_ms is None else median.local_ms / (median.local_ms + median.global_ms)
+        cpu = None if m.device.is_cuda else float(np.median(self.cpu_ms)) / k  # host CPU time means nothing on a GPU
         row = {
             "material": self.material, "vertices": int(m.particle_count), "tets": int(len(m.tets)),
             "constraints": int(m.constraint_count), "ms_per_iteration": ms, "min_ms_per_iteration": fastest,
             "ns_per_tet_iteration": 1e6 * ms / len(m.tets), "min_ns_per_tet_iteration": 1e6 * fastest / len(m.tets),
+            "cpu_ms_per_iteration": cpu, "cpu_ns_per_tet_iteration": None if cpu is None else 1e6 * cpu / len(m.tets),
             "local_ms_per_iteration": None if median.local_ms is None else median.local_ms / k,
             "global_ms_per_iteration": None if median.global_ms is None else median.global_ms / k,
             "local_fraction": local,
@@ -242,9 +251,11 @@ class Variant:
             "roofline_fraction": nbytes / ms * 1e-6 / copy_bandwidth_gbps,
         }
         if self.local is not None:
-            separate, fused = float(np.median(self.separate_ms)), float(np.median(self.fused_ms))
-            row["local_kernels"] = {"separate_ms": separate, "fused_ms": fused, "speedup": separate / fused,
-                                    "min_separate_ms": min(self.separate_ms), "min_fused_ms": min(self.fused_ms)}
+            (separate, separate_cpu), (fused, fused_cpu) = (np.median(self.separate_ms, axis=0),
+                                                            np.median(self.fused_ms, axis=0))
+            row["local_kernels"] = {"separate_ms": float(separate), "fused_ms": float(fused),
+                                    "speedup": float(separate / fused), "separate_cpu_ms": float(separate_cpu),
+                                    "fused_cpu_ms": float(fused_cpu), "cpu_speedup": float(separate_cpu / fused_cpu)}
             row["bytes_per_iteration_fused"] = bytes_per_iteration(m, fused=True, check_every=check_every)
         return row
 

@@ -62,13 +62,13 @@ def bench_frames(
         table = Table(title=f"paper tests, {result['device']}, {result['precision']}, {result['iterations']} "
                             f"iterations, h = 1/60 s; medians of {frames} frames after {warmup}")
         for col in ("test", "patches", "perturbations", "particles", "constraints", "sim ms", "tess ms",
-                    "render ms", "total ms", "FPS", "tuning ms", "first frame ms"):
+                    "render ms", "total ms", "FPS", "sim CPU ms", "total CPU ms", "tuning ms", "first frame ms"):
             table.add_column(col, justify="right")
         for r in result["rows"]:
             table.add_row(str(r["test"]), str(r["patches"]), str(r["perturbations"]), str(r["particles"]),
                           str(r["constraints"]), _ms(r["simulation_ms"]), _ms(r["tessellation_ms"]),
-                          _ms(r["render_ms"]), _ms(r["total_ms"]), f"{r['fps']:.1f}", _ms(r["tuning_ms"], 0),
-                          _ms(r["first_frame_ms"], 0))
+                          _ms(r["render_ms"]), _ms(r["total_ms"]), f"{r['fps']:.1f}", _ms(r["simulation_cpu_ms"]),
+                          _ms(r["total_cpu_ms"]), _ms(r["tuning_ms"], 0), _ms(r["first_frame_ms"], 0))
         console.print(table)
         console.print(f"frepd {result['frepd']}, Warp {result['warp']}; wrote {json_path}")
 
@@ -104,13 +104,14 @@ def bench_scale(
             plot_scale(result, plot)
         table = Table(title=f"one Chebyshev iteration, {result['device']}, {result['precision']}; copy kernel "
                             f"{result['copy_bandwidth_GB_per_s']:.1f} GB/s")
-        for col in ("mesh", "order", "material", "tets", "ms/it", "ns/tet-it", "local %", "tuning ms",
-                    "MB/it", "GB/s", "roofline", "fused local ×"):
+        for col in ("mesh", "order", "material", "tets", "ms/it", "ns/tet-it", "CPU ns/tet-it", "local %",
+                    "tuning ms", "MB/it", "GB/s", "roofline", "fused local ×"):
             table.add_column(col, justify="right")
         for r in result["rows"]:
             fused = r.get("local_kernels")
             table.add_row(escape(r["mesh"]), r["order"], escape(r["material"]), str(r["tets"]),
                           f"{r['ms_per_iteration']:.3f}", f"{r['ns_per_tet_iteration']:.0f}",
+                          _ms(r["cpu_ns_per_tet_iteration"], 0),
                           "—" if r["local_fraction"] is None else f"{100 * r['local_fraction']:.0f}",
                           _ms(r["tuning_ms"], 0), f"{r['bytes_per_iteration'] / 1e6:.2f}", f"{r['GB_per_s']:.2f}",
                           f"{r['roofline_fraction']:.3f}", "—" if fused is None else f"{fused['speedup']:.2f}")
@@ -152,11 +153,11 @@ def bench_peers(
             plot_peers(result, plot)
         table = Table(title=f"{escape(mesh.name)}: {result['tets']} tets, E = {youngs_modulus:g} Pa, "
                             f"ν = {poisson_ratio}, h = 1/30 s, {result['device']}")
-        for col in ("solver", "ms/it", "it→1e-2", "it→1e-3", "ms→1e-2", "ms→1e-3"):
+        for col in ("solver", "ms/it", "CPU ms/it", "it→1e-2", "it→1e-3", "ms→1e-2", "ms→1e-3"):
             table.add_column(col, justify="right")
         for name, r in result["solvers"].items():
             its, ms = r["iterations_to"], r["ms_to"]
-            table.add_row(escape(name), f"{r['ms_per_iteration']:.3f}",
+            table.add_row(escape(name), f"{r['ms_per_iteration']:.3f}", _ms(r["cpu_ms_per_iteration"], 3),
                           *[f"> {iterations}" if its[t] is None else str(its[t]) for t in ("1e-2", "1e-3")],
                           *[_ms(ms[t], 0) for t in ("1e-2", "1e-3")])
         console.print(table)
