@@ -5,6 +5,7 @@ the file and the field, patch or perturbation."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -19,6 +20,7 @@ from frepd.geometry.patches import PERTURBATION_FIELDS, PatchObject
 from frepd.io.atomic import write_text_atomic
 from frepd.io.checks import check_indices, check_surface, check_vertices
 from frepd.io.meshes import existing_file
+from frepd.physics.materials import Material
 
 FORMAT_VERSION = 1
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
@@ -132,7 +134,22 @@ def load_frep(path: str | Path) -> tuple[PatchObject, dict | None, FrepSpec]:
         "amplitude": np.asarray(pert.amplitude, dtype=np.float64),
     }
     obj.validate()
+    if spec.material is not None:
+        _check_material(path, spec.material)
     return obj, spec.material, spec
+
+
+def _check_material(path: Path, material: dict) -> None:
+    """Refuse a ``material`` that frepd.Material would not accept, naming the field."""
+    fields = {f.name for f in dataclasses.fields(Material)}
+    unknown = sorted(set(material) - fields)
+    if unknown:
+        raise FrepdInputError(f"{path}: field 'material.{unknown[0]}' is not a material field; use "
+                              f"{', '.join(sorted(fields))}")
+    try:
+        Material(**{k: tuple(v) if isinstance(v, list) else v for k, v in material.items()})
+    except FrepdInputError as exc:
+        raise FrepdInputError(f"{path}: {exc}") from None
 
 
 def _rows(triangles) -> np.ndarray:
