@@ -266,3 +266,24 @@ def test_numpy_scalars_are_accepted_and_bad_values_refused(box_case):
             frepd.PDSolver(model, "chebyshev", **bad)
     with pytest.raises(frepd.FrepdInputError):
         solver.step(model.state(), model.state(), None, np.float64("nan"))
+
+
+@pytest.mark.parametrize(("method", "settled"), [("direct", 16), ("chebyshev", 32)])
+def test_resting_object_needs_few_iterations_with_a_tolerance(method, settled):
+    """A box dropped on the ground needs the most iterations at the impact, few once it rests
+    (measured: direct 8-16, Chebyshev 32; issue 7 asks for 16, see the solver report)."""
+    rest, tets = box_tets(3, size=(0.4, 0.4, 0.4))
+    builder = frepd.ModelBuilder()
+    builder.add_solid(rest + [0.0, 0.2, 0.0], tets, frepd.Material(youngs_modulus=1e5, density=500))
+    builder.add_ground(0.0, friction=0.5)
+    model = builder.finalize("cpu", "float32")
+    solver = frepd.PDSolver(model, method, iterations=64, tolerance=1e-2)
+    a, b = model.state(), model.state()
+    used = []
+    for _ in range(45):
+        stats = solver.step(a, b, None, 1 / 60)
+        assert stats.converged and not stats.failed
+        used.append(stats.iterations)
+        a, b = b, a
+    assert max(used[-30:]) <= settled < 64
+    assert a.positions()[:, 1].min() > -1e-5 and np.abs(a.velocities()).max() < 5e-3  # at rest

@@ -102,15 +102,48 @@ def measure(model, name: str, deformed, e_star: float, iterations: int, **option
     }
 
 
+DROP_STEPS = 45
+DROP_DT = 1.0 / 60.0
+
+
+def dropped_object(rest: np.ndarray, tets: np.ndarray, stiffness: float, device: str, precision: str,
+                   iterations: int, tolerance: float | None, method: str = "chebyshev") -> dict:
+    """The object (longest side 1 m, density 1000 kg/m³, Young's modulus ``stiffness`` Pa, ν = 0.3)
+    dropped from 0.25 m onto the ground (μ = 0.5) for DROP_STEPS steps of DROP_DT s, K =
+    ``iterations`` per step or a ``tolerance`` with that limit: iterations and ms per step."""
+    builder = ModelBuilder()
+    builder.add_solid(rest - [0.0, rest[:, 1].min() - 0.25, 0.0], tets,
+                      Material(youngs_modulus=stiffness, poisson_ratio=0.3, density=1000.0))
+    builder.add_ground(0.0, friction=0.5)
+    model = builder.finalize(device=device, precision=precision)
+    solver = PDSolver(model, method, iterations=iterations, tolerance=tolerance)
+    solver.parameters(DROP_DT)  # tuning outside the measured steps
+    a, b = model.state(), model.state()
+    used, ms, failed = [], [], 0
+    for _ in range(DROP_STEPS):
+        stats = solver.step(a, b, None, DROP_DT)
+        used.append(stats.iterations)
+        ms.append(stats.total_ms)
+        failed += stats.failed
+        a, b = b, a
+    return {"tolerance": tolerance, "method": method, "iterations_limit": iterations,
+            "mean_iterations": float(np.mean(used)), "max_iterations": int(max(used)),
+            "last_10_mean_iterations": float(np.mean(used[-10:])), "mean_ms_per_step": float(np.mean(ms[1:])),
+            "failed_steps": int(failed), "final_min_height": float(a.positions()[:, 1].min()),
+            "iterations_per_step": used}
+
+
 def run_convergence(mesh: str | Path, stiffnesses=(1e4, 1e5, 1e6),
                     solvers=("jacobi", "chebyshev", "direct", "direct+chebyshev", "cg"),
                     iterations: int = 400, device: str = "cpu", precision: str = "float32",
                     sweep: bool = False, quality: bool = False, mesher: str = "tetgen",
-                    progress=None) -> dict:
+                    progress=None, tolerance: float | None = None) -> dict:
     """Run the standard case for each stiffness (Pa) and solver; returns the JSON document.
 
     ``sweep`` adds Chebyshev runs with hand-picked ρ = 1 - 2^j (1 - ρ_lin), without the
-    divergence guard, as ``chebyshev[rho=...]`` entries and a ``best_hand_picked`` summary."""
+    divergence guard, as ``chebyshev[rho=...]`` entries and a ``best_hand_picked`` summary.
+    ``tolerance`` adds, per stiffness, a dropped-object run with fixed K = ``iterations`` and
+    one stopping at that tolerance (``dropped``: iterations and ms per step of each)."""
     import warp as wp
 
     wp.init()
@@ -148,6 +181,11 @@ def run_convergence(mesh: str | Path, stiffnesses=(1e4, 1e5, 1e6),
             case["best_hand_picked"] = {
                 tol: min((v["iterations_to"][tol] for v in picked.values() if v["iterations_to"][tol] is not None),
                          default=None) for tol in TOLERANCES}
+        if tolerance is not None:
+            if progress:
+                progress(f"s={stiffness:g} dropped object")
+            case["dropped"] = [dropped_object(rest, tets, stiffness, device, precision, iterations, tol)
+                               for tol in (None, tolerance)]
         result["cases"].append(case)
     return result
 

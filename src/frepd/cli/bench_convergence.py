@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
@@ -11,6 +10,7 @@ from rich.table import Table
 
 from frepd.cli.app import bench_app, console, fail, resolve_device
 from frepd.errors import FrepdInputError
+from frepd.io.atomic import atomic_path, check_output_path, write_json_atomic
 
 
 def _floats(values: list[float], extra: list[str], option: str) -> list[float]:
@@ -40,29 +40,39 @@ def bench_convergence(
     mesher: str = typer.Option("tetgen", help="tetgen (keeps boundary faces) or ftetwild (repairs, remeshes)."),
     json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
     plot: Path | None = typer.Option(None, help="Where to write a convergence plot (PNG)."),
+    tolerance: float | None = typer.Option(
+        None, help="Also drop the object on the ground: iterations and ms per step with fixed K and with this "
+                   "relative gradient tolerance (K is then the limit)."),
 ) -> None:
     """The standard stretched-and-twisted one-step test (DESIGN §5)."""
-    from frepd.bench.convergence import plot_convergence, run_convergence
+    from frepd.bench.convergence import DROP_STEPS, plot_convergence, run_convergence
     from frepd.solvers.pd import METHODS
 
     stiffnesses = _floats(stiffness, ctx.args, "--stiffness")
     names = [s.strip() for s in solvers.split(",") if s.strip()]
+    if not names:
+        fail(f"--solvers is empty; give a comma-separated list from {', '.join(METHODS)}")
     unknown = [n for n in names if n not in METHODS]
     if unknown:
         fail(f"unknown solver '{unknown[0]}' in --solvers; choose from {', '.join(METHODS)}")
     if any(s <= 0 for s in stiffnesses):
         fail("--stiffness values must be positive (Pa)")
+    if tolerance is not None and not 0 < tolerance < 1:
+        fail(f"--tolerance must lie in (0, 1), got {tolerance}")
     try:
+        check_output_path(json_path, (".json",), option="--json")
+        if plot is not None:
+            check_output_path(plot, (".png",), option="--plot")
         dev = resolve_device(device)
         with console.status("benchmarking") as status:
             result = run_convergence(mesh, stiffnesses, names, iterations, dev, precision, sweep, quality,
-                                     mesher, progress=lambda msg: status.update(msg))
+                                     mesher, progress=lambda msg: status.update(msg), tolerance=tolerance)
     except FrepdInputError as exc:
         fail(str(exc))
-    json_path.parent.mkdir(parents=True, exist_ok=True)
-    json_path.write_text(json.dumps(result, indent=1))
+    write_json_atomic(json_path, result)
     if plot is not None:
-        plot_convergence(result, plot)
+        with atomic_path(plot) as tmp:
+            plot_convergence(result, tmp)
     table = Table(title=f"{mesh.name}: {result['vertices']} vertices, {result['tets']} tets, {result['device']}")
     for col in ("s (Pa)", "solver", "it→1e-2", "it→1e-3", "it→1e-4", "ms/it", "µs/tet/it", "ρ", "restarts"):
         table.add_column(col, justify="right")
@@ -77,4 +87,15 @@ def bench_convergence(
             b = case["best_hand_picked"]
             table.add_row(f"{case['stiffness']:g}", "best hand-picked ρ", *[str(b[t]) for t in b], "", "", "", "")
     console.print(table)
+    if tolerance is not None:
+        drops = Table(title=f"dropped object, {DROP_STEPS} steps of 1/60 s")
+        for col in ("s (Pa)", "stop", "mean it/step", "last-10 it/step", "max it", "ms/step", "failed"):
+            drops.add_column(col, justify="right")
+        for case in result["cases"]:
+            for run in case["dropped"]:
+                stop = f"K = {run['iterations_limit']}" if run["tolerance"] is None else f"tol {run['tolerance']:g}"
+                drops.add_row(f"{case['stiffness']:g}", stop, f"{run['mean_iterations']:.1f}",
+                              f"{run['last_10_mean_iterations']:.1f}", str(run["max_iterations"]),
+                              f"{run['mean_ms_per_step']:.2f}", str(run["failed_steps"]))
+        console.print(drops)
     console.print(f"wrote {json_path}" + (f" and {plot}" if plot else ""))

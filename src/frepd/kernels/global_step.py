@@ -51,8 +51,14 @@ PARAM_MAX_ITERATIONS = wp.constant(3)
 PARAM_WINDOW = wp.constant(4)  # guard: rising checks in a row that count as divergence
 PARAM_GUARD = wp.constant(5)
 PARAM_MAX_RESTARTS = wp.constant(6)
-PARAM_SLACK = wp.constant(7)  # relative slack of "the objective ended above its start" (rounding)
-PARAM_SIZE = 8
+# relative slack of "the objective ended above its start": contact and friction may raise the
+# objective a little (they are not part of it), divergence raises it by orders of magnitude
+PARAM_SLACK = wp.constant(7)
+PARAM_FORCE_SCALE = wp.constant(8)  # ‖(m_i g)‖, N: the tolerance is relative to max(‖∇ε₀‖, this)
+# ½ M h² |g|², J (the objective of one step's fall): the slack is relative to max(|ε|, this), so
+# rounding noise of a near-zero objective (free fall) is not divergence
+PARAM_ENERGY_SCALE = wp.constant(9)
+PARAM_SIZE = 10
 
 # The guard restarts only when a rise has undone this fraction of the sequence's progress:
 # Chebyshev's own ripple (measured on spot, DESIGN §5 case) stays below a tenth of it.
@@ -74,7 +80,9 @@ def predict(
     contact_state: wp.array(dtype=wp.int32),
 ):
     """Inertial prediction s = q + h v + h² g, also the first iterate and its predecessor (pins at
-    their targets); no vertex touches a collider yet."""
+    their targets); no vertex touches a collider yet. (Starting at q + h v instead would suit
+    objects at rest, but measured on an incline it makes the Jacobi-type steps' friction converge
+    far more slowly: the touch-down impulse then sees only a fraction of the step's penetration.)"""
     i = wp.tid()
     p = q[i] + v[i] * dt + gravity * (dt * dt)
     if pinned[i] != 0:
@@ -317,7 +325,11 @@ def check(
         lowest = wp.min(lowest, e)
     sched[SCHED_SEQUENCE_MIN] = lowest
     progress = sched[SCHED_SEQUENCE_START] - lowest
-    diverging = rises >= int(params[PARAM_WINDOW]) and e - lowest > Real(GUARD_LOST_FRACTION) * progress
+    # contact and friction are not variational: near a solution the objective may wander by a
+    # little more than Chebyshev's ripple, so a rise must also exceed the slack to count
+    scale = wp.max(wp.abs(sched[SCHED_SEQUENCE_START]), params[PARAM_ENERGY_SCALE])
+    lost = wp.max(Real(GUARD_LOST_FRACTION) * progress, params[PARAM_SLACK] * scale)
+    diverging = rises >= int(params[PARAM_WINDOW]) and e - lowest > lost
     if params[PARAM_GUARD] != Real(0.0) and c > 0 and (diverging or not finite):
         if sched[SCHED_RESTARTS] >= params[PARAM_MAX_RESTARTS]:
             sched[SCHED_GAVE_UP] = Real(1.0)
@@ -343,9 +355,11 @@ def check(
     sched[SCHED_RISES] = Real(rises)
     sched[SCHED_ENERGY] = e
     sched[SCHED_GRADIENT] = g
+    # the stop test is relative to the larger of the first gradient and the weight of the object:
+    # a resting object starts near its solution, and its tiny first gradient is no yardstick
     tolerance = params[PARAM_TOLERANCE]
     if tolerance > Real(0.0) and finite and sched[SCHED_RESTART_PENDING] == Real(0.0):
-        if g <= tolerance * sched[SCHED_START_GRADIENT]:
+        if g <= tolerance * wp.max(sched[SCHED_START_GRADIENT], params[PARAM_FORCE_SCALE]):
             sched[SCHED_STOPPED] = Real(1.0)
             running[0] = 0
     if Real(k) >= params[PARAM_MAX_ITERATIONS]:
@@ -375,12 +389,12 @@ def finish_step(
     """q_{t+1} and v_{t+1} = (q_{t+1} - q_t)/h, damped by exp(-damping·h).
 
     q_{t+1} is the last iterate, or the best one of the step when the objective ended non-finite,
-    above its start (beyond rounding slack), or while the guard was restarting or had given up. A non-finite
+    above its start (beyond the slack), or while the guard was restarting or had given up. A non-finite
     value never reaches the state: such a vertex stays at q_t with zero velocity."""
     i = wp.tid()
     e = sched[SCHED_ENERGY]
     start = sched[SCHED_START_ENERGY]
-    above = e - start > params[PARAM_SLACK] * wp.max(wp.abs(start), Real(1.0e-30))
+    above = e - start > params[PARAM_SLACK] * wp.max(wp.abs(start), params[PARAM_ENERGY_SCALE])
     restarting = sched[SCHED_RESTART_PENDING] != Real(0.0) or sched[SCHED_GAVE_UP] != Real(0.0)
     fall_back = not wp.isfinite(e) or above or restarting
     have_best = sched[SCHED_BEST_ITERATION] >= Real(0.0)

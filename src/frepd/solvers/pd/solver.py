@@ -25,8 +25,8 @@ from frepd.solvers.pd.tuning import Tuning, tune
 METHODS = tuple(GLOBAL_STEPS)
 CONVERGED_RATIO = 1e-2  # relative gradient norm that counts as converged when no tolerance is set
 MAX_RESTARTS = 32
-# "ended above its start" allows this relative rounding slack of the objective
-SLACK = {"float32": 1e-5, "float64": 1e-12}
+# "ended above its start" (and a rise the guard counts) must exceed this fraction of the objective
+SLACK = 1e-2
 
 
 @dataclass(frozen=True)
@@ -80,11 +80,12 @@ class PDSolver:
     """One implicit-Euler step per :meth:`step`, local/global iterations each.
 
     ``method``: the global step (``METHODS``). ``iterations``: iterations per step, or with a
-    ``tolerance`` (relative gradient norm ‖∇ε‖/‖∇ε₀‖, checked every ``check_every``
-    iterations) the step stops there, after at most ``max_iterations`` (default ``iterations``,
-    rounded up to a multiple of ``check_every``). ``rho``/``gamma``: "auto" (eigenvalue bounds
-    of D⁻¹A refined by pre-simulation over ``tune_iterations``, cached per model version, dt and
-    everything the score depends on) or numbers. ``guard`` restarts the Chebyshev sequence from
+    ``tolerance`` (gradient norm relative to the larger of ‖∇ε₀‖ and the weight ‖(m_i g)‖,
+    checked every ``check_every`` iterations) the step stops there, after at most
+    ``max_iterations`` (default ``iterations``, rounded up to a multiple of ``check_every``).
+    ``rho``/``gamma``: "auto" (eigenvalue bounds of D⁻¹A refined by pre-simulation over
+    ``tune_iterations``, cached per model version, dt and everything the score depends on) or
+    numbers. ``guard`` restarts the Chebyshev sequence from
     the best iterate with a smaller ρ (then γ) when the objective rises at the checks covering
     ``guard_window`` iterations or becomes non-finite. ``check_every``: iterations between
     convergence checks (1 evaluates every iterate, as ``bench convergence`` needs). ``history``:
@@ -125,6 +126,7 @@ class PDSolver:
         self._spectra: dict = {}
         self._probe_steps: dict[str, GlobalStep] = {}
         self._control: Control | None = None
+        self._weight = float(np.linalg.norm(model.masses) * np.linalg.norm(model.gravity))  # ‖(m_i g)‖, N
         self._allocate(self._checks_needed(self.iterations, 1))
 
     # -- settings -------------------------------------------------------------------------
@@ -257,9 +259,10 @@ class PDSolver:
         limit = run.iterations if run.tolerance is None else checks * run.check_every - run.check_every
         values = np.zeros(g.PARAM_SIZE)
         values[[g.PARAM_RHO, g.PARAM_GAMMA, g.PARAM_TOLERANCE, g.PARAM_MAX_ITERATIONS, g.PARAM_WINDOW,
-                g.PARAM_GUARD, g.PARAM_MAX_RESTARTS, g.PARAM_SLACK]] = [
+                g.PARAM_GUARD, g.PARAM_MAX_RESTARTS, g.PARAM_SLACK, g.PARAM_FORCE_SCALE,
+                g.PARAM_ENERGY_SCALE]] = [
             run.rho, run.gamma, run.tolerance or 0.0, limit, window, float(run.guard), MAX_RESTARTS,
-            SLACK[m.precision]]
+            SLACK, self._weight, 0.5 * m.masses.sum() * dt * dt * float(np.dot(m.gravity, m.gravity))]
         b.params.assign(values)
         wp.synchronize_device(m.device)
         start = time.perf_counter()
@@ -294,6 +297,8 @@ class PDSolver:
         gradient = sched[g.SCHED_BEST_GRADIENT] if fell_back else sched[g.SCHED_GRADIENT]
         g0 = sched[g.SCHED_START_GRADIENT]
         ratio = float(gradient / g0) if g0 > 0 else 0.0
+        scale = max(g0, self._weight)
+        settled = gradient <= (run.tolerance or CONVERGED_RATIO) * scale if scale > 0 else True
         reason = None
         if sched[g.SCHED_SANITIZED]:
             reason = "non-finite positions or velocities were replaced by the start of the step (zero velocity)"
@@ -316,7 +321,7 @@ class PDSolver:
             restarts=int(sched[g.SCHED_RESTARTS]),
             local_ms=None if timers is None else 1e3 * timers["local"],
             global_ms=None if timers is None else 1e3 * timers["global"],
-            total_ms=total_ms, converged=not failed and ratio <= (run.tolerance or CONVERGED_RATIO),
+            total_ms=total_ms, converged=not failed and bool(settled),
             failed=failed, reason=reason,
         )
 

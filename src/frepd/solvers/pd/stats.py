@@ -10,8 +10,9 @@ class StepStats:
     """Statistics of one step. Energies in J, gradient norms in N, times in ms.
 
     ``iterations`` is the number of iterations actually used, ``objective`` the objective of the
-    positions written to state_out. ``converged``: the relative gradient norm reached the
-    tolerance (the solver's ``tolerance``, or 1e-2 without one). ``failed``: the step did not
+    positions written to state_out; ``gradient_ratio`` = ‖∇ε‖/‖∇ε₀‖ there. ``converged``: the
+    gradient norm reached the tolerance (the solver's ``tolerance``, or 1e-2 without one)
+    relative to the larger of ‖∇ε₀‖ and the object's weight ‖(m_i g)‖. ``failed``: the step did not
     end with a usable last iterate (the objective became non-finite, ended above its start, or the
     guard ran out of restarts) and state_out holds the best iterate of the step instead; ``reason``
     says why in one sentence. ``energy`` / ``gradient_norm`` hold the values at each convergence
