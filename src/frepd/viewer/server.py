@@ -25,7 +25,7 @@ SURFACE_COLOR = (214, 160, 110)
 COLLIDER_COLOR = (150, 165, 185)
 PIN_COLOR = (220, 40, 40)
 HANDLE_COLOR = (250, 200, 30)
-DISPLAY_HZ = 30.0  # at most this many mesh updates a second go to the browser
+DISPLAY_HZ = 30.0  # default of the most mesh updates a second that go to the browser
 OVERLAY_HZ = 4.0
 ELASTIC_KINDS = ("strain", "volume", "membrane", "bending")  # what the stiffness control scales
 MAX_LEVEL = 16
@@ -72,6 +72,7 @@ class Viewer:
         self._drag_origin: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # client id -> (vertex, pointer) at start
         self._grabs_lock = threading.Lock()
         self._base_weights = {k: sim.model.group(k).weights.copy() for k in ELASTIC_KINDS if sim.model.group(k)}
+        self.display_hz = DISPLAY_HZ
         self._stop = threading.Event()
         self._display_thread: threading.Thread | None = None
         self._last_mesh: tuple[np.ndarray, np.ndarray] | None = None  # for picking (world space)
@@ -246,7 +247,7 @@ class Viewer:
             seen = version
             frame = self.loop.frames.get()[1]
             self._show(surface, frame)
-            self._stop.wait(max(1.0 / DISPLAY_HZ - (time.perf_counter() - now), 0.0))
+            self._stop.wait(max(1.0 / self.display_hz - (time.perf_counter() - now), 0.0))
 
     # -- grabbing -------------------------------------------------------------------------
     def _grab_stiffness(self) -> float | None:
@@ -430,7 +431,14 @@ class Viewer:
             level = gui.add_slider("Tessellation level", min=1, max=MAX_LEVEL, step=1, initial_value=self.mesher.level,
                                    hint="L² triangles per patch; normals from the exact field.")
 
+            display = gui.add_slider("Display updates / s", min=1, max=60, step=1, initial_value=self.display_hz,
+                                     hint="Lower it when the browser falls behind (software WebGL).")
+
         level.on_update(lambda _event: self.mesher.set_level(int(level.value)))
+
+        @display.on_update
+        def _(_event) -> None:
+            self.display_hz = float(display.value)
 
         with gui.add_folder("Grabbing"):
             gui.add_markdown("Click the surface: a grab with a gizmo. Drag the surface: a pull until you let go.")
