@@ -298,3 +298,53 @@ def test_cli_serves_loopback_and_stops_on_ctrl_c(sheet_scene):
     reader.join(10)
     assert any("viewer stopped" in s for s in lines), "".join(lines)
     assert not any("Traceback" in s for s in lines), "".join(lines)
+
+
+def test_controls_change_the_running_simulation(sheet_scene):
+    sim = SceneSim(load_scene(sheet_scene), device="cpu", grab_slots=2)
+    viewer = Viewer(sim, port=0, level=2)
+    controls = viewer.controls
+    viewer.start()
+    try:
+        def next_frame(after: int):
+            return wait_for(lambda: (f := viewer.loop.frames.get()[1]).number > after and f.stats and f, 60,
+                            f"a frame after {after}")
+
+        frame = next_frame(0)
+        controls["iterations"].value = 12
+        frame = next_frame(next_frame(frame.number).number)  # one frame may have started before the change
+        assert all(s.iterations <= 12 for s in frame.stats)
+
+        elastic = {k: sim.model.group(k).weights.copy() for k in ("membrane", "bending") if sim.model.group(k)}
+        controls["stiffness"].value = 2.5
+        wait_for(lambda: all(np.allclose(sim.model.group(k).weights, 2.5 * w) for k, w in elastic.items()), 30,
+                 "the elastic weights to scale")
+
+        controls["auto"].value = False
+        controls["rho"].value, controls["gamma"].value = 0.95, 0.7
+        frame = next_frame(next_frame(frame.number).number)
+        assert sim.parameters == pytest.approx((0.95, 0.7))
+        assert frame.stats[-1].gamma == pytest.approx(0.7)
+
+        controls["method"].value = "jacobi"
+        wait_for(lambda: sim.solver.method == "jacobi", 30, "the global step to switch")
+        frame = next_frame(next_frame(frame.number).number)
+        assert frame.stats[-1].method == "jacobi"
+
+        controls["level"].value = 4
+        wait_for(lambda: viewer.mesher.meshes.get()[1].level == 4, 30, "a level-4 surface")
+        patches = sim.objects[0].patch_count
+        assert len(viewer.mesher.meshes.get()[1].meshes[0][1]) == 16 * patches  # L² triangles per patch
+
+        controls["pause"].value = True  # a click
+        wait_for(lambda: viewer.loop.paused, 10, "the pause")
+        time.sleep(0.5)  # a frame in progress ends
+        paused_at = viewer.loop.frames.get()[1].number
+        time.sleep(0.5)
+        assert viewer.loop.frames.get()[1].number == paused_at
+        controls["step"].value = True
+        assert next_frame(paused_at).number == paused_at + 1
+        controls["reset"].value = True
+        wait_for(lambda: viewer.loop.frames.get()[1].number == 0, 30, "the reset")
+    finally:
+        viewer.stop()

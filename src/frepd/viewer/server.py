@@ -8,6 +8,8 @@ commands."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import threading
 import time
 from dataclasses import dataclass
@@ -77,7 +79,8 @@ class Viewer:
         self._display_thread: threading.Thread | None = None
         self._last_mesh: tuple[np.ndarray, np.ndarray] | None = None  # for picking (world space)
         self._status = ""
-        self.server = viser.ViserServer(host=host, port=port, label="frepd", verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; the CLI prints the URL
+            self.server = viser.ViserServer(host=host, port=port, label="frepd", verbose=False)
         self.server.scene.set_up_direction("+y")
         self._surfaces: list[viser.MeshHandle] = []
         self._surface_level: int | None = None
@@ -112,7 +115,8 @@ class Viewer:
             self._display_thread.join(10.0)
         self.mesher.stop()
         self.loop.stop()
-        self.server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):  # viser's "Server stopped" line
+            self.server.stop()
 
     def positions(self) -> np.ndarray:
         """Particle positions (N×3, m) of the latest simulated frame."""
@@ -388,11 +392,20 @@ class Viewer:
             rho = gui.add_slider("ρ", min=0.5, max=0.9999, step=0.0001, initial_value=0.99, disabled=True)
             gamma = gui.add_slider("γ", min=0.1, max=1.9, step=0.01, initial_value=0.9, disabled=True)
 
+        def apply_parameters() -> None:
+            """On the simulation thread: "auto" makes SceneSim tune (ρ, γ) once more at the next
+            frame and keep them; manual values are used as they are."""
+            if auto.value:
+                sim.parameters = None
+                sim.solver.set_parameters(rho="auto", gamma="auto")
+            else:
+                sim.set_parameters(float(rho.value), float(gamma.value))
+
         @method.on_update
         def _(_event) -> None:
             def switch():
-                old = sim.solver
-                sim.solver = PDSolver(sim.model, method.value, iterations=old.iterations, rho=old.rho, gamma=old.gamma)
+                sim.solver = PDSolver(sim.model, method.value, iterations=sim.solver.iterations)
+                apply_parameters()
             self._report(loop.call(switch))
 
         @iterations.on_update
@@ -410,11 +423,7 @@ class Viewer:
 
         def set_parameters(_event) -> None:
             rho.disabled = gamma.disabled = auto.value
-            if auto.value:
-                values = {"rho": "auto", "gamma": "auto"}
-            else:
-                values = {"rho": float(rho.value), "gamma": float(gamma.value)}
-            self._report(loop.call(lambda: sim.solver.set_parameters(**values)))
+            self._report(loop.call(apply_parameters))
 
         @auto.on_update
         def _(event) -> None:
@@ -447,6 +456,11 @@ class Viewer:
             release_all = gui.add_button("Release all grabs")
             self._grab_folder = gui.add_folder("Grabs")
         release_all.on_click(lambda _event: self.release_all())
+        self.controls = {  # by name, for scripts and tests (assigning .value runs the control)
+            "pause": pause, "step": step, "reset": reset, "realtime": realtime, "method": method,
+            "iterations": iterations, "stiffness": stiffness, "auto": auto, "rho": rho, "gamma": gamma,
+            "level": level, "display": display, "grab_stiffness": self._gui_grab_stiffness, "release_all": release_all,
+        }
 
     def _report(self, future) -> None:
         """Show the error of a queued control change, if it raises, in the overlay."""
