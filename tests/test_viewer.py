@@ -241,16 +241,19 @@ class TestInBrowser:
             viewer.loop.publish()
         viewer.loop.call(rewind).result(timeout=30)
         wait_for(lambda: viewer.shown_frame == 0, 20, "the browser to show the reset surface")
-        point, (px, py) = surface_pixel(viewer, client, width, height, 0.6)
-        pointer(browser, canvas, [("move", px, py), ("down",), ("pause", 0.05), ("up",)])
-        grabs = wait_for(lambda: dict(viewer.grabs), 20, "the click to grab a vertex")
-        (slot, grab), = grabs.items()
-        assert grab.gizmo is not None
-        grabbed = viewer.positions()[grab.vertex]
         size = np.linalg.norm(np.ptp(viewer._last_mesh[0], axis=0))
-        assert np.linalg.norm(grabbed - point) < 0.05 * size  # the vertex under the pointer, not any vertex
-        viewer.release(slot)
-        wait_for(lambda: not viewer.active_grabs(), 20, "the grab to be released")
+        points = []
+        for count, fraction in enumerate((0.6, 0.3), start=1):  # two grabs, the second off the first gizmo
+            point, (px, py) = surface_pixel(viewer, client, width, height, fraction)
+            pointer(browser, canvas, [("move", px, py), ("down",), ("pause", 0.05), ("up",)])
+            wait_for(lambda n=count: len(viewer.grabs) == n, 20, f"click {count} to grab a vertex")
+            points.append(point)
+        grabs = sorted(viewer.grabs.values(), key=lambda g: g.slot)
+        assert len({g.slot for g in grabs}) == 2 and all(g.gizmo is not None for g in grabs)
+        for grab, point in zip(grabs, points, strict=True):  # each the vertex under its click
+            assert np.linalg.norm(viewer.positions()[grab.vertex] - point) < 0.05 * size
+        viewer.release_all()
+        wait_for(lambda: not viewer.active_grabs(), 20, "the grabs to be released")
         viewer.loop.set_paused(False)
 
 
@@ -311,6 +314,11 @@ def test_controls_change_the_running_simulation(sheet_scene):
                             f"a frame after {after}")
 
         frame = next_frame(0)
+        assert len(viewer._collider_nodes) == sim.model.collider_count  # the ground
+        assert len(viewer._markers["/pins"].points) == int(sim.model.pinned_mask.sum())
+        wait_for(lambda: all(word in viewer._overlay.content for word in
+                             ("frames/s", "ms per step", "iterations", "gradient ratio", "guard restarts")), 10,
+                 "the statistics overlay")
         controls["iterations"].value = 12
         frame = next_frame(next_frame(frame.number).number)  # one frame may have started before the change
         assert all(s.iterations <= 12 for s in frame.stats)
