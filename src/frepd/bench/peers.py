@@ -219,19 +219,21 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
 
 
 def plot_peers(result: dict, path: str | Path) -> None:
-    """Position error against iterations and against milliseconds, one line per solver."""
+    """Position error against iterations and against milliseconds (process CPU time on a CPU
+    device), one line per solver."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    cpu = all(run["cpu_ms_per_iteration"] is not None for run in result["solvers"].values())
     for name, run in result["solvers"].items():
         k = np.array([int(i) for i in run["errors"]])
         e = np.maximum(np.array(list(run["errors"].values())), 1e-9)
         axes[0].loglog(k, e, "o-", ms=3, label=name)
-        axes[1].loglog(k * run["ms_per_iteration"], e, "o-", ms=3, label=name)
-    for ax, xlabel in zip(axes, ("iterations", "time (ms)"), strict=True):
+        axes[1].loglog(k * run["cpu_ms_per_iteration" if cpu else "ms_per_iteration"], e, "o-", ms=3, label=name)
+    for ax, xlabel in zip(axes, ("iterations", "process CPU time (ms)" if cpu else "time (ms)"), strict=True):
         ax.set_xlabel(xlabel)
         ax.set_ylabel("‖x_k − x*‖ / ‖x_0 − x*‖")
         ax.grid(True, which="both", alpha=0.3)

@@ -316,7 +316,8 @@ def run_scale(device: str = "cpu", precision: str = "float32", max_tets: int = D
 
 
 def plot_scale(result: dict, path: str | Path) -> None:
-    """ns per tet-iteration against tets, one line per material and order (log x)."""
+    """ns per tet-iteration (process CPU time on a CPU device) against tets, one line per
+    material and order (log x)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -327,11 +328,12 @@ def plot_scale(result: dict, path: str | Path) -> None:
     for row in result["rows"]:
         if row["mesh"].startswith("box"):
             series.setdefault((row["material"], row["order"]), []).append(row)
+    cpu = all(r["cpu_ns_per_tet_iteration"] is not None for r in result["rows"])
+    key = "cpu_ns_per_tet_iteration" if cpu else "ns_per_tet_iteration"
     for (material, order), rows in sorted(series.items()):
-        ax.semilogx([r["tets"] for r in rows], [r["ns_per_tet_iteration"] for r in rows], "o-",
-                    label=f"{material}, {order}")
+        ax.semilogx([r["tets"] for r in rows], [r[key] for r in rows], "o-", label=f"{material}, {order}")
     ax.set_xlabel("tetrahedra")
-    ax.set_ylabel("ns per tet-iteration")
+    ax.set_ylabel("ns per tet-iteration" + (" (process CPU time)" if cpu else ""))
     ax.set_ylim(bottom=0)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
