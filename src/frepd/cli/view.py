@@ -45,7 +45,9 @@ def view(
                 f"{result['rate_fps']:.1f} frames/s of simulation plus tessellation "
                 f"(simulation {result['simulation_fps']:.1f}/s at {result['sim_ms_per_frame']:.1f} ms per frame, "
                 f"{result['ms_per_step']:.1f} ms per step; tessellation {result['tessellation_fps']:.1f}/s at "
-                f"{result['tessellation_ms']:.1f} ms)")
+                f"{result['tessellation_ms']:.1f} ms); CPU time per frame: simulation "
+                f"{result['sim_cpu_ms_per_frame']:.1f} ms, tessellation {result['tessellation_cpu_ms']:.1f} ms, "
+                f"{result['idle_rate_fps']:.1f} frames/s with a core each (load average {result['load_average']:.1f})")
             if json_out is not None:
                 write_json_atomic(json_out, result)
             return

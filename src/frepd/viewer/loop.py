@@ -12,6 +12,7 @@ Warp releases the GIL inside its kernels, so the two threads use both CPU cores.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -76,7 +77,7 @@ class RateMeter:
 @dataclass
 class SimFrame:
     """One simulated frame: ``positions`` (N×3, m) after it, the frame's step statistics
-    (``frepd.solvers.pd.StepStats``), its wall time ``sim_ms``, the pinned positions (P×3), the
+    (``frepd.solvers.pd.StepStats``), its wall and CPU time ``sim_ms``, ``sim_cpu_ms``, the pinned positions (P×3), the
     active soft attachments (vertex positions A×3 and targets A×3, m) and the collider poses
     (positions C×3, rotations C×3×3)."""
 
@@ -85,6 +86,7 @@ class SimFrame:
     positions: np.ndarray
     stats: list = field(default_factory=list)
     sim_ms: float = 0.0
+    sim_cpu_ms: float = 0.0  # CPU time of the simulation thread for the frame (what it costs an idle core)
     pins: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     attached: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     attachment_targets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -92,7 +94,7 @@ class SimFrame:
     collider_rotations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
 
 
-def capture_frame(sim, number: int, stats: list, sim_ms: float) -> SimFrame:
+def capture_frame(sim, number: int, stats: list, sim_ms: float, sim_cpu_ms: float = 0.0) -> SimFrame:
     """A :class:`SimFrame` of ``sim``'s current state (call on the simulation thread)."""
     model = sim.model
     q = sim.positions()
@@ -103,7 +105,7 @@ def capture_frame(sim, number: int, stats: list, sim_ms: float) -> SimFrame:
         attached = q[group.vertices[active, 0]]
         targets = sim.control.attachment_targets.numpy().astype(np.float64).reshape(-1, 3)[active]
     return SimFrame(
-        number=number, time=float(sim.time), positions=q, stats=stats, sim_ms=sim_ms,
+        number=number, time=float(sim.time), positions=q, stats=stats, sim_ms=sim_ms, sim_cpu_ms=sim_cpu_ms,
         pins=q[model.pinned_mask], attached=attached, attachment_targets=targets,
         collider_positions=model.collider_positions.numpy().astype(np.float64).reshape(-1, 3),
         collider_rotations=model.collider_rotations.numpy().astype(np.float64).reshape(-1, 3, 3),
@@ -179,9 +181,9 @@ class SimulationLoop:
                 except Exception as exc:  # the viewer shows it; the simulation goes on
                     future.set_exception(exc)
 
-    def publish(self, stats: list | None = None, sim_ms: float = 0.0) -> None:
+    def publish(self, stats: list | None = None, sim_ms: float = 0.0, sim_cpu_ms: float = 0.0) -> None:
         """Put the simulation's current state into :attr:`frames` (simulation thread only)."""
-        self.frames.put(capture_frame(self.sim, int(self.sim.frame), stats or [], sim_ms))
+        self.frames.put(capture_frame(self.sim, int(self.sim.frame), stats or [], sim_ms, sim_cpu_ms))
 
     def _run(self) -> None:
         self.publish()
@@ -194,7 +196,7 @@ class SimulationLoop:
                 self._wake.wait(0.05)
                 self._wake.clear()
                 continue
-            start, sim_time = time.perf_counter(), float(self.sim.time)
+            start, cpu_start, sim_time = time.perf_counter(), time.thread_time(), float(self.sim.time)
             try:
                 stats = self.sim.step_frame()
             except Exception as exc:  # e.g. frepd.scene.StepFailed: pause and say why
@@ -203,7 +205,7 @@ class SimulationLoop:
                 continue
             elapsed = time.perf_counter() - start
             self._rate.tick(time.perf_counter())
-            self.publish(stats, 1e3 * elapsed)
+            self.publish(stats, 1e3 * elapsed, 1e3 * (time.thread_time() - cpu_start))
             if self.realtime:
                 self._wake.wait(max(float(self.sim.time) - sim_time - elapsed, 0.0))
                 self._wake.clear()
@@ -211,12 +213,14 @@ class SimulationLoop:
 
 @dataclass
 class SurfaceMesh:
-    """Tessellated surfaces of one frame: per object (vertices V×3, faces F×3, normals V×3)."""
+    """Tessellated surfaces of one frame: per object (vertices V×3, faces F×3, normals V×3), and
+    the wall and CPU time the tessellation took (ms)."""
 
     frame: int
     level: int
     meshes: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
     tessellation_ms: float
+    tessellation_cpu_ms: float = 0.0
 
 
 class SurfaceMesher:
@@ -247,9 +251,10 @@ class SurfaceMesher:
     def tessellate(self, frame: SimFrame) -> SurfaceMesh:
         """Meshes of every object at the frame's positions."""
         tessellators = self._tessellators
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         meshes = [t.mesh(frame.positions[r]) for t, r in zip(tessellators, self.ranges, strict=True)]
-        return SurfaceMesh(frame.number, tessellators[0].level, meshes, 1e3 * (time.perf_counter() - start))
+        return SurfaceMesh(frame.number, tessellators[0].level, meshes, 1e3 * (time.perf_counter() - start),
+                           1e3 * (time.thread_time() - cpu_start))
 
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="frepd-tessellation", daemon=True)
@@ -274,13 +279,15 @@ class SurfaceMesher:
 def measure_rate(sim, level: int, seconds: float, device: str = "cpu") -> dict:
     """Run ``sim`` unpaced on the simulation thread with tessellation at ``level`` on its own
     thread for ``seconds`` (after one warm-up frame) and return frames per second of both and
-    their mean milliseconds (simulation per frame and per step, tessellation per frame)."""
+    their mean milliseconds (simulation per frame and per step, tessellation per frame). On a
+    busy machine the wall times include waiting for a core; the threads' CPU times do not, and
+    ``idle_rate_fps`` = 1000 / the larger CPU time per frame is the rate with a core each."""
     loop = SimulationLoop(sim, realtime=False, paused=True)
     mesher = SurfaceMesher(sim.objects, sim.object_ranges, loop.frames, level, device)
     loop.publish(sim.step_frame())  # warm-up: kernels load, ρ/γ are tuned
     mesher.tessellate(loop.frames.get()[1])
     frames_before = loop.frames.get()[0]
-    sim_ms, step_ms, tess_ms, iterations = [], [], [], []
+    sim_ms, sim_cpu_ms, step_ms, tess_ms, tess_cpu_ms, iterations = [], [], [], [], [], []
     mesher.start()
     loop.start()
     start = time.perf_counter()
@@ -290,12 +297,14 @@ def measure_rate(sim, level: int, seconds: float, device: str = "cpu") -> dict:
         version, frame = loop.frames.wait_newer(seen_frame, 0.1)
         if version > seen_frame and frame.stats:
             sim_ms.append(frame.sim_ms)
+            sim_cpu_ms.append(frame.sim_cpu_ms)
             step_ms.extend(s.total_ms for s in frame.stats)
             iterations.extend(s.iterations for s in frame.stats)
         seen_frame = version
         mesh_version, mesh = mesher.meshes.get()
         if mesh_version > seen_mesh:
             tess_ms.append(mesh.tessellation_ms)
+            tess_cpu_ms.append(mesh.tessellation_cpu_ms)
             seen_mesh = mesh_version
     elapsed = time.perf_counter() - start
     frames_done = loop.frames.get()[0] - frames_before
@@ -303,12 +312,14 @@ def measure_rate(sim, level: int, seconds: float, device: str = "cpu") -> dict:
     loop.stop()
     mesher.stop()
     vertices = sum(len(m[0]) for m in mesher.meshes.get()[1].meshes)
+    mean = lambda values: float(np.mean(values)) if values else None  # noqa: E731
+    cpu = [v for v in (mean(sim_cpu_ms), mean(tess_cpu_ms)) if v]
     return {
         "level": level, "seconds": elapsed, "vertices": vertices,
         "simulation_fps": frames_done / elapsed, "tessellation_fps": meshes_done / elapsed,
         "rate_fps": min(frames_done, meshes_done) / elapsed,
-        "sim_ms_per_frame": float(np.mean(sim_ms)) if sim_ms else None,
-        "ms_per_step": float(np.mean(step_ms)) if step_ms else None,
-        "iterations_per_step": float(np.mean(iterations)) if iterations else None,
-        "tessellation_ms": float(np.mean(tess_ms)) if tess_ms else None,
+        "sim_ms_per_frame": mean(sim_ms), "sim_cpu_ms_per_frame": mean(sim_cpu_ms), "ms_per_step": mean(step_ms),
+        "iterations_per_step": mean(iterations), "tessellation_ms": mean(tess_ms),
+        "tessellation_cpu_ms": mean(tess_cpu_ms), "idle_rate_fps": 1e3 / max(cpu) if cpu else None,
+        "load_average": os.getloadavg()[0],
     }
