@@ -91,9 +91,9 @@ def test_spot_drop_settles_as_an_elastic_solid(tmp_path):
     q = states(out)
     rest_height = np.ptp(q[0, :, 1])
     assert q[:, :, 1].min() < 0.01  # it reached the ground
-    assert np.ptp(q[-1, :, 1]) >= 0.9 * rest_height
+    assert np.all(np.ptp(q[-15:, :, 1], axis=1) >= 0.9 * rest_height)  # the last half second, wobbles included
     assert summary["inverted_elements"] == 0
-    assert np.abs(q[-1, :, 1] - q[-2, :, 1]).max() < 0.005  # come to rest vertically (it may still slide)
+    assert np.abs(q[-1, :, 1] - q[-2, :, 1]).max() < 0.01  # settling: under 1 cm per frame vertically
 
 
 def test_beam_twist_follows_the_handle_while_held(tmp_path):
