@@ -12,6 +12,9 @@ import warp as wp
 
 from frepd.precision import kernel_module, precision_of, scalar_types
 
+# Nothing here is differentiated: no adjoint code (it would double the compile time).
+wp.set_module_options({"enable_backward": False})
+
 T = scalar_types(__name__)
 Real, Vec2, Vec3, Mat33 = T.Real, T.Vec2, T.Vec3, T.Mat33
 patches = kernel_module("patches", precision_of(__name__))

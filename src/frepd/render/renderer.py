@@ -21,7 +21,7 @@ PALETTE = np.array([[0.85, 0.45, 0.30], [0.30, 0.55, 0.85], [0.45, 0.75, 0.40], 
 DEFAULT_SUPERSAMPLE = 2
 
 
-def _check_size(width: int, height: int, supersample: int) -> None:
+def _check_image(width: int, height: int, supersample: int) -> None:
     if not (isinstance(width, int) and isinstance(height, int) and 1 <= width <= 8192 and 1 <= height <= 8192):
         raise FrepdInputError(f"image size must be 1..8192 pixels each way, got {width}×{height}")
     if not (isinstance(supersample, int) and 1 <= supersample <= 8):
@@ -53,7 +53,7 @@ class _Renderer:
         return view
 
     def _launch(self, kernel, inputs, width, height, supersample):
-        _check_size(width, height, supersample)
+        _check_image(width, height, supersample)
         image = wp.zeros((height, width), dtype=wp.vec3f, device=self.device)
         depth = wp.zeros((height, width), dtype=wp.float32, device=self.device)
         wp.synchronize_device(self.device)
