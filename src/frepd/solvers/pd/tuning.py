@@ -53,6 +53,10 @@ def tune(kind: str, probe: Probe, spectrum: Callable[[], tuple[float, float]], r
             return Tuning(float(rho), gamma)
         candidates = params.rho_candidates(rho_lin)
         method = "chebyshev"
+    # A sequence with ρ needs ~1/(1-ρ) iterations to pay off; tuned for a longer horizon than the
+    # step has (measured: ρ = 0.99997 at K = 64 on a 1 GPa box), it turns a contact into a launch.
+    cap = 1.0 - 1.0 / iterations
+    candidates = sorted({min(r, cap) for r in candidates}, reverse=True)
     histories = [probe(r, gamma, method)[0] for r in candidates]
     scores = params.convergence_score(histories, iterations)
     best = candidates[int(np.argmin(scores))]
