@@ -100,19 +100,8 @@ COMMANDS = {
     "run": (lambda r, out: ["run", "spot-drop", "--out", str(out), "--frames", "2", "--device", "cpu", "--quiet"],
             ""),
 }
-# Known failures of commands other engineers own, reported to the lead; strict, so a fix shows.
-NOT_YET = {"bench convergence": "bench convergence checks --json / --plot only when it writes them, after the work, "
-                                "and runs with --solvers '' (engineer A: check_output_path and the solver list "
-                                "before running)"}
-
-
-def command_params():
-    return [pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=NOT_YET[name])) if name in NOT_YET
-            else name for name in COMMANDS]
-
-
 @pytest.mark.parametrize("kind", ["folder", "under a file", "unwritable"])
-@pytest.mark.parametrize("command", command_params())
+@pytest.mark.parametrize("command", list(COMMANDS))
 def test_unwritable_output_is_refused_before_any_work(places, command, kind):
     make_args, suffix = COMMANDS[command]
     if not suffix and kind == "folder":
@@ -203,7 +192,6 @@ def test_demo_with_a_rejected_argument_leaves_nothing(tmp_path):
     assert not out.exists() or not any(out.rglob("*"))
 
 
-@pytest.mark.xfail(strict=True, reason=NOT_YET["bench convergence"])
 @pytest.mark.parametrize("args, message", [(["--plot", "o.xyz"], "--plot"), (["--solvers", ""], "--solvers")])
 def test_bench_convergence_refuses_bad_plot_and_solver_lists_before_work(places, tmp_path, args, message):
     extra = [str(tmp_path / a) if a == "o.xyz" else a for a in args]
