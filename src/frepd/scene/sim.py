@@ -125,7 +125,9 @@ class SceneSim:
         c = self.scene.camera
         if c.eye is not None:
             return Camera(tuple(c.eye), tuple(c.target), tuple(c.up), c.fov)
-        V = np.concatenate([o.vertices for o in self.objects])
+        # the objects at rest and the handles at their keys
+        V = np.concatenate([o.vertices for o in self.objects]
+                           + [self._handle_targets(h, k.t) for h in self.handles for k in h["spec"].keys])
         lo, hi = V.min(axis=0), V.max(axis=0)
         for collider in self.colliders:  # moving tools are framed too (static colliders may be large)
             if getattr(collider, "keys", None):
@@ -135,8 +137,8 @@ class SceneSim:
                 hi = np.maximum(hi, np.asarray(collider.center) + reach)
         center, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
         lo, hi = center - 1.3 * half, center + 1.3 * half  # room to move and settle
-        if self.ground is not None:
-            lo[1] = self.ground
+        if self.ground is not None:  # down to the ground, unless it lies far below
+            lo[1] = max(self.ground, lo[1] - 0.5 * (hi - lo).max())
         return Camera.framing(lo, hi, fov=c.fov, direction=c.direction)
 
     # -- state ----------------------------------------------------------------------------
@@ -187,13 +189,16 @@ class SceneSim:
         if len(self._attach_weights):
             self.model.set_attachments(self._attach_vertices, self._attach_weights)
 
+    @staticmethod
+    def _handle_targets(handle: dict, t: float) -> np.ndarray:
+        """A handle's vertex targets (m) at time ``t`` (s): its region moved rigidly by its keys."""
+        move, turn = motion_at(handle["spec"].keys, t)
+        return (handle["rest"] - handle["centroid"]) @ rotation_matrix(turn).T + handle["centroid"] + move
+
     def _update_controls(self, t_start: float, t_end: float) -> None:
         """Handles and moving colliders at ``t_end`` (the end of the coming step, s)."""
         for h in self.handles:
-            move, turn = motion_at(h["spec"].keys, t_end)
-            rel = h["rest"] - h["centroid"]
-            self._attach_targets[h["slots"].start: h["slots"].stop] = (
-                rel @ rotation_matrix(turn).T + h["centroid"] + move)
+            self._attach_targets[h["slots"].start: h["slots"].stop] = self._handle_targets(h, t_end)
         if len(self._attach_targets):
             self.control.set_attachment_targets(self._attach_targets)
         for index, c in enumerate(self.colliders):
