@@ -356,3 +356,14 @@ def test_controls_change_the_running_simulation(sheet_scene):
         wait_for(lambda: viewer.loop.frames.get()[1].number == 0, 30, "the reset")
     finally:
         viewer.stop()
+
+
+def test_cli_refuses_an_address_it_cannot_listen_on(sheet_scene):
+    from typer.testing import CliRunner
+
+    from frepd.cli import app
+
+    result = CliRunner().invoke(app, ["view", str(sheet_scene), "--host", "192.0.2.1"])  # TEST-NET-1: no one's
+    assert result.exit_code == 2
+    assert "--host 192.0.2.1: cannot listen on this address" in result.output
+    assert "Traceback" not in result.output

@@ -31,9 +31,12 @@ def view(
         from frepd.io.atomic import check_output_path, write_json_atomic
         from frepd.scene import SceneSim, load_scene
         from frepd.viewer import Viewer, measure_rate
+        from frepd.viewer.server import check_host
 
         if json_out is not None:
             check_output_path(json_out, suffixes=(".json",), option="--json")
+        if benchmark_seconds == 0:
+            check_host(host)  # before the scene is built: a wrong address fails at once
         dev = resolve_device(device)
         sim = SceneSim(load_scene(scene), device=dev, grab_slots=GRAB_SLOTS)
         if benchmark_seconds > 0:

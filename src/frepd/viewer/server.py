@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ import numpy as np
 import viser
 import viser.transforms as vtf
 
+from frepd.errors import FrepdInputError
 from frepd.physics.builder import COLLIDER_KINDS
 from frepd.solvers.pd import METHODS, PDSolver
 from frepd.viewer.loop import SimulationLoop, SurfaceMesher
@@ -42,6 +44,18 @@ class Grab:
     vertex: int
     gizmo: viser.TransformControlsHandle | None = None
     button: viser.GuiButtonHandle | None = None
+
+
+def check_host(host: str) -> None:
+    """Raise FrepdInputError unless this machine can listen on ``host`` (viser would retry port
+    after port for ever on an address that is not its own)."""
+    try:
+        family = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)[0][0]
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.bind((host, 0))
+    except OSError as exc:
+        raise FrepdInputError(f"--host {host}: cannot listen on this address ({exc.strerror or exc}); use 127.0.0.1, "
+                              "0.0.0.0 or an address of this machine") from None
 
 
 def _wxyz(rotation: np.ndarray) -> np.ndarray:
@@ -79,6 +93,7 @@ class Viewer:
         self._display_thread: threading.Thread | None = None
         self._last_mesh: tuple[np.ndarray, np.ndarray] | None = None  # for picking (world space)
         self._status = ""
+        check_host(host)
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; the CLI prints the URL
             self.server = viser.ViserServer(host=host, port=port, label="frepd", verbose=False)
         self.server.scene.set_up_direction("+y")
