@@ -201,8 +201,8 @@ def test_scene_overrides_are_refused_cleanly_or_validated(key, value):
     scene_module = pytest.importorskip("frepd.scene")
     try:
         scene = scene_module.load_scene("spot-drop", {key: value})
-    except FrepdInputError as exc:
-        assert "\n" not in str(exc) and len(str(exc)) < 500, str(exc)
+    except FrepdInputError as exc:  # one line naming the scene (it may echo a long value)
+        assert "\n" not in str(exc) and str(exc).startswith("spot-drop"), str(exc)
         return
     assert scene.simulation.fps > 0 and scene.simulation.substeps >= 1
 
