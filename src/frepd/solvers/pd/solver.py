@@ -180,13 +180,15 @@ class PDSolver:
     def _check(self, q: wp.array) -> None:
         """Convergence check of iterate q (block reductions, guard, best iterate, stop test)."""
         g, b, n = self.kernels, self.buffers, self.model.particle_count
-        block = g.REDUCTION_BLOCK
-        self.launches.launch("constraint sums", g.block_sums, (b.constraint_blocks, block), block_dim=block,
+        # threads per tile: a CUDA block shares the reduction; on the CPU one thread sums the tile
+        # (more would each walk it)
+        lanes = g.REDUCTION_BLOCK if self.model.device.is_cuda else 1
+        self.launches.launch("constraint sums", g.block_sums, (b.constraint_blocks, lanes), block_dim=lanes,
                              inputs=[b.constraint_energy, 0], outputs=[b.energy_partials])
-        self.launches.launch("vertex sums", g.block_sums_pair, (b.vertex_blocks, block), block_dim=block,
+        self.launches.launch("vertex sums", g.block_sums_pair, (b.vertex_blocks, lanes), block_dim=lanes,
                              inputs=[b.vertex_energy, b.residual_sq, b.constraint_blocks],
                              outputs=[b.energy_partials, b.residual_partials])
-        self.launches.launch("check", g.check, (1, block), block_dim=block,
+        self.launches.launch("check", g.check, (1, lanes), block_dim=lanes,
                              inputs=[b.energy_partials, b.residual_partials, b.params],
                              outputs=[b.sched, b.energy_history, b.gradient_history, b.running])
         self.launches.launch("keep best", g.keep_best, n, inputs=[q, b.sched], outputs=[b.best])
