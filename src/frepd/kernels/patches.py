@@ -83,9 +83,10 @@ def bernstein_on(c: Poly, s0: Real, w: Real) -> Poly:
     in the hull of these coefficients on that interval, and its first and last equal its values
     at the ends."""
     d = c
-    for i in range(6):
-        for j in range(5, i - 1, -1):
-            d[j] = d[j] + s0 * d[j + 1]
+    if s0 != Real(0.0):
+        for i in range(6):
+            for j in range(5, i - 1, -1):
+                d[j] = d[j] + s0 * d[j + 1]
     scale = Real(1.0)
     for k in range(7):
         d[k] = d[k] * scale
