@@ -11,7 +11,6 @@ written to a temporary name and renamed, so each one is complete or absent."""
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from importlib import resources
@@ -221,22 +220,20 @@ class _Run:
         self.resumed_from = len(self.history) - 1
 
     def open_video(self) -> None:
-        """Start video.mp4 (as a temporary file until :meth:`close_video`); a resumed run draws
-        its first frames again from the stored positions."""
+        """Start video.mp4 (a temporary file until :meth:`close_video`); a resumed run draws its
+        first frames again from the stored positions."""
         from frepd.render.output import VideoWriter
 
         if not self.output.video:
             return
-        self._video_tmp = self.out / ".video.part.mp4"
-        self.video = VideoWriter(self._video_tmp, self.scene.simulation.fps)
+        self.video = VideoWriter(self.out / "video.mp4", self.scene.simulation.fps)
         for frame, q in enumerate(self.history):
             if frame % self.scene.render.every == 0:
                 self.video.append(self.pictures.render(q, frame / self.sim.fps))
 
     def close_video(self) -> None:
         if self.video is not None:
-            self.video.close()
-            os.replace(self._video_tmp, self.out / "video.mp4")
+            self.video.close()  # the writer renames its temporary file into place
             self.video = None
 
     def record(self, stats: list, sim_ms: float) -> None:
