@@ -203,7 +203,6 @@ class TestInBrowser:
 
         wait_for(drawn, 90, "the canvas to show the surface", interval=1.0)
 
-
     def test_pointer_drag_moves_the_grabbed_vertex(self, served):
         viewer, browser, client = served
         canvas, width, height = canvas_view(browser)
@@ -230,7 +229,6 @@ class TestInBrowser:
         pointer(browser, canvas, [("up",)])
         wait_for(lambda: not viewer.active_grabs(), 20, "the release to let go")
 
-
     def test_click_grabs_with_a_gizmo(self, served):
         viewer, browser, client = served
         canvas, width, height = canvas_view(browser)
@@ -252,6 +250,18 @@ class TestInBrowser:
         assert len({g.slot for g in grabs}) == 2 and all(g.gizmo is not None for g in grabs)
         for grab, point in zip(grabs, points, strict=True):  # each the vertex under its click
             assert np.linalg.norm(viewer.positions()[grab.vertex] - point) < 0.05 * size
+
+        # drag the first gizmo's y arrow (the green one, up) 60 pixels up: its grab pulls its vertex up
+        grab = grabs[0]
+        viewer.loop.set_paused(False)
+        start = viewer.positions()[grab.vertex]
+        shaft = np.asarray(grab.gizmo.position) + np.array([0.0, 0.5 * grab.gizmo.scale, 0.0])
+        x, y = project(client.camera, shaft, width, height)
+        steps = [("move", x, y), ("down",), ("pause", 0.2)] + [("move", x, y - 60 * k / 6) for k in range(1, 7)]
+        pointer(browser, canvas, [*steps, ("pause", 0.3), ("up",)])
+        wait_for(lambda: grab.gizmo.position[1] > shaft[1] - 0.5 * grab.gizmo.scale + 0.02, 20,
+                 "the gizmo to move up")
+        wait_for(lambda: viewer.positions()[grab.vertex][1] > start[1] + 0.02, 30, "the vertex to follow its gizmo")
         viewer.release_all()
         wait_for(lambda: not viewer.active_grabs(), 20, "the grabs to be released")
         viewer.loop.set_paused(False)

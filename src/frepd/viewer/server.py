@@ -101,7 +101,7 @@ class Viewer:
         self._surface_level: int | None = None
         self._collider_nodes: list = []
         self._markers: dict = {}
-        self.shown_frame = -1  # number of the simulated frame the browser shows
+        self.shown_frame = -1  # number of the simulated frame last sent to the browser
         self._build_gui()
 
     @property
