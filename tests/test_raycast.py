@@ -116,7 +116,7 @@ def reference_value(obj: PatchObject, X: np.ndarray) -> np.ndarray:
     value = -(X - obj.vertices[obj.triangles[0, 0]]) @ n[0]
     for c, A, f in zip(centers, shapes, obj.perturbations["amplitude"], strict=True):
         d = X - c
-        value = value + f * np.maximum(1.0 - np.einsum("...i,ij,...j->...", d, A, d), 0.0) ** 3
+        value = value + f * np.maximum(1.0 - ((d @ A) * d).sum(axis=-1), 0.0) ** 3
     return value
 
 
