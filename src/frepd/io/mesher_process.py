@@ -22,7 +22,8 @@ def run_tetgen(V: np.ndarray, F: np.ndarray, quality: bool) -> tuple[np.ndarray,
 
 
 def run_ftetwild(V: np.ndarray, F: np.ndarray, quality: bool) -> tuple[np.ndarray, np.ndarray]:
-    """fTetWild optimizes element quality always; ``quality`` is accepted for a common signature."""
+    """fTetWild optimizes element quality always; ``quality`` is accepted for a common signature.
+    Its result differs from run to run (even on one thread), which is why `frepd make` stores it inline."""
     import wildmeshing
 
     mesher = wildmeshing.Tetrahedralizer(stop_quality=10, epsilon=1e-3, edge_length_r=0.05)
