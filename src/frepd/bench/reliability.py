@@ -38,8 +38,9 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
     check it: every state finite, the mechanical energy never above its start, nor above its
     value at ``settle_s``, by more than ENERGY_GROWTH_LIMIT of M·|g|·height (``energy_growth``,
     the larger rise), and after ``settle_s`` seconds the object at rest
-    (largest vertex displacement from then to the end below DRIFT_LIMIT_M). Returns the record
-    (per-frame series subsampled to at most 500 points)."""
+    (largest vertex displacement from then to the end below DRIFT_LIMIT_M). Ctrl-C ends it early
+    with the steps done so far (``interrupted``). Returns the record (per-frame series
+    subsampled to at most 500 points)."""
     from frepd.scene import SceneSim, StepFailed, load_scene
 
     if steps < 1:
@@ -51,29 +52,34 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
     g = float(np.linalg.norm(gravity))
     height = float(np.ptp(sim.positions() @ gravity)) / g if g > 0 else 0.0
     scale = float(masses.sum()) * max(g, 1.0) * max(height, 1e-3)  # J: the energy of lifting it by its height
-    kinetic, potential, iterations, failed_steps = [], [], [], 0
-    first_nan, failure, settled = None, None, None
+    energies, iterations, failed_steps = [], [], 0  # energies: (kinetic, potential) J per frame
+    first_nan, failure, settled, interrupted = None, None, None, False
     t0 = time.perf_counter()
-    for frame in range(frames + 1):
-        if frame > 0:
-            try:
-                stats = sim.step_frame()
-            except StepFailed as exc:
-                failure = str(exc)
+    try:
+        for frame in range(frames + 1):
+            if frame > 0:
+                try:
+                    stats = sim.step_frame()
+                except StepFailed as exc:
+                    failure = str(exc)
+                    break
+                iterations.append(float(np.mean([s.iterations for s in stats])))
+                failed_steps += sum(bool(getattr(s, "failed", False)) for s in stats)
+            q, v = sim.state.positions(), sim.state.velocities()
+            if not (np.isfinite(q).all() and np.isfinite(v).all()):
+                first_nan = frame
                 break
-            iterations.append(float(np.mean([s.iterations for s in stats])))
-            failed_steps += sum(bool(getattr(s, "failed", False)) for s in stats)
-        q, v = sim.state.positions(), sim.state.velocities()
-        if first_nan is None and not (np.isfinite(q).all() and np.isfinite(v).all()):
-            first_nan = frame
-            break
-        ke, pe = mechanical_energy(masses, gravity, q, v)
-        kinetic.append(ke)
-        potential.append(pe)
-        if frame == settle_frame:
-            settled = q
-        if progress is not None:
-            progress(frame, frames)
+            energies.append(mechanical_energy(masses, gravity, q, v))
+            if frame == settle_frame:
+                settled = q
+            if progress is not None:
+                progress(frame, frames)
+    except KeyboardInterrupt:  # Ctrl-C: report the frames done so far
+        interrupted = True
+    if not energies:
+        raise FrepdInputError(f"the soak of {scene_name} stopped before its first frame; nothing to report")
+    kinetic, potential = (list(column) for column in zip(*energies, strict=True))
+    q = sim.state.positions()
     wall_s = time.perf_counter() - t0
     total = np.asarray(kinetic) + np.asarray(potential)
     done_frames = len(total) - 1
@@ -87,14 +93,14 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
         "fps": sim.fps, "particles": sim.model.particle_count, "settle_s": settle_frame / sim.fps,
         "wall_s": wall_s, "ms_per_step": 1e3 * wall_s / max(done_frames * sim.substeps, 1),
         "mean_iterations": float(np.mean(iterations)) if iterations else None,
-        "failed_steps": failed_steps, "failure": failure, "first_nan_frame": first_nan,
+        "failed_steps": failed_steps, "failure": failure, "first_nan_frame": first_nan, "interrupted": interrupted,
         "energy_start_j": float(total[0]), "energy_max_j": float(total.max()), "energy_end_j": float(total[-1]),
         "energy_scale_j": scale, "energy_growth": growth, "kinetic_end_j": float(kinetic[-1]),
         "drift_m": drift,
         "series": {"frame": list(range(0, len(total), every)), "kinetic_j": kinetic[::every],
                    "potential_j": potential[::every]},
     }
-    result["passed"] = bool(first_nan is None and failure is None and done_frames == frames
+    result["passed"] = bool(first_nan is None and failure is None and not interrupted and done_frames == frames
                             and growth <= ENERGY_GROWTH_LIMIT and drift is not None and drift < DRIFT_LIMIT_M)
     return result
 
@@ -212,7 +218,9 @@ def markdown(report: dict) -> str:
         out += ["## Soak", "",
                 f"`{s['scene']}` for {s['steps']} PD steps (dt = {s['dt']:.4g} s, {s['particles']} particles, "
                 f"{s['device']}, {s['ms_per_step']:.1f} ms per step, {s['wall_s'] / 60:.1f} min), no input after the "
-                f"start. Passed: **{'yes' if s['passed'] else 'no'}**.", "",
+                f"start. Passed: **{'yes' if s['passed'] else 'no'}**"
+                + (f" (stopped by hand after {s['steps']} of {s['requested_steps']} steps: the checks below cover "
+                   "the steps done)" if s.get("interrupted") else "") + ".", "",
                 _table(["check", "measured", "limit"], [
                     ["non-finite state", "none" if s["first_nan_frame"] is None else f"frame {s['first_nan_frame']}",
                      "none"],
