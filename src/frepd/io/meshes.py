@@ -35,7 +35,7 @@ MESHER_TIMEOUT_S = 600.0
 # Modules that readers import lazily, and the package that provides each.
 PACKAGES = {"charset_normalizer": "charset-normalizer", "meshio": "meshio", "trimesh": "trimesh",
             "pxr": "usd-core", "imageio_ffmpeg": "imageio-ffmpeg", "PIL": "pillow", "h5py": "h5py",
-            "netCDF4": "netCDF4", "lxml": "lxml", "tetgen": "frepd[tetgen]", "wildmeshing": "frepd[ftetwild]"}
+            "tetgen": "frepd[tetgen]", "wildmeshing": "frepd[ftetwild]"}
 
 
 def missing_dependency(exc: ModuleNotFoundError, purpose: str) -> FrepdInputError:
