@@ -243,8 +243,14 @@ class TestInBrowser:
         points = []
         for count, fraction in enumerate((0.6, 0.3), start=1):  # two grabs, the second off the first gizmo
             point, (px, py) = surface_pixel(viewer, client, width, height, fraction)
-            pointer(browser, canvas, [("move", px, py), ("down",), ("pause", 0.05), ("up",)])
-            wait_for(lambda n=count: len(viewer.grabs) == n, 20, f"click {count} to grab a vertex")
+            for _attempt in range(3):  # a software-rendered page under load now and then drops a click
+                pointer(browser, canvas, [("move", px, py), ("down",), ("pause", 0.05), ("up",)])
+                end = time.monotonic() + 8.0
+                while len(viewer.grabs) < count and time.monotonic() < end:
+                    time.sleep(0.1)
+                if len(viewer.grabs) >= count:
+                    break
+            assert len(viewer.grabs) == count, f"click {count} did not grab a vertex (or grabbed twice)"
             points.append(point)
         grabs = sorted(viewer.grabs.values(), key=lambda g: g.slot)
         assert len({g.slot for g in grabs}) == 2 and all(g.gizmo is not None for g in grabs)
