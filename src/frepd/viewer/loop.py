@@ -130,6 +130,7 @@ class SimulationLoop:
         self._steps_requested = 0
         self._rate = RateMeter()
         self._thread: threading.Thread | None = None
+        self.on_frame: Callable[[SimFrame], None] | None = None  # runs on this thread after each publish
 
     # -- control from any thread ----------------------------------------------------------
     def call(self, action: Callable[[], object]) -> Future:
@@ -183,7 +184,10 @@ class SimulationLoop:
 
     def publish(self, stats: list | None = None, sim_ms: float = 0.0, sim_cpu_ms: float = 0.0) -> None:
         """Put the simulation's current state into :attr:`frames` (simulation thread only)."""
-        self.frames.put(capture_frame(self.sim, int(self.sim.frame), stats or [], sim_ms, sim_cpu_ms))
+        frame = capture_frame(self.sim, int(self.sim.frame), stats or [], sim_ms, sim_cpu_ms)
+        self.frames.put(frame)
+        if self.on_frame is not None:
+            self.on_frame(frame)
 
     def _run(self) -> None:
         self.publish()
@@ -256,6 +260,11 @@ class SurfaceMesher:
         return SurfaceMesh(frame.number, tessellators[0].level, meshes, 1e3 * (time.perf_counter() - start),
                            1e3 * (time.thread_time() - cpu_start))
 
+    def update(self, frame: SimFrame) -> None:
+        """Tessellate ``frame`` on the calling thread and publish it (instead of :meth:`start`)."""
+        self.meshes.put(self.tessellate(frame))
+        self._rate.tick(time.perf_counter())
+
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="frepd-tessellation", daemon=True)
         self._thread.start()
@@ -272,8 +281,17 @@ class SurfaceMesher:
             if frame is None or (version == seen and level == self.level):
                 continue  # nothing new: no frame, and the level did not change
             seen, level = version, self.level
-            self.meshes.put(self.tessellate(frame))
-            self._rate.tick(time.perf_counter())
+            self.update(frame)
+
+
+def start_tessellation(loop: SimulationLoop, mesher: SurfaceMesher) -> None:
+    """Tessellate every frame of ``loop``: on the mesher's own thread on a CPU; on the
+    simulation thread on a GPU, where it is cheap and where a second thread could launch into
+    the solver's CUDA graph capture (Warp's current stream is per device, not per thread)."""
+    if mesher.fields[0].device.is_cuda:
+        loop.on_frame = mesher.update
+    else:
+        mesher.start()
 
 
 def measure_rate(sim, level: int, seconds: float, device: str = "cpu") -> dict:
@@ -288,7 +306,7 @@ def measure_rate(sim, level: int, seconds: float, device: str = "cpu") -> dict:
     mesher.tessellate(loop.frames.get()[1])
     frames_before = loop.frames.get()[0]
     sim_ms, sim_cpu_ms, step_ms, tess_ms, tess_cpu_ms, iterations = [], [], [], [], [], []
-    mesher.start()
+    start_tessellation(loop, mesher)
     loop.start()
     start = time.perf_counter()
     loop.set_paused(False)

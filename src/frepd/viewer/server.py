@@ -22,7 +22,7 @@ import viser.transforms as vtf
 from frepd.errors import FrepdInputError
 from frepd.physics.builder import COLLIDER_KINDS
 from frepd.solvers.pd import METHODS, PDSolver
-from frepd.viewer.loop import SimulationLoop, SurfaceMesher
+from frepd.viewer.loop import SimulationLoop, SurfaceMesher, start_tessellation
 from frepd.viewer.picking import ray_mesh_hit
 
 SURFACE_COLOR = (214, 160, 110)
@@ -118,7 +118,7 @@ class Viewer:
         self._add_colliders()
         self._frame_camera(frame.positions)
         self._show(self.mesher.tessellate(frame), frame)
-        self.mesher.start()
+        start_tessellation(self.loop, self.mesher)
         self.loop.start()
         self._display_thread = threading.Thread(target=self._display, name="frepd-display", daemon=True)
         self._display_thread.start()
