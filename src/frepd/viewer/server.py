@@ -264,8 +264,10 @@ class Viewer:
             if version == seen or surface is None:
                 continue
             seen = version
-            frame = self.loop.frames.get()[1]
-            self._show(surface, frame)
+            try:
+                self._show(surface, self.loop.frames.get()[1])
+            except Exception as exc:  # keep the page live and say what went wrong
+                self._status = f"display update failed: {exc}"
             self._stop.wait(max(1.0 / self.display_hz - (time.perf_counter() - now), 0.0))
 
     # -- grabbing -------------------------------------------------------------------------
