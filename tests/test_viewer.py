@@ -44,17 +44,17 @@ def wait_for(condition, timeout: float, what: str, interval: float = 0.1):
 
 @pytest.fixture(scope="module")
 def sheet_scene(tmp_path_factory) -> Path:
-    """A 0.6 m × 0.4 m free-form sheet (12×8 squares, a bump or dent per patch) pinned along its
-    x-min edge and lying on the ground, where it settles at once and stays until pulled."""
+    """A 0.6 m × 0.4 m free-form sheet (12×8 squares, a bump or dent per patch) hanging in the
+    x-y plane from its top edge, well above the ground: it settles at once and stays until pulled."""
     folder = tmp_path_factory.mktemp("viewer_scene")
     nx, nz = 12, 8
-    x, z = np.meshgrid(np.linspace(-0.3, 0.3, nx + 1), np.linspace(-0.2, 0.2, nz + 1), indexing="ij")
-    vertices = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], axis=1)
+    x, y = np.meshgrid(np.linspace(-0.3, 0.3, nx + 1), np.linspace(-0.2, 0.2, nz + 1), indexing="ij")
+    vertices = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
     faces = []
     for i in range(nx):
         for k in range(nz):
             a, b, c, d = i * (nz + 1) + k, (i + 1) * (nz + 1) + k, (i + 1) * (nz + 1) + k + 1, i * (nz + 1) + k + 1
-            faces += [(a, d, b), (b, d, c)]  # normals along +y
+            faces += [(a, b, d), (b, c, d)]  # normals along +z
     lines = [f"v {p[0]} {p[1]} {p[2]}" for p in vertices] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
     (folder / "sheet.obj").write_text("\n".join(lines) + "\n")
     (folder / "sheet.toml").write_text("""
@@ -64,7 +64,8 @@ substeps = 1
 damping = 4.0
 
 [solver]
-iterations = 32
+method = "direct"  # steady at rest; the viewer, not the Chebyshev sequence, is under test here
+iterations = 16
 
 [[objects]]
 name = "sheet"
@@ -72,11 +73,11 @@ source = "sheet.obj"
 kind = "shell"
 perturbations = { per_patch = 1, amplitude = 0.3, seed = 3 }
 material = { youngs_modulus = 1e6, density = 200, thickness = 0.005 }
-pins = [{ name = "left edge", region = { box = [[-0.31, -1, -1], [-0.29, 1, 1]] } }]
+pins = [{ name = "top edge", region = { box = [[-1, 0.19, -1], [1, 0.21, 1]] } }]
 
 [[colliders]]
 kind = "ground"
-height = -0.002
+height = -1.0
 """)
     return folder / "sheet.toml"
 
@@ -344,16 +345,16 @@ def test_controls_change_the_running_simulation(sheet_scene):
         wait_for(lambda: all(np.allclose(sim.model.group(k).weights, 2.5 * w) for k, w in elastic.items()), 30,
                  "the elastic weights to scale")
 
+        controls["method"].value = "chebyshev"  # from the scene's direct solver
+        wait_for(lambda: sim.solver.method == "chebyshev", 30, "the global step to switch")
+        frame = next_frame(next_frame(frame.number).number)
+        assert frame.stats[-1].method == "chebyshev"
+
         controls["auto"].value = False
         controls["rho"].value, controls["gamma"].value = 0.95, 0.7
         frame = next_frame(next_frame(frame.number).number)
         assert sim.parameters == pytest.approx((0.95, 0.7))
         assert frame.stats[-1].gamma == pytest.approx(0.7)
-
-        controls["method"].value = "jacobi"
-        wait_for(lambda: sim.solver.method == "jacobi", 30, "the global step to switch")
-        frame = next_frame(next_frame(frame.number).number)
-        assert frame.stats[-1].method == "jacobi"
 
         controls["level"].value = 4
         wait_for(lambda: viewer.mesher.meshes.get()[1].level == 4, 30, "a level-4 surface")
