@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up frepd for development on a fresh machine: the system packages its tests need
 # (Debian's Chromium and its driver, for the browser test of the viewer) and a virtual
-# environment in .venv with frepd and its tetgen, test and cluster extras.
+# environment in .venv with frepd and the extras its tests exercise (meshers, test tools,
+# Ray for sweeps, NVIDIA Newton for the peer benchmark).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null 2>&1; then
@@ -15,4 +16,4 @@ if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null
     fi
 fi
 python3 -m venv .venv
-.venv/bin/pip install -q -e '.[tetgen,test,cluster]'
+.venv/bin/pip install -q -e '.[tetgen,ftetwild,test,cluster,peers]'
