@@ -95,7 +95,7 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
         "mean_iterations": float(np.mean(iterations)) if iterations else None,
         "failed_steps": failed_steps, "failure": failure, "first_nan_frame": first_nan, "interrupted": interrupted,
         "energy_start_j": float(total[0]), "energy_max_j": float(total.max()), "energy_end_j": float(total[-1]),
-        "energy_scale_j": scale, "energy_growth": growth, "kinetic_end_j": float(kinetic[-1]),
+        "energy_scale_j": scale, "height_m": height, "energy_growth": growth, "kinetic_end_j": float(kinetic[-1]),
         "drift_m": drift,
         "series": {"frame": list(range(0, len(total), every)), "kinetic_j": kinetic[::every],
                    "potential_j": potential[::every]},
@@ -191,6 +191,17 @@ def _number(x, digits: int = 3) -> str:
     return "—" if x is None else f"{x:.{digits}g}"
 
 
+def _last_half_height(record: dict) -> float | None:
+    """Range of the centre of mass's height (m) over the second half of a soak, from its
+    potential-energy series: ΔPE / (M·|g|), with M·|g| = energy_scale / height."""
+    potential = np.asarray(record["series"]["potential_j"])
+    if len(potential) < 2 or "height_m" not in record:
+        return None
+    weight = record["energy_scale_j"] / max(record["height_m"], 1e-3)
+    half = potential[len(potential) // 2:]
+    return float(half.max() - half.min()) / weight
+
+
 def markdown(report: dict) -> str:
     """docs/reliability.md from a reliability report (see :func:`frepd.cli.bench_reliability`)."""
     out = ["# Reliability", "",
@@ -230,6 +241,7 @@ def markdown(report: dict) -> str:
                     [f"drift of the resting object after {s['settle_s']:.3g} s (m)", _number(s["drift_m"]),
                      f"{DRIFT_LIMIT_M:g}"],
                     ["kinetic energy at the end (J)", _number(s["kinetic_end_j"]), "—"],
+                    ["rise or fall of the centre of mass over the last half (m)", _number(_last_half_height(s)), "—"],
                     ["mean iterations per step", _number(s["mean_iterations"]), "—"]]), ""]
     resume = report.get("resume")
     if resume:
