@@ -43,8 +43,10 @@ def rigid_coulomb(degrees, steps, dt):
     return a * dt * dt * steps * (steps + 1) / 2
 
 
-# (iterations, steps, dt) per method: CG runs Warp's solver per iteration and is slow on the CPU
-RUNS = {"jacobi": (64, 60, 1 / 60), "chebyshev": (64, 60, 1 / 60), "direct": (32, 60, 1 / 60),
+# (iterations, steps, dt) per method: plain Jacobi needs many iterations for a stiff block (the contact
+# impulse reaches it through modes that converge at m/(m + h² K_ii) per iteration; measured at 20°:
+# +7.6 % at 64 iterations, +4.5 % at 400); CG runs Warp's solver per iteration and is slow on the CPU
+RUNS = {"jacobi": (512, 60, 1 / 60), "chebyshev": (64, 60, 1 / 60), "direct": (32, 60, 1 / 60),
         "direct+chebyshev": (32, 60, 1 / 60), "cg": (16, 20, 1 / 60)}
 
 
@@ -57,14 +59,9 @@ def test_block_sticks_below_the_friction_angle(method):
 
 
 SLIDES = [(m, d) for m in RUNS for d in (20, 30) if m != "cg" or d == 30]
-# Known gap: the Jacobi-type steps converge slowly on the stick/slide decision (measured at 64
-# iterations: Jacobi +9 % / +2 %, Chebyshev -46 % / -12 % at 20° / 30°; direct+Chebyshev -9 % at 20°).
-SLOW = {("jacobi", 20), ("chebyshev", 20), ("chebyshev", 30), ("direct+chebyshev", 20)}
 
 
-@pytest.mark.parametrize(("method", "degrees"), [
-    pytest.param(m, d, marks=pytest.mark.xfail(strict=True, reason="Jacobi-type friction converges slowly"))
-    if (m, d) in SLOW else (m, d) for m, d in SLIDES])
+@pytest.mark.parametrize(("method", "degrees"), SLIDES)
 def test_block_slides_like_a_rigid_block(method, degrees):
     iterations, steps, dt = RUNS[method]
     expected = rigid_coulomb(degrees, steps, dt)

@@ -287,3 +287,32 @@ def test_resting_object_needs_few_iterations_with_a_tolerance(method, settled):
         a, b = b, a
     assert max(used[-30:]) <= settled < 64
     assert a.positions()[:, 1].min() > -1e-5 and np.abs(a.velocities()).max() < 5e-3  # at rest
+
+
+def test_fused_strain_volume_launch_equals_two_launches():
+    """A tet with strain and volume constraints (E/ν material) is one launch of the fused kernel;
+    its slots and energies equal the separate strain and volume projections (float64), on a
+    configuration where the volume bounds are active (stretched and compressed tets)."""
+    import warp as wp
+
+    from frepd.solvers.pd.launches import RecordedLaunches
+    from frepd.solvers.pd.local_step import LocalStep
+
+    rest, tets = box_tets(2, size=(1.0, 0.6, 0.4))
+    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.add_solid(rest, tets, frepd.Material(youngs_modulus=1e5, poisson_ratio=0.45, density=1000))
+    model = builder.finalize("cpu", "float64")
+    assert model.fused_kinds == {"strain": "volume"}
+    q = stretch_and_twist(rest, 1.3, 0.8) + np.random.default_rng(3).normal(0, 0.05, rest.shape)
+    results = []
+    for fuse in (True, False):
+        slots = wp.zeros(max(model.slot_count, 1), dtype=model.types.Vec3, device=model.device)
+        energy = wp.zeros(model.constraint_count, dtype=model.types.Real, device=model.device)
+        step = LocalStep(model, RecordedLaunches(model.device), slots, energy, fuse=fuse)
+        step.run(model.state(q).q, model.control())
+        results.append((slots.numpy(), energy.numpy()))
+    (fused_slots, fused_energy), (slots, energy) = results
+    volume = model.group("volume")
+    assert volume.count == model.group("strain").count and np.any(energy[-volume.count:] > 0)
+    np.testing.assert_allclose(fused_energy, energy, rtol=1e-10, atol=1e-12 * energy.max())
+    np.testing.assert_allclose(fused_slots, slots, rtol=1e-10, atol=1e-10 * np.abs(slots).max())

@@ -1,7 +1,8 @@
 """Contact applied after the global step of every iteration, the same for every global step: a
 vertex entering a collider moves to its surface with velocity-level Coulomb friction, and is held
-there while the collider pushes it, sliding when the tangential force leaves the friction cone
-(static and kinetic friction, relative to the collider's velocity)."""
+on it while the collider pushes it, sliding when the tangential force leaves the friction cone
+(static and kinetic friction, relative to the collider's velocity; the friction disc itself is
+``friction_point`` in the global_step module, applied where the Jacobi point is formed)."""
 
 import warp as wp
 
@@ -98,9 +99,6 @@ def resolve_contacts(
     q_previous: wp.array(dtype=Vec3),
     q_start: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
-    mass: wp.array(dtype=Real),
-    diagonal: wp.array(dtype=Real),
-    inv_dt2: Real,
     dt: Real,
     kinds: wp.array(dtype=wp.int32),
     positions: wp.array(dtype=Vec3),
@@ -121,47 +119,34 @@ def resolve_contacts(
     its normal velocity by depth/h, and friction changes its tangential velocity relative to the
     collider (velocity v_c) by at most μ·depth/h (velocity-level Coulomb: it keeps its tangential
     displacement (x - q_t - h v_c)_t less at most μ·depth). The vertex is then held at that
-    target: the global steps solve its neighbours against it (Jacobi point = target; the direct
-    and CG steps eliminate it like a pin) instead of pushing it back in.
+    target: the direct and CG steps eliminate it like a pin (at its friction point) instead of
+    pushing it back in.
 
-    A held vertex is re-tested after every global step from the force r the collider supplies
-    (the residual there), normal part λ = -r·n: it is released when λ <= 0 (the collider no
-    longer pushes). Otherwise its target moves tangentially to the Jacobi point y = x + r_t / k
-    (k = m/h² + K_ii) and is then projected onto the friction disc: with D the tangential
-    displacement of y relative to the collider over the step, it sticks (D removed) when
-    k|D| <= μλ and keeps D (1 - μλ / (k|D|)) otherwise (kinetic friction), back on the surface.
-    Its fixed points are exactly Coulomb's: r_t = -friction force, |r_t| <= μλ, equal when sliding.
-    The previous iterate is set to the result, so Chebyshev carries no momentum from it.
-    A vertex released in this step and touching again is only pushed out: its friction so far
-    came from the force rule, and a second velocity-level impulse would count it twice.
+    A held vertex moves in the global steps to its ``friction_point`` (global_step module: the
+    friction disc applied to the Jacobi point of its tangential residual), accelerated by the
+    combine like every vertex. Here it is released when the collider no longer pushes it (normal
+    force λ = -r·n <= 0, r the residual at the last evaluation); otherwise it returns to the
+    surface, and its previous iterate loses its normal offset, so Chebyshev carries tangential
+    momentum only. A vertex released in this step and touching again is only pushed out: its
+    friction so far came from the force rule, and a second velocity-level impulse would count it
+    twice.
     ``contact_state`` holds the collider index + 1 (0: free, -1: free again after a contact)."""
     i = wp.tid()
     if pinned[i] != 0:
         return
     if contact_state[i] > 0:
         c = contact_state[i] - 1
-        x = contact_target[i]
-        n = contact_normal[i]
-        r = contact_force[i]
-        normal_force = -wp.dot(r, n)
-        if normal_force <= Real(0.0):
+        if wp.dot(contact_force[i], contact_normal[i]) >= Real(0.0):
             contact_state[i] = -1
             return
-        y = x + (r + n * normal_force) / (mass[i] * inv_dt2 + diagonal[i])
-        relative = y - q_start[i] - velocities[c] * dt
-        slip = relative - n * wp.dot(relative, n)
-        length = wp.length(slip)
-        hold = contact_friction[i] * normal_force / (mass[i] * inv_dt2 + diagonal[i])
-        if length <= hold:
-            x = y - slip
-        else:
-            x = y - slip * (hold / length)
-        dist, n_new = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], x)
-        x = x - n_new * dist
-        contact_normal[i] = n_new
+        x = q[i]
+        dist, n = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], x)
+        x = x - n * dist
+        p = q_previous[i]
+        q_previous[i] = p + n * wp.dot(x - p, n)
+        contact_normal[i] = n
         contact_target[i] = x
         q[i] = x
-        q_previous[i] = x
         return
     x = q[i]
     c, dist, n = deepest(kinds, positions, rotations, sizes, meshes, x)

@@ -82,7 +82,10 @@ def predict(
     """Inertial prediction s = q + h v + h² g, also the first iterate and its predecessor (pins at
     their targets); no vertex touches a collider yet. (Starting at q + h v instead would suit
     objects at rest, but measured on an incline it makes the Jacobi-type steps' friction converge
-    far more slowly: the touch-down impulse then sees only a fraction of the step's penetration.)"""
+    far more slowly: the touch-down impulse then sees only a fraction of the step's penetration.
+    Seeding the first iterate with the previous step's correction helps a resting object, but
+    makes a step depend on the solver's history, not only on its input state: a resumed run
+    would no longer repeat an uninterrupted one bitwise.)"""
     i = wp.tid()
     p = q[i] + v[i] * dt + gravity * (dt * dt)
     if pinned[i] != 0:
@@ -93,18 +96,43 @@ def predict(
     contact_state[i] = 0
 
 
+@wp.func
+def friction_point(x: Vec3, r: Vec3, n: Vec3, k: Real, mu: Real, x_start: Vec3, collider_velocity: Vec3, dt: Real):
+    """Where a vertex held on a collider at x (normal n) goes next: the Jacobi point of its
+    tangential residual, y = x + r_t / k (k = m/h² + K_ii), projected onto the friction disc.
+    With D the tangential displacement of y relative to the collider over the step and λ = -r·n
+    the normal force, it sticks (D removed) when k|D| <= μλ and keeps D (1 - μλ / (k|D|))
+    otherwise (kinetic friction). Its fixed points are Coulomb's: r_t = -friction force,
+    |r_t| <= μλ, equal when sliding. A vertex the collider no longer pushes (λ <= 0) stays at x
+    (the contact step releases it)."""
+    normal_force = -wp.dot(r, n)
+    if normal_force <= Real(0.0):
+        return x
+    y = x + (r + n * normal_force) / k
+    relative = y - x_start - collider_velocity * dt
+    slip = relative - n * wp.dot(relative, n)
+    length = wp.length(slip)
+    hold = mu * normal_force / k
+    if length <= hold:
+        return y - slip
+    return y - slip * (hold / length)
+
+
 @wp.kernel
 def residual(
     q: wp.array(dtype=Vec3),
     s: wp.array(dtype=Vec3),
+    q_start: wp.array(dtype=Vec3),
     mass: wp.array(dtype=Real),
     inv_dt2: Real,
+    dt: Real,
     pinned: wp.array(dtype=wp.int32),
     pin_targets: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
     contact_target: wp.array(dtype=Vec3),
     contact_normal: wp.array(dtype=Vec3),
     contact_friction: wp.array(dtype=Real),
+    collider_velocities: wp.array(dtype=Vec3),
     inc_offsets: wp.array(dtype=wp.int32),
     inc_slot: wp.array(dtype=wp.int32),
     slots: wp.array(dtype=Vec3),
@@ -121,12 +149,15 @@ def residual(
 ):
     """r = b - A q for vertex i (r = -∇ε, N), the Jacobi point q + D⁻¹ r, and (if ``reduced``,
     for the direct and CG steps) the right-hand side b_f - A_fh q_h of the system with the held
-    vertices (pinned, or held by contact) eliminated. Held vertices stay at their targets.
+    vertices (pinned, or held by contact) eliminated. Pinned vertices stay at their targets.
 
-    At a vertex held by contact, r is the force the collider must supply (``contact_force``);
-    its normal part pushing into the collider is balanced, and friction balances the tangential
-    part up to μ times that: only the tangential excess over the friction cone counts into the
-    gradient norm (all of r once it pulls away from the collider)."""
+    At a vertex held by contact, r is the force the collider must supply (``contact_force``); its
+    Jacobi point (and its row of the reduced right-hand side, which the direct and CG steps keep)
+    is ``friction_point``, so every global step moves it the same way and the combine
+    accelerates that move like any other (Chebyshev included). Its normal part pushing into the
+    collider is balanced, and friction balances the tangential part up to μ times that: only the
+    tangential excess over the friction cone counts into the gradient norm (all of r once it
+    pulls away from the collider)."""
     i = wp.tid()
     if pinned[i] != 0:
         rhs_reduced[i] = pin_targets[i]
@@ -153,10 +184,12 @@ def residual(
     vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)
     rr = wp.dot(r, r)
     if contact_state[i] > 0:
-        rhs_reduced[i] = contact_target[i]
-        jacobi[i] = contact_target[i]
-        contact_force[i] = r
         n = contact_normal[i]
+        target = friction_point(contact_target[i], r, n, m + diagonal[i], contact_friction[i], q_start[i],
+                                collider_velocities[contact_state[i] - 1], dt)
+        rhs_reduced[i] = target
+        jacobi[i] = target
+        contact_force[i] = r
         rn = wp.dot(r, n)
         if rn < Real(0.0):
             excess = wp.max(wp.length(r - n * rn) + contact_friction[i] * rn, Real(0.0))

@@ -11,7 +11,7 @@ import scipy.sparse as sp
 import warp as wp
 
 from frepd.errors import FrepdInputError
-from frepd.precision import types_of
+from frepd.precision import kernel_module, types_of
 
 PLANE_KIND = 0  # frepd.kernels.contact.PLANE (the builder's COLLIDER_KINDS["plane"])
 
@@ -62,11 +62,21 @@ class ConstraintKind:
     of a precision alias such as "Mat33"); ``weights`` is always uploaded. ``inputs`` lists the
     projection kernel's inputs in order: "q" (the iterate), "attachment_targets" (from the
     Control), a name of ``arrays`` or "weights", or the name of a constant of the constraints
-    kernel module (``STRAIN``). The kernel's outputs are always (slots, energy, offsets)."""
+    kernel module (``STRAIN``). The kernel's outputs are always (slots, energy, offsets).
+
+    ``fused_with``: a kind whose constraints sit on the same elements and that ``fused_kernel``
+    projects in the same launch (one G and one decomposition per element), when the model has
+    both groups and every partner element is one of this group's ("fused_index", the partner's
+    index per element or -1, is then uploaded with this group). ``fused_inputs`` are named as
+    ``inputs``, "partner.<name>" naming the partner group's arrays; the fused kernel then takes
+    (offset, slot offset) of this group, those of the partner, and (slots, energy)."""
 
     kernel: str
     arrays: dict[str, tuple[Callable[[ConstraintGroup], np.ndarray], object]]
     inputs: tuple[str, ...]
+    fused_with: str | None = None
+    fused_kernel: str | None = None
+    fused_inputs: tuple[str, ...] = ()
 
 
 def _tet_arrays() -> dict:
@@ -77,7 +87,10 @@ def _tet_arrays() -> dict:
 
 # The one table of constraint kinds: the model uploads and the solver launches from it.
 CONSTRAINT_KINDS: dict[str, ConstraintKind] = {
-    "strain": ConstraintKind("project_tets", _tet_arrays(), ("q", "tets", "dm_inv", "weights", "limits", "STRAIN")),
+    "strain": ConstraintKind("project_tets", _tet_arrays(), ("q", "tets", "dm_inv", "weights", "limits", "STRAIN"),
+                             fused_with="volume", fused_kernel="project_strain_volume",
+                             fused_inputs=("q", "tets", "dm_inv", "weights", "limits", "fused_index",
+                                           "partner.weights", "partner.limits")),
     "volume": ConstraintKind("project_tets", _tet_arrays(), ("q", "tets", "dm_inv", "weights", "limits", "VOLUME")),
     "membrane": ConstraintKind(
         "project_triangles",
@@ -186,6 +199,24 @@ class Model:
 
     def _upload_groups(self) -> None:
         self.device_groups = {g.kind: self._upload_group(g) for g in self.groups}
+        self.fused_kinds = self._fuse_groups()
+
+    def _fuse_groups(self) -> dict[str, str]:
+        """Kind -> partner kind for every group whose partner (``ConstraintKind.fused_with``) is
+        projected in the same launch; uploads the "fused_index" those launches read."""
+        fused = {}
+        for g in self.groups:
+            partner = CONSTRAINT_KINDS[g.kind].fused_with
+            other = None if partner is None else self.group(partner)
+            if other is None:
+                continue
+            try:
+                index = kernel_module("constraints", self.precision).volume_index_of(g.vertices, other.vertices)
+            except ValueError:  # some partner element is not one of this group's: two launches
+                continue
+            self.device_groups[g.kind]["fused_index"] = self._array(index, wp.int32)
+            fused[g.kind] = partner
+        return fused
 
     def _upload_group(self, group: ConstraintGroup) -> dict[str, wp.array]:
         arrays = {"weights": self._array(group.weights, self.types.Real)}

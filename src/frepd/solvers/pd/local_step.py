@@ -12,25 +12,42 @@ from frepd.solvers.pd.launches import RecordedLaunches
 
 class LocalStep:
     """Projects every constraint of ``model`` for an iterate and writes its right-hand-side slots
-    and energy (``slots``, ``constraint_energy``)."""
+    and energy (``slots``, ``constraint_energy``). With ``fuse`` (default) a group and its partner
+    on the same elements (``ConstraintKind.fused_with``, e.g. strain and volume of one tet) are one
+    launch of the fused kernel; without, every group is its own launch."""
 
-    def __init__(self, model: Model, launches: RecordedLaunches, slots: wp.array, constraint_energy: wp.array):
+    def __init__(self, model: Model, launches: RecordedLaunches, slots: wp.array, constraint_energy: wp.array,
+                 fuse: bool = True):
         self.model = model
         self.kernels = kernel_module("constraints", model.precision)
         self.launches = launches
         self.slots = slots
         self.constraint_energy = constraint_energy
+        self.fuse = fuse
 
     def run(self, q: wp.array, control: Control) -> None:
         m = self.model
-        offset = 0
+        offsets, offset = {}, 0
         for group in m.groups:
-            kind = CONSTRAINT_KINDS[group.kind]
-            arrays = m.device_groups[group.kind]
-            named = {"q": q, "attachment_targets": control.attachment_targets}
-            inputs = [named[n] if n in named else arrays[n] if n in arrays else getattr(self.kernels, n)
-                      for n in kind.inputs]
-            self.launches.launch(group.kind, getattr(self.kernels, kind.kernel), group.count,
-                                 inputs=[*inputs, offset, m.slot_offsets[group.kind]],
-                                 outputs=[self.slots, self.constraint_energy])
+            offsets[group.kind] = offset
             offset += group.count
+        fused = m.fused_kinds if self.fuse else {}
+        partners = set(fused.values())
+        for group in m.groups:
+            if group.kind in partners:
+                continue  # projected by its partner's launch
+            kind = CONSTRAINT_KINDS[group.kind]
+            named = {"q": q, "attachment_targets": control.attachment_targets}
+            partner = fused.get(group.kind)
+            if partner is None:
+                kernel, names, extra = kind.kernel, kind.inputs, []
+            else:
+                kernel, names = kind.fused_kernel, kind.fused_inputs
+                named.update({f"partner.{k}": v for k, v in m.device_groups[partner].items()})
+                extra = [offsets[partner], m.slot_offsets[partner]]
+            arrays = m.device_groups[group.kind]
+            inputs = [named[n] if n in named else arrays[n] if n in arrays else getattr(self.kernels, n)
+                      for n in names]
+            self.launches.launch(group.kind, getattr(self.kernels, kernel), group.count,
+                                 inputs=[*inputs, offsets[group.kind], m.slot_offsets[group.kind], *extra],
+                                 outputs=[self.slots, self.constraint_energy])

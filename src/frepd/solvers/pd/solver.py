@@ -159,20 +159,20 @@ class PDSolver:
         m, b = self.model, self.buffers
         if m.collider_count:
             self.launches.launch("contact", self.contact_kernels.resolve_contacts, m.particle_count,
-                                 inputs=[q, q_previous, q_start, m.pinned, m.mass, m.diagonal,
-                                         m.types.Real(1.0 / (dt * dt)), m.types.Real(dt), m.collider_kinds,
+                                 inputs=[q, q_previous, q_start, m.pinned, m.types.Real(dt), m.collider_kinds,
                                          m.collider_positions, m.collider_rotations, m.collider_sizes,
                                          m.collider_velocities, m.collider_frictions, m.collider_meshes,
                                          b.contact_force],
                                  outputs=[b.contact_state, b.contact_target, b.contact_normal, b.contact_friction])
 
-    def _evaluate(self, q: wp.array, control: Control, inv_dt2: float, step: GlobalStep) -> None:
+    def _evaluate(self, q: wp.array, q_start: wp.array, control: Control, dt: float, step: GlobalStep) -> None:
         """Local step and residual at iterate q: right-hand sides, Jacobi point, energy terms."""
         m, b = self.model, self.buffers
         self.local_step.run(q, control)
         self.launches.launch("residual", self.kernels.residual, m.particle_count,
-                             inputs=[q, b.prediction, m.mass, inv_dt2, m.pinned, control.pin_targets,
-                                     b.contact_state, b.contact_target, b.contact_normal, b.contact_friction,
+                             inputs=[q, b.prediction, q_start, m.mass, m.types.Real(1.0 / (dt * dt)),
+                                     m.types.Real(dt), m.pinned, control.pin_targets, b.contact_state,
+                                     b.contact_target, b.contact_normal, b.contact_friction, m.collider_velocities,
                                      m.inc_offsets, m.inc_slot, b.slots, m.row_offsets, m.columns, m.values,
                                      m.diagonal, int(step.reduced)],
                              outputs=[b.rhs, b.jacobi_point, b.vertex_energy, b.residual_sq, b.contact_force])
@@ -199,7 +199,6 @@ class PDSolver:
         """Every launch of one step, in order (run eagerly, or captured into one graph)."""
         m, g, b = self.model, self.kernels, self.buffers
         step = run.step
-        inv_dt2 = 1.0 / (dt * dt)
         cur, prev = b.iterates
         clock = time.perf_counter
 
@@ -214,7 +213,7 @@ class PDSolver:
             cur, prev = prev, cur
             self._contact(cur, prev, state_in.q, dt)
             t1 = clock()
-            self._evaluate(cur, control, inv_dt2, step)
+            self._evaluate(cur, state_in.q, control, dt, step)
             if timers is not None:
                 timers["global"] += t1 - t0
                 timers["local"] += clock() - t1
@@ -225,7 +224,7 @@ class PDSolver:
                   outputs=[b.prediction, cur, prev, b.contact_state])
         self._contact(cur, prev, state_in.q, dt)
         wp.launch(g.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
-        self._evaluate(cur, control, inv_dt2, step)
+        self._evaluate(cur, state_in.q, control, dt, step)
         self._check(cur)
         if run.tolerance is None:
             for k in range(1, run.iterations + 1):
@@ -246,8 +245,8 @@ class PDSolver:
 
             wp.capture_while(b.running, body)
         wp.launch(g.finish_step, m.particle_count, device=m.device,
-                  inputs=[state_in.q, cur, b.best, b.params, b.sched, m.types.Real(math.exp(-m.damping * dt)),
-                          m.types.Real(1.0 / dt)],
+                  inputs=[state_in.q, cur, b.best, b.params, b.sched,
+                          m.types.Real(math.exp(-m.damping * dt)), m.types.Real(1.0 / dt)],
                   outputs=[state_out.q, state_out.v])
 
     def _run(self, state_in: State, state_out: State, control: Control, dt: float, run: _Run) -> StepStats:
