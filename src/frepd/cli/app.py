@@ -9,8 +9,10 @@ import tempfile
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from frepd.errors import FrepdInputError
+from frepd.precision import check_device
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Projective Dynamics of free-form objects.")
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: print numbers and write JSON.")
@@ -59,15 +61,13 @@ def resolve_device(device: str) -> str:
     init_warp()
     if device == "auto":
         return "cuda" if wp.is_cuda_available() else "cpu"
-    try:
-        wp.get_device(device)
-    except Exception:
-        raise FrepdInputError(f"device '{device}' is not available here; use cpu, cuda or auto") from None
-    return device
+    return check_device(device)
 
 
 def fail(message: str) -> None:
-    err_console.print(f"[bold red]error:[/] {message}", soft_wrap=True, highlight=False)
+    """Print ``message`` as one red error line (as plain text: brackets such as ``frepd[cluster]``
+    are not Rich markup) and exit with code 2."""
+    err_console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True, highlight=False)
     raise typer.Exit(code=2)
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from frepd.cli.app import app, console, err_console, resolve_device
+from frepd.cli.app import app, console, err_console, fail, resolve_device
 from frepd.errors import FrepdInputError
 
 
@@ -22,9 +22,8 @@ def _guard_with_warnings(action) -> None:
         warnings.simplefilter("always", UserWarning)
         try:
             action()
-        except FrepdInputError as exc:  # printed here, escaped: messages hold [lists] that Rich reads as markup
-            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", soft_wrap=True, highlight=False)
-            raise typer.Exit(code=2) from None
+        except FrepdInputError as exc:
+            fail(str(exc))
         finally:
             for warning in caught:
                 err_console.print(f"[yellow]warning:[/] {escape(str(warning.message))}", soft_wrap=True,

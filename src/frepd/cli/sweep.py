@@ -6,8 +6,7 @@ from pathlib import Path
 
 import typer
 
-from frepd.cli.app import app, console, fail
-from frepd.errors import FrepdInputError
+from frepd.cli.app import app, console, guard
 
 
 @app.command()
@@ -45,7 +44,7 @@ def sweep(
         if outcome.interrupted:
             raise typer.Exit(code=130)
 
-    _guard(action)
+    guard(action)
 
 
 @app.command("report")
@@ -53,18 +52,7 @@ def report_command(
     sweep_dir: Path = typer.Argument(..., metavar="DIR", help="A folder written by frepd sweep --out DIR."),
 ) -> None:
     """Plot the figures of a sweep against its swept parameters: DIR/report.png, DIR/report.html."""
-    _guard(lambda: _write_report(sweep_dir))
-
-
-def _guard(action) -> None:
-    """frepd.cli.app.guard, with the message escaped: fail() prints Rich markup, which would
-    swallow "[cluster]" in "frepd[cluster]" and brackets in file names."""
-    from rich.markup import escape
-
-    try:
-        action()
-    except FrepdInputError as exc:
-        fail(escape(str(exc)))
+    guard(lambda: _write_report(sweep_dir))
 
 
 def _write_report(sweep_dir: Path) -> None:

@@ -13,6 +13,9 @@ import warp as wp
 
 from frepd.precision import kernel_module, precision_of, scalar_types
 
+# Nothing here is differentiated: no adjoint code (it multiplies the CUDA compile time).
+wp.set_module_options({"enable_backward": False})
+
 T = scalar_types(__name__)
 Real, Vec2, Vec3, Vec4, Mat22, Mat33 = T.Real, T.Vec2, T.Vec3, T.Vec4, T.Mat22, T.Mat33
 polar = kernel_module("polar", precision_of(__name__))
