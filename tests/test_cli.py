@@ -100,12 +100,14 @@ COMMANDS = {
     "run": (lambda r, out: ["run", "spot-drop", "--out", str(out), "--frames", "2", "--device", "cpu", "--quiet"],
             ""),
 }
-@pytest.mark.parametrize("kind", ["folder", "under a file", "unwritable"])
-@pytest.mark.parametrize("command", list(COMMANDS))
+# A run directory (no suffix) may be an existing folder, so "folder" applies to file outputs only.
+UNWRITABLE_CASES = [(command, kind) for command, (_, suffix) in COMMANDS.items()
+                    for kind in ("folder", "under a file", "unwritable") if suffix or kind != "folder"]
+
+
+@pytest.mark.parametrize("command, kind", UNWRITABLE_CASES)
 def test_unwritable_output_is_refused_before_any_work(places, command, kind):
     make_args, suffix = COMMANDS[command]
-    if not suffix and kind == "folder":
-        pytest.skip("a run directory may be an existing folder")
     out = dict(bad_outputs(places, suffix))[kind]
     before = sorted(p.name for p in places.rglob("*"))
     result = runner.invoke(app, make_args(places, out))

@@ -9,8 +9,10 @@ become two ordinary Warp modules: both compile ahead of time for CUDA without ov
 from __future__ import annotations
 
 import importlib.util
+import os
 import re
 import sys
+import tempfile
 from pathlib import Path
 from types import ModuleType, SimpleNamespace
 
@@ -40,6 +42,33 @@ def check_precision(precision: str) -> str:
     return precision
 
 
+_warp_notes: list[str] | None = None  # what Warp's native code printed while it started
+
+
+def init_warp() -> list[str]:
+    """Start Warp (once) without its banner, its module-load lines and its native start-up warnings
+    (such as "CUDA driver not found") reaching the terminal. Returns those warnings, one per
+    line (``frepd info`` shows why CUDA is not usable from them)."""
+    global _warp_notes
+    wp.config.quiet = True  # no start-up banner
+    wp.config.log_level = wp.LOG_WARNING  # no per-module compile/load lines
+    if _warp_notes is None:
+        with tempfile.TemporaryFile() as captured:
+            sys.stderr.flush()
+            saved = os.dup(2)
+            os.dup2(captured.fileno(), 2)  # the native library writes to file descriptor 2
+            try:
+                wp.init()
+            finally:
+                os.dup2(saved, 2)
+                os.close(saved)
+            captured.seek(0)
+            text = captured.read().decode(errors="replace")
+        _warp_notes = [line.strip() for line in text.splitlines() if line.strip()]
+    return _warp_notes
+
+
+
 def check_device(device: str) -> str:
     """Return ``device`` if kernels can run there ("cpu", "cuda", "cuda:N" of a present GPU),
     else raise FrepdInputError saying what exists. Asks Warp whether CUDA is usable before
@@ -48,8 +77,7 @@ def check_device(device: str) -> str:
         raise FrepdInputError(f"device {device!r} is not a device name; use 'cpu', 'cuda' or 'cuda:N'")
     if device == "cpu":
         return device
-    wp.config.quiet = True  # no start-up banner around the answer
-    wp.init()
+    init_warp()
     if not wp.is_cuda_available():
         raise FrepdInputError(f"device '{device}' needs a CUDA GPU, and none is usable here; use device='cpu'")
     count = wp.get_cuda_device_count()
@@ -57,6 +85,15 @@ def check_device(device: str) -> str:
         raise FrepdInputError(f"device '{device}' does not exist: this machine has {count} CUDA device(s), "
                               f"cuda:0 to cuda:{count - 1}")
     return device
+
+
+def resolve_device(device: str) -> str:
+    """'auto' → 'cuda' when a CUDA device is usable, else 'cpu'; other names are checked by
+    :func:`check_device`. Starts Warp quietly."""
+    init_warp()
+    if device == "auto":
+        return "cuda" if wp.is_cuda_available() else "cpu"
+    return check_device(device)
 
 
 def precision_of(module_name: str) -> str:

@@ -20,6 +20,7 @@ import numpy as np
 
 from frepd.errors import FrepdInputError
 from frepd.io.atomic import atomic_path, check_output_path, write_json_atomic, write_text_atomic
+from frepd.precision import resolve_device
 from frepd.scene.objects import rotation_matrix
 from frepd.scene.schema import Scene
 from frepd.scene.sim import SceneSim, StepFailed, motion_at
@@ -30,20 +31,6 @@ CHECKPOINTS = "checkpoints"
 def bundled(name: str) -> Path:
     """A file bundled with frepd (``frepd/data/NAME``)."""
     return Path(str(resources.files("frepd") / "data" / name))
-
-
-def resolve_device(device: str) -> str:
-    """'auto' → 'cuda' when Warp sees a CUDA device, else 'cpu'; other names are checked."""
-    import warp as wp
-
-    wp.init()
-    if device == "auto":
-        return "cuda" if wp.is_cuda_available() else "cpu"
-    try:
-        wp.get_device(device)
-    except Exception:
-        raise FrepdInputError(f"device '{device}' is not available here; use cpu, cuda or auto") from None
-    return device
 
 
 def fingerprint(scene: Scene) -> str:

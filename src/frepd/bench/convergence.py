@@ -12,11 +12,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import warp as wp
 
 from frepd.bench import machine_description
 from frepd.io.meshes import SURFACE_SUFFIXES, load_solid
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
+from frepd.precision import init_warp
 from frepd.solvers.pd import PDSolver
 
 TOLERANCES = ("1e-2", "1e-3", "1e-4")
@@ -144,9 +146,7 @@ def run_convergence(mesh: str | Path, stiffnesses=(1e4, 1e5, 1e6),
     divergence guard, as ``chebyshev[rho=...]`` entries and a ``best_hand_picked`` summary.
     ``tolerance`` adds, per stiffness, a dropped-object run with fixed K = ``iterations`` and
     one stopping at that tolerance (``dropped``: iterations and ms per step of each)."""
-    import warp as wp
-
-    wp.init()
+    init_warp()
     vertices, tets = load_solid(mesh, quality=quality, mesher=mesher)
     rest = normalize(vertices)
     deformed = stretch_and_twist(rest)

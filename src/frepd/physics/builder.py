@@ -10,7 +10,7 @@ import numpy as np
 from frepd.errors import FrepdInputError
 from frepd.physics.materials import Material
 from frepd.physics.model import AttachmentTrack, ConstraintGroup, Model
-from frepd.precision import check_device, check_precision
+from frepd.precision import check_device, check_precision, init_warp
 from frepd.topology import boundary_faces, degenerate_triangles, tet_rest_frames
 
 COLLIDER_KINDS = {"plane": 0, "sphere": 1, "box": 2, "capsule": 3, "mesh": 4}
@@ -295,13 +295,11 @@ class ModelBuilder:
     # -- finalize -------------------------------------------------------------------------
     def finalize(self, device: str = "cpu", precision: str = "float32") -> Model:
         """Build the Model on ``device`` ("cpu", "cuda", "cuda:0", ...) in ``precision``."""
-        import warp as wp
-
         check_precision(precision)
         check_device(device)
         if not self.positions:
             raise FrepdInputError("the model is empty: add a solid or a shell first")
-        wp.init()
+        init_warp()
         X = np.concatenate(self.positions)
         masses = np.concatenate(self.masses)
         pinned = np.zeros(len(X), dtype=bool)
