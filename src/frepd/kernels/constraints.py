@@ -23,9 +23,7 @@ polar = kernel_module("polar", precision_of(__name__))
 STRAIN = wp.constant(0)
 VOLUME = wp.constant(1)
 INVARIANTS_MIN_RATIO = polar.INVARIANTS_MIN_RATIO
-NEWTON_STEPS = polar.VOLUME_PROJECTION_NEWTON_STEPS
 NEWTON_LOW, NEWTON_HIGH = polar.VOLUME_NEWTON_LOW, polar.VOLUME_NEWTON_HIGH
-NEWTON_TOLERANCE = polar.VOLUME_TOLERANCE
 # tr U by Newton's method on its quartic: converged to rounding within 8 steps from sqrt(3 tr C)
 TRACE_NEWTON_STEPS = 8
 TRACE_TOLERANCE = 1.0e-7 if precision_of(__name__) == "float32" else 1.0e-15
@@ -141,19 +139,7 @@ def volume_projection_from(G: Mat33, C: Mat33, lam: Vec3, volume: Real, R: Mat33
     if volume < Real(NEWTON_LOW) * target or volume > Real(NEWTON_HIGH) * target:
         return R * wp.pow(target, Real(1.0 / 3.0))
     if lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
-        U = wp.transpose(R) * G
-        U = (U + wp.transpose(U)) * Real(0.5)
-        s = Vec3(wp.sqrt(lam[0]), wp.sqrt(lam[1]), wp.sqrt(lam[2]))
-        for _ in range(NEWTON_STEPS):
-            product = s[0] * s[1] * s[2]
-            excess = product - target
-            if wp.abs(excess) <= Real(NEWTON_TOLERANCE) * target:
-                break
-            grad = Vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])
-            step = -excess * product / wp.dot(grad, grad)
-            s = s + Vec3(step / s[0], step / s[1], step / s[2])
-            U = U + wp.inverse(U) * step
-        return R * U
+        return polar.volume_newton(G, R, lam, target)
     return polar.project_volume(G, vmin, vmax)  # badly conditioned: the SVD path
 
 

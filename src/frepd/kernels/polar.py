@@ -108,6 +108,26 @@ def project_strain(G: Mat33, lo: Real, hi: Real) -> Mat33:
 
 
 @wp.func
+def volume_newton(G: Mat33, R: Mat33, lam: Vec3, target: Real) -> Mat33:
+    """R·U′ for a well-conditioned G = R U (lam: eigenvalues of GᵀG): Newton steps on the
+    singular values √lam until their product is ``target``, each applied to the stretch as
+    U ← U + c U⁻¹ (see :func:`project_volume`)."""
+    U = wp.transpose(R) * G
+    U = (U + wp.transpose(U)) * Real(0.5)
+    s = Vec3(wp.sqrt(lam[0]), wp.sqrt(lam[1]), wp.sqrt(lam[2]))
+    for _ in range(VOLUME_PROJECTION_NEWTON_STEPS):
+        product = s[0] * s[1] * s[2]
+        excess = product - target
+        if wp.abs(excess) <= Real(VOLUME_TOLERANCE) * target:
+            break
+        grad = Vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])
+        c = -excess * product / wp.dot(grad, grad)
+        s = s + Vec3(c / s[0], c / s[1], c / s[2])
+        U = U + wp.inverse(U) * c
+    return R * U
+
+
+@wp.func
 def project_volume(G: Mat33, vmin: Real, vmax: Real) -> Mat33:
     """Closest matrix (in singular values) to G whose determinant lies in [vmin, vmax].
 
@@ -127,20 +147,7 @@ def project_volume(G: Mat33, vmin: Real, vmax: Real) -> Mat33:
         # point of the set and recovers the element.
         return polar_rotation(G) * wp.pow(target, Real(1.0 / 3.0))
     if lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
-        R = rotation_from_invariants(G, C, lam)
-        U = wp.transpose(R) * G
-        U = (U + wp.transpose(U)) * Real(0.5)
-        s = Vec3(wp.sqrt(lam[0]), wp.sqrt(lam[1]), wp.sqrt(lam[2]))
-        for _ in range(VOLUME_PROJECTION_NEWTON_STEPS):
-            product = s[0] * s[1] * s[2]
-            excess = product - target
-            if wp.abs(excess) <= Real(VOLUME_TOLERANCE) * target:
-                break
-            grad = Vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])
-            c = -excess * product / wp.dot(grad, grad)
-            s = s + Vec3(c / s[0], c / s[1], c / s[2])
-            U = U + wp.inverse(U) * c
-        return R * U
+        return volume_newton(G, rotation_from_invariants(G, C, lam), lam, target)
     U, s, V = svd_proper(G)
     for _ in range(VOLUME_PROJECTION_NEWTON_STEPS):
         grad = Vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])
