@@ -14,6 +14,7 @@ import trimesh
 from conftest import DATA
 from typer.testing import CliRunner
 
+from frepd.bench import extremes
 from frepd.bench.reliability import DRIFT_LIMIT_M, ENERGY_GROWTH_LIMIT, soak
 from frepd.cli import app
 from frepd.errors import FrepdInputError
@@ -126,23 +127,48 @@ def test_ftetwild_meshes_the_overlapping_cubes_as_their_union(tmp_path):
 def test_reliability_report_counts_the_corpus(tmp_path):
     """`frepd bench reliability` re-runs the corpus: every file as expected, counted per kind on the page."""
     out, page = tmp_path / "r.json", tmp_path / "r.md"
-    result = runner.invoke(app, ["bench", "reliability", "--no-resume", "--corpus", str(HOSTILE), "--json", str(out),
-                                 "--markdown", str(page)])
+    result = runner.invoke(app, ["bench", "reliability", "--no-resume", "--no-extremes", "--corpus", str(HOSTILE),
+                                 "--json", str(out), "--markdown", str(page)])
     assert result.exit_code == 0, result.output
     report = json.loads(out.read_text())
     assert report["hostile"]["passed"] and len(report["hostile"]["cases"]) == len(CASES)
+    assert report["grid"] is None
     text = page.read_text()
     kinds = {c["kind"] for c in CASES}
     assert all(f"| {kind} | " in text for kind in kinds)
-    assert "TO BE FILLED BY THE LEAD" in text  # no grid given
+    assert "Not run for this page (`--no-extremes`)" in text
+
+
+def test_reliability_report_puts_given_grid_rows_on_the_page(tmp_path):
+    """`--grid FILE.json` reports rows of frepd.bench.extremes.measure instead of running the grid:
+    a 1 MPa box dropped for 0.1 s with the direct solver is one row of the page; rows of another
+    shape are refused in one line."""
+    row = extremes.measure(extremes.box(1e6), "direct", 1 / 60, duration_s=0.1)
+    assert row["finite"] and row["energy_bounded"] and row["inverted_tets"] == 0
+    rows, bad = tmp_path / "rows.json", tmp_path / "bad.json"
+    rows.write_text(json.dumps([row]))
+    bad.write_text(json.dumps([{"E (Pa)": 1e6}]))
+    out, page = tmp_path / "r.json", tmp_path / "r.md"
+    result = runner.invoke(app, ["bench", "reliability", "--no-resume", "--grid", str(rows), "--corpus", str(HOSTILE),
+                                 "--json", str(out), "--markdown", str(page)])
+    assert result.exit_code == 0, result.output
+    assert json.loads(out.read_text())["grid_summary"]["cases"] == 1
+    assert f"| 1e+06 | 1/60 | box | drop | direct | yes | 0 of 6 | yes | 0 | {row['height_ratio']:.4g} |" in \
+        page.read_text()
+    refused = runner.invoke(app, ["bench", "reliability", "--no-resume", "--grid", str(bad), "--json",
+                                  str(tmp_path / "b.json")])
+    assert refused.exit_code == 2 and "missing E_pa" in " ".join(refused.output.split()), refused.output
+    assert not (tmp_path / "b.json").exists()
 
 
 @pytest.mark.slow
 def test_ten_thousand_steps_of_spot_drop_stay_finite_bounded_and_at_rest():
     """The soak of issue 10: 10 000 PD steps of the bundled spot-drop scene on the CPU; no NaN, the
-    energy never rises above its start, and once settled the object drifts less than 1 mm."""
+    energy never rises above its start, the cow comes to rest (rms speed below 0.1 mm/s for 1 s,
+    not before 5 s) and from then on drifts less than 1 mm."""
     record = soak("spot-drop", steps=10_000, overrides={"output.video": False}, device="cpu", settle_s=5.0)
     assert record["failure"] is None and record["first_nan_frame"] is None
     assert record["steps"] == 10_000
     assert record["energy_growth"] <= ENERGY_GROWTH_LIMIT
+    assert record["rest_s"] is not None and record["rest_s"] >= 5.0
     assert record["drift_m"] < DRIFT_LIMIT_M

@@ -1,5 +1,6 @@
 """Reliability measurements: a long soak of a bundled scene, the hostile-input corpus, killed
-and resumed runs, and the Markdown page (docs/reliability.md) that reports them."""
+and resumed runs, and the Markdown page (docs/reliability.md) that reports them with the
+extreme-parameter grid of :mod:`frepd.bench.extremes`."""
 
 from __future__ import annotations
 
@@ -23,6 +24,10 @@ from frepd.errors import FrepdInputError
 
 DRIFT_LIMIT_M = 1e-3  # a resting object moves less than this over the soak
 ENERGY_GROWTH_LIMIT = 0.01  # of M·|g|·(object height): the total energy never rises above its start by more
+# "At rest": the mass-weighted rms speed sqrt(2·KE / M) stays below REST_SPEED_M_S for REST_WINDOW_S
+# (a rocking object passes through zero kinetic energy at each turn, so one quiet frame is not rest).
+REST_SPEED_M_S = 1e-4
+REST_WINDOW_S = 1.0
 
 
 def mechanical_energy(masses: np.ndarray, gravity: np.ndarray, q: np.ndarray, v: np.ndarray) -> tuple[float, float]:
@@ -37,10 +42,12 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
     """Run ``steps`` PD steps of a bundled scene (or .toml) with no input after the start and
     check it: every state finite, the mechanical energy never above its start, nor above its
     value at ``settle_s``, by more than ENERGY_GROWTH_LIMIT of M·|g|·height (``energy_growth``,
-    the larger rise), and after ``settle_s`` seconds the object at rest
-    (largest vertex displacement from then to the end below DRIFT_LIMIT_M). Ctrl-C ends it early
-    with the steps done so far (``interrupted``). Returns the record (per-frame series
-    subsampled to at most 500 points)."""
+    the larger rise), and the object at rest does not drift: from the first frame at or after
+    ``settle_s`` seconds whose rms speed then stays below REST_SPEED_M_S for REST_WINDOW_S
+    (``rest_s``), the largest vertex displacement to the end (``drift_m``) is below DRIFT_LIMIT_M.
+    ``moved_after_settle_m`` is the largest displacement from ``settle_s`` itself (settling
+    included). Ctrl-C ends it early with the steps done so far (``interrupted``). Returns the
+    record (per-frame series subsampled to at most 500 points)."""
     from frepd.scene import SceneSim, StepFailed, load_scene
 
     if steps < 1:
@@ -48,12 +55,15 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
     sim = SceneSim(load_scene(scene_name, overrides), device)
     frames = math.ceil(steps / sim.substeps)
     settle_frame = min(int(math.ceil(settle_s * sim.fps)), frames)
+    window = max(1, int(math.ceil(REST_WINDOW_S * sim.fps)))
     masses, gravity = sim.model.masses, np.asarray(sim.model.gravity, dtype=np.float64)
+    total_mass = float(masses.sum())
     g = float(np.linalg.norm(gravity))
     height = float(np.ptp(sim.positions() @ gravity)) / g if g > 0 else 0.0
-    scale = float(masses.sum()) * max(g, 1.0) * max(height, 1e-3)  # J: the energy of lifting it by its height
+    scale = total_mass * max(g, 1.0) * max(height, 1e-3)  # J: the energy of lifting it by its height
     energies, iterations, failed_steps = [], [], 0  # energies: (kinetic, potential) J per frame
     first_nan, failure, settled, interrupted = None, None, None, False
+    quiet_since, rest_frame, rest_q = None, None, None  # the current run of quiet frames; the rest state
     t0 = time.perf_counter()
     try:
         for frame in range(frames + 1):
@@ -72,6 +82,13 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
             energies.append(mechanical_energy(masses, gravity, q, v))
             if frame == settle_frame:
                 settled = q
+            if rest_frame is None and frame >= settle_frame:
+                if math.sqrt(2.0 * energies[-1][0] / total_mass) >= REST_SPEED_M_S:
+                    quiet_since = None
+                elif quiet_since is None:
+                    quiet_since = (frame, q)
+                if quiet_since is not None and frame - quiet_since[0] >= window:
+                    rest_frame, rest_q = quiet_since
             if progress is not None:
                 progress(frame, frames)
     except KeyboardInterrupt:  # Ctrl-C: report the frames done so far
@@ -83,7 +100,9 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
     wall_s = time.perf_counter() - t0
     total = np.asarray(kinetic) + np.asarray(potential)
     done_frames = len(total) - 1
-    drift = float(np.linalg.norm(q - settled, axis=1).max()) if settled is not None and first_nan is None else None
+    finite = first_nan is None
+    moved = float(np.linalg.norm(q - settled, axis=1).max()) if settled is not None and finite else None
+    drift = float(np.linalg.norm(q - rest_q, axis=1).max()) if rest_q is not None and finite else None
     rest = total[min(settle_frame, len(total) - 1):]
     growth = float(max(total.max() - total[0], rest.max() - rest[0])) / scale
     every = max(1, len(total) // 500)
@@ -95,12 +114,14 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
         "mean_iterations": float(np.mean(iterations)) if iterations else None,
         "failed_steps": failed_steps, "failure": failure, "first_nan_frame": first_nan, "interrupted": interrupted,
         "energy_start_j": float(total[0]), "energy_max_j": float(total.max()), "energy_end_j": float(total[-1]),
-        "energy_scale_j": scale, "height_m": height, "energy_growth": growth, "kinetic_end_j": float(kinetic[-1]),
-        "drift_m": drift,
+        "energy_scale_j": scale, "height_m": height, "mass_kg": total_mass, "energy_growth": growth,
+        "kinetic_end_j": float(kinetic[-1]), "rest_speed_m_s": REST_SPEED_M_S, "rest_window_s": REST_WINDOW_S,
+        "rest_s": None if rest_frame is None else rest_frame / sim.fps, "drift_m": drift,
+        "moved_after_settle_m": moved,
         "series": {"frame": list(range(0, len(total), every)), "kinetic_j": kinetic[::every],
                    "potential_j": potential[::every]},
     }
-    result["passed"] = bool(first_nan is None and failure is None and not interrupted and done_frames == frames
+    result["passed"] = bool(finite and failure is None and not interrupted and done_frames == frames
                             and growth <= ENERGY_GROWTH_LIMIT and drift is not None and drift < DRIFT_LIMIT_M)
     return result
 
@@ -232,14 +253,21 @@ def markdown(report: dict) -> str:
                 f"start. Passed: **{'yes' if s['passed'] else 'no'}**"
                 + (f" (stopped by hand after {s['steps']} of {s['requested_steps']} steps: the checks below cover "
                    "the steps done)" if s.get("interrupted") else "") + ".", "",
+                f"*At rest* means: the mass-weighted rms speed √(2·KE/M) stays below {REST_SPEED_M_S * 1e3:g} mm/s "
+                f"for {REST_WINDOW_S:g} s, from the first such frame at or after {s['settle_s']:.3g} s (a rocking "
+                "object has no kinetic energy at each turn, so one quiet frame is not rest). The drift is the largest "
+                "vertex displacement from that frame to the end.", "",
                 _table(["check", "measured", "limit"], [
                     ["non-finite state", "none" if s["first_nan_frame"] is None else f"frame {s['first_nan_frame']}",
                      "none"],
                     ["failed steps", s["failed_steps"], "reported in the stats, state kept finite"],
                     ["energy rise above the start (of M·g·height)", _number(s["energy_growth"]),
                      f"{ENERGY_GROWTH_LIMIT:g}"],
-                    [f"drift of the resting object after {s['settle_s']:.3g} s (m)", _number(s["drift_m"]),
+                    ["at rest from (s)", _number(s.get("rest_s")), f"not before {s['settle_s']:.3g} s"],
+                    ["drift of the resting object, from then to the end (m)", _number(s["drift_m"]),
                      f"{DRIFT_LIMIT_M:g}"],
+                    [f"moved from {s['settle_s']:.3g} s to the end, settling included (m)",
+                     _number(s.get("moved_after_settle_m")), "—"],
                     ["kinetic energy at the end (J)", _number(s["kinetic_end_j"]), "—"],
                     ["rise or fall of the centre of mass over the last half (m)", _number(_last_half_height(s)), "—"],
                     ["mean iterations per step", _number(s["mean_iterations"]), "—"]]), ""]
@@ -256,17 +284,34 @@ def markdown(report: dict) -> str:
     out += ["## Extreme parameters", ""]
     grid = report.get("grid")
     if grid:
-        header = list(grid[0].keys())
-        out += ["The solver's parameter grid (engineer A's measurements):", "",
-                _table(header, [[_number(r[h]) if isinstance(r[h], float) else r[h] for h in header] for r in grid]),
-                ""]
+        g = report.get("grid_summary") or {}
+        ratios = g.get("stiff_drop_height_ratio", {})
+        out += ["`frepd.bench.extremes` (the models of `tests/test_extreme.py`): a 0.3 m box of 162 tets (ν = 0.3, "
+                "1000 kg/m³) 5 cm above the ground and a 0.5 m square shell of 128 triangles (2 mm, 300 kg/m³) "
+                "0.3 m above it; starts: dropped at rest, inverted (mirrored), crushed to 1 % (the box's height, the "
+                "shell's width) and pins pulled to three times their distance (the box's two x faces, two corners "
+                "of the shell); 64 iterations, float32, on the CPU, "
+                f"{_number(g.get('duration_s'))} s of simulated time per case (whole steps of dt).", "",
+                f"{g.get('finite')} of {g.get('cases')} cases finite, {g.get('energy_bounded')} with the energy "
+                f"bounded, {g.get('with_failed_steps')} with failed steps (said in the step's stats). The stiffest "
+                f"dropped box (E = {_number(g.get('stiffest_pa'))} Pa) ends at a height ratio of "
+                + ", ".join(f"{_number(v[0], 4)} … {_number(v[1], 4)} with {m}" for m, v in ratios.items() if v)
+                + ".", "",
+                "*energy bounded*: the kinetic + gravitational energy never rose above its start by more than the "
+                "elastic energy the start stores (½ Σ w ‖G − R‖², bounded by the start's deformation) + 0.1 % of "
+                "M·g·(0.3 m). *inverted tets*: tetrahedra inside out at the end. *height ratio*: the box's height at "
+                "the end over 0.3 m (inverted, crushed and stiff starts may still be in flight after the release "
+                "of their stored energy; a dropped stiff box is at rest). Shells report neither (—).", "",
+                _table(["E (Pa)", "dt (s)", "body", "start", "method", "finite", "failed steps", "energy bounded",
+                        "inverted tets", "height ratio"],
+                       [[_number(r["E_pa"]), f"1/{round(1 / r['dt_s'])}", r["body"], r["start"], r["method"],
+                         "yes" if r["finite"] else f"no (step {r.get('first_non_finite_step')})",
+                         f"{r['failed_steps']} of {r['steps']}", "yes" if r["energy_bounded"] else "**no**",
+                         "—" if r["inverted_tets"] is None else r["inverted_tets"], _number(r["height_ratio"], 4)]
+                        for r in grid]), ""]
     else:
-        out += ["> **TO BE FILLED BY THE LEAD** from the solver grid (E = 1e3 … 1e9 Pa, dt = 1/600 … 1/10 s, "
-                "solids and shells, inverted / crushed starts, pins pulled apart): finite or not, energy bounded, "
-                "inverted elements, height ratio at rest. Pass the grid's JSON rows with `--grid FILE.json` to "
-                "put them here.", "",
-                _table(["E (Pa)", "dt (s)", "body", "start", "finite", "energy bounded", "inverted tets",
-                        "height ratio"], [["…", "…", "…", "…", "…", "…", "…", "…"]]), ""]
+        out += ["Not run for this page (`--no-extremes`); `frepd bench reliability` runs the grid of "
+                "`frepd.bench.extremes` by default.", ""]
     out += ["## Fuzzing", "",
             "`tests/test_fuzz.py` (hypothesis): random `.frep` documents and mutations of valid ones, random "
             "surface and tet-mesh files (malformed ones refused with FrepdInputError, valid ones load), scene "

@@ -1,5 +1,6 @@
 """``frepd bench soak`` and ``frepd bench reliability``: a long run of a bundled scene, and the
-reliability report (hostile inputs, soak, kill-and-resume) written as JSON and docs/reliability.md."""
+reliability report (hostile inputs, soak, kill-and-resume, the extreme-parameter grid) written as
+JSON and docs/reliability.md."""
 
 from __future__ import annotations
 
@@ -23,8 +24,12 @@ def _print_soak(result: dict) -> None:
                   f"in {result['wall_s']:.0f} s ({result['ms_per_step']:.1f} ms per step, mean iterations "
                   f"{result['mean_iterations']})")
     console.print(f"  first non-finite frame: {result['first_nan_frame']}, failed steps: {result['failed_steps']}, "
-                  f"energy rise: {result['energy_growth']:.3g} of M·g·h, drift after {result['settle_s']:.3g} s: "
-                  f"{result['drift_m']} m — {'passed' if result['passed'] else 'FAILED'}", highlight=False)
+                  f"energy rise: {result['energy_growth']:.3g} of M·g·h", highlight=False)
+    rest = "never at rest" if result["rest_s"] is None else f"at rest from {result['rest_s']:.3g} s"
+    console.print(f"  {rest} (rms speed below {result['rest_speed_m_s']:g} m/s for {result['rest_window_s']:g} s, "
+                  f"not before {result['settle_s']:.3g} s), drift at rest: {result['drift_m']} m, moved after "
+                  f"{result['settle_s']:.3g} s: {result['moved_after_settle_m']} m — "
+                  f"{'passed' if result['passed'] else 'FAILED'}", highlight=False)
     if result["failure"]:
         console.print(f"  stopped: {result['failure']}", highlight=False, markup=False)
 
@@ -33,7 +38,8 @@ def _print_soak(result: dict) -> None:
 def bench_soak(
     scene: str = typer.Option("spot-drop", help="A bundled scene name or a scene .toml file."),
     steps: int = typer.Option(10_000, help="PD steps to run."),
-    settle: float = typer.Option(5.0, help="Seconds after which the object must rest (drift measured from then)."),
+    settle: float = typer.Option(5.0, help="Seconds before which the object is never taken to rest; drift is measured "
+                                 "from the first frame after it whose rms speed stays below 0.1 mm/s for 1 s."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
     json_path: Path = typer.Option(..., "--json", help="Where to write the JSON record."),
     overrides: list[str] = typer.Option([], "--set", help=SET_HELP),
@@ -67,11 +73,19 @@ def bench_reliability(
     markdown_path: Path | None = typer.Option(None, "--markdown", help="The page to write (docs/reliability.md)."),
     corpus: Path = typer.Option(Path("tests/data/hostile"), help="The hostile-input folder (with expected.toml)."),
     soak_json: Path | None = typer.Option(None, "--soak", help="A `frepd bench soak` record to include."),
-    grid_json: Path | None = typer.Option(None, "--grid", help="The solver's parameter grid: a JSON list of rows."),
+    grid_json: Path | None = typer.Option(None, "--grid", help="Report these grid rows (a JSON list, e.g. the "
+                                          "\"grid\" of an earlier report) instead of running the grid."),
+    extremes: bool = typer.Option(True, help="Run the extreme-parameter grid (E, dt, starts, methods; a few "
+                                  "minutes on a CPU)."),
+    full_grid: bool = typer.Option(False, "--full-grid", help="The full grid: E every decade 1e3 … 1e9 Pa and five "
+                                   "time steps (about four times longer)."),
     resume: bool = typer.Option(True, help="Kill and resume a `frepd run` (beam-twist, 40 frames) three times."),
 ) -> None:
-    """Hostile inputs, the soak and kill-and-resume, as JSON and as docs/reliability.md."""
+    """Hostile inputs, the soak, kill-and-resume and the extreme-parameter grid, as JSON and as docs/reliability.md."""
+    from rich.progress import Progress
+
     import frepd
+    from frepd.bench import extremes as extreme_grid
     from frepd.bench import machine_description
     from frepd.bench.reliability import hostile_corpus, kill_and_resume, markdown
     from frepd.io.atomic import check_output_path, write_json_atomic, write_text_atomic
@@ -91,6 +105,10 @@ def bench_reliability(
         grid = None if grid_json is None else read_json(grid_json, "--grid")
         if grid is not None and not (isinstance(grid, list) and grid and all(isinstance(r, dict) for r in grid)):
             raise FrepdInputError(f"--grid {grid_json} must hold a non-empty JSON list of rows (objects)")
+        missing = [] if grid is None else [k for k in extreme_grid.ROW_KEYS if any(k not in r for r in grid)]
+        if missing:
+            raise FrepdInputError(f"--grid {grid_json}: every row needs the keys of frepd.bench.extremes.measure; "
+                                  f"missing {', '.join(missing)}")
         console.print("hostile inputs ...")
         report = {"command": "frepd " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
                   "machine": machine_description(), "version": frepd.__version__,
@@ -99,6 +117,14 @@ def bench_reliability(
         if resume:
             console.print("kill and resume ...")
             report["resume"] = kill_and_resume()
+        if grid is None and extremes:
+            device = resolve_device("cpu")
+            with Progress(console=console, transient=True) as bar:
+                task = bar.add_task("extreme-parameter grid", total=None)
+                report["grid"] = extreme_grid.grid(full_grid, device, lambda done, total: bar.update(
+                    task, completed=done, total=total))
+        if report["grid"] is not None:
+            report["grid_summary"] = extreme_grid.summary(report["grid"])
         write_json_atomic(json_path, report)
         if markdown_path is not None:
             write_text_atomic(markdown_path, markdown(report))
@@ -112,6 +138,10 @@ def bench_reliability(
                           f"{len(report['resume']['trials'])} trials")
         if soak_record is not None:
             _print_soak(soak_record)
+        if report["grid"] is not None:
+            g = report["grid_summary"]
+            console.print(f"extreme-parameter grid: {g['finite']} of {g['cases']} finite, {g['energy_bounded']} "
+                          f"energy bounded, {g['with_failed_steps']} with failed steps")
         console.print(f"wrote {json_path}" + (f" and {markdown_path}" if markdown_path else ""))
 
     guard(action)
