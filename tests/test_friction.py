@@ -58,7 +58,7 @@ def test_block_sticks_below_the_friction_angle(method):
     assert abs(slide(method, 10, steps, dt, iterations)) < 5e-3
 
 
-SLIDES = [(m, d) for m in RUNS for d in (20, 30) if m != "cg" or d == 30]
+SLIDES = [(m, d) for m in RUNS for d in (20, 30)]
 
 
 @pytest.mark.parametrize(("method", "degrees"), SLIDES)

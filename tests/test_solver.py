@@ -268,10 +268,12 @@ def test_numpy_scalars_are_accepted_and_bad_values_refused(box_case):
         solver.step(model.state(), model.state(), None, np.float64("nan"))
 
 
-@pytest.mark.parametrize(("method", "settled"), [("direct", 16), ("chebyshev", 32)])
-def test_resting_object_needs_few_iterations_with_a_tolerance(method, settled):
+@pytest.mark.parametrize("method", ["direct", "chebyshev"])
+def test_resting_object_needs_few_iterations_with_a_tolerance(method):
     """A box dropped on the ground needs the most iterations at the impact, few once it rests
-    (measured: direct 8-16, Chebyshev 32; issue 7 asks for 16, see the solver report)."""
+    (the first iterate moves the body with its held vertices instead of sinking it by h²g;
+    measured: direct 0-8, Chebyshev 0-16, both 32 before), and such a step ends where a fixed-K
+    step does."""
     rest, tets = box_tets(3, size=(0.4, 0.4, 0.4))
     builder = frepd.ModelBuilder()
     builder.add_solid(rest + [0.0, 0.2, 0.0], tets, frepd.Material(youngs_modulus=1e5, density=500))
@@ -285,8 +287,13 @@ def test_resting_object_needs_few_iterations_with_a_tolerance(method, settled):
         assert stats.converged and not stats.failed
         used.append(stats.iterations)
         a, b = b, a
-    assert max(used[-30:]) <= settled < 64
+    assert max(used[-30:]) <= 16
     assert a.positions()[:, 1].min() > -1e-5 and np.abs(a.velocities()).max() < 5e-3  # at rest
+    fixed_out, tol_out = model.state(), model.state()
+    fixed = frepd.PDSolver(model, method, iterations=64).step(a, fixed_out, None, 1 / 60)
+    tol = solver.step(a, tol_out, None, 1 / 60)
+    assert tol.objective - fixed.objective <= 1e-2 * abs(fixed.objective)
+    assert np.abs(tol_out.positions() - fixed_out.positions()).max() < 1e-4  # m; the box is 0.4 m
 
 
 def test_fused_strain_volume_launch_equals_two_launches():

@@ -41,7 +41,9 @@ SCHED_SANITIZED = wp.constant(21)  # non-finite values were replaced by the star
 SCHED_FIRST_NONFINITE = wp.constant(22)  # iteration of the first non-finite objective (-1: none)
 SCHED_GAVE_UP = wp.constant(23)  # the guard ran out of restarts
 SCHED_BEST_GRADIENT = wp.constant(24)
-SCHED_SIZE = 25
+SCHED_PREDICTION_ENERGY = wp.constant(25)  # objective of the prediction as the first iterate
+SCHED_SHIFTED_ENERGY = wp.constant(26)  # objective of the shifted start (see shifted_start)
+SCHED_SIZE = 27
 
 # Layout of the per-step parameters ``params`` (set from the host before each step).
 PARAM_RHO = wp.constant(0)
@@ -80,12 +82,12 @@ def predict(
     contact_state: wp.array(dtype=wp.int32),
 ):
     """Inertial prediction s = q + h v + h² g, also the first iterate and its predecessor (pins at
-    their targets); no vertex touches a collider yet. (Starting at q + h v instead would suit
-    objects at rest, but measured on an incline it makes the Jacobi-type steps' friction converge
-    far more slowly: the touch-down impulse then sees only a fraction of the step's penetration.
-    Seeding the first iterate with the previous step's correction helps a resting object, but
-    makes a step depend on the solver's history, not only on its input state: a resumed run
-    would no longer repeat an uninterrupted one bitwise.)"""
+    their targets); no vertex touches a collider yet. The contact step then resolves it, and the
+    solver may replace it by ``shifted_start``. (Starting free vertices at q + h v instead suits
+    an object at rest but not one sliding: measured on an incline, the Jacobi-type steps'
+    friction then converges far more slowly. Seeding the first iterate with the previous step's
+    correction makes a step depend on the solver's history, not only on its input state: a
+    resumed run would no longer repeat an uninterrupted one bitwise.)"""
     i = wp.tid()
     p = q[i] + v[i] * dt + gravity * (dt * dt)
     if pinned[i] != 0:
@@ -94,6 +96,59 @@ def predict(
     q_first[i] = p
     q_previous[i] = p
     contact_state[i] = 0
+
+
+@wp.kernel
+def held_shift(
+    component_offsets: wp.array(dtype=wp.int32),
+    component_vertices: wp.array(dtype=wp.int32),
+    s: wp.array(dtype=Vec3),
+    q_start: wp.array(dtype=Vec3),
+    contact_state: wp.array(dtype=wp.int32),
+    contact_normal: wp.array(dtype=Vec3),
+    q_first: wp.array(dtype=Vec3),
+    resting_gap: Real,
+    shift: wp.array(dtype=Vec3),
+):
+    """shift[c] = the largest contact correction (q_first - s) among the vertices of connected
+    component c that rest on a collider: held by the prediction's contact step at a target less
+    than ``resting_gap`` (m) from their start along the normal (zero if none). A vertex arriving
+    from above (an impact) does not count: there the prediction is the better start (measured on
+    a 1 GPa box dropped at h = 0.1 s: the shifted start made it bounce and gain energy). One
+    thread per component, its vertices in a fixed order (deterministic)."""
+    c = wp.tid()
+    total = Vec3()
+    for e in range(component_offsets[c], component_offsets[c + 1]):
+        i = component_vertices[e]
+        if contact_state[i] > 0:
+            if wp.abs(wp.dot(q_first[i] - q_start[i], contact_normal[i])) <= resting_gap:
+                correction = q_first[i] - s[i]
+                if wp.dot(correction, correction) > wp.dot(total, total):
+                    total = correction
+    shift[c] = total
+
+
+@wp.kernel
+def shifted_start(
+    s: wp.array(dtype=Vec3),
+    pinned: wp.array(dtype=wp.int32),
+    contact_state: wp.array(dtype=wp.int32),
+    vertex_component: wp.array(dtype=wp.int32),
+    shift: wp.array(dtype=Vec3),
+    q_first: wp.array(dtype=Vec3),
+    shifted: wp.array(dtype=Vec3),
+):
+    """The other candidate first iterate: each free vertex at its prediction moved by its
+    component's ``held_shift``, held and pinned ones where the prediction's contact step put them.
+    An object resting (or sliding) on a collider then starts next to its solution: the prediction
+    sinks it by h²g and the iterations would have to lift the whole body back off its held
+    vertices, a slow low-frequency mode. Both candidates depend only on the step's input, so a
+    step stays history-free."""
+    i = wp.tid()
+    x = q_first[i]
+    if pinned[i] == 0 and contact_state[i] <= 0:
+        x = s[i] + shift[vertex_component[i]]
+    shifted[i] = x
 
 
 @wp.func
@@ -299,6 +354,31 @@ def total_of(partials: wp.array(dtype=Real)):
     for c in range(blocks):
         acc += wp.tile_sum(wp.tile_load(partials, shape=REDUCTION_BLOCK, offset=c * REDUCTION_BLOCK))
     return acc
+
+
+@wp.kernel
+def energy_total(energy_partials: wp.array(dtype=Real), slot: int, sched: wp.array(dtype=Real)):
+    """sched[slot] = the objective from its block partials (fixed order, as in ``check``)."""
+    block, lane = wp.tid()
+    e_tile = total_of(energy_partials)
+    if lane == 0:
+        sched[slot] = e_tile[0]
+
+
+@wp.kernel
+def pick_start(
+    shifted: wp.array(dtype=Vec3),
+    sched: wp.array(dtype=Real),
+    q_first: wp.array(dtype=Vec3),
+    q_previous: wp.array(dtype=Vec3),
+):
+    """First iterate (and its predecessor): the shifted start where its objective is lower than
+    the prediction's (a NaN objective never wins)."""
+    i = wp.tid()
+    if sched[SCHED_SHIFTED_ENERGY] < sched[SCHED_PREDICTION_ENERGY]:
+        x = shifted[i]
+        q_first[i] = x
+        q_previous[i] = x
 
 
 @wp.kernel

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
 import warp as wp
 
 from frepd.errors import FrepdInputError
@@ -372,6 +373,15 @@ class Model:
         self.columns = self._array(K.indices.astype(np.int32), wp.int32)
         self.values = self._array(K.data, t.Real)
         self.diagonal = self._array(K.diagonal(), t.Real)
+        # connected components of K's graph (the solver moves each body's free vertices with its
+        # held ones when it picks a step's first iterate): vertex lists per component, CSR
+        count, labels = csgraph.connected_components(K, directed=False)
+        component_offsets = np.zeros(count + 1, dtype=np.int32)
+        np.cumsum(np.bincount(labels, minlength=count), out=component_offsets[1:])
+        self.component_count = int(count)
+        self.vertex_component = self._array(labels.astype(np.int32), wp.int32)
+        self.component_offsets = self._array(component_offsets, wp.int32)
+        self.component_vertices = self._array(np.argsort(labels, kind="stable").astype(np.int32), wp.int32)
 
     def system_matrix(self, dt: float) -> sp.csr_matrix:
         """A = K + M/h² (float64, host, all vertices)."""

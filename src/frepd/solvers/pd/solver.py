@@ -27,6 +27,9 @@ CONVERGED_RATIO = 1e-2  # relative gradient norm that counts as converged when n
 MAX_RESTARTS = 32
 # "ended above its start" (and a rise the guard counts) must exceed this fraction of the objective
 SLACK = 1e-2
+# a held vertex rests on its collider (and lifts its body in the shifted first iterate) when it
+# started within this fraction of one step's fall h²|g| of its contact target, along the normal
+RESTING_GAP = 0.1
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,8 @@ class _Buffers:
         self.prediction, self.rhs, self.jacobi_point = zeros(n, t.Vec3), zeros(n, t.Vec3), zeros(n, t.Vec3)
         self.iterates = [zeros(n, t.Vec3), zeros(n, t.Vec3)]  # current and previous, roles swap
         self.best = zeros(n, t.Vec3)
+        self.shifted_start = zeros(n, t.Vec3)
+        self.component_shift = zeros(n, t.Vec3)  # one per connected component (at most n)
         self.slots, self.constraint_energy = zeros(max(model.slot_count, 1), t.Vec3), zeros(nc, t.Real)
         self.vertex_energy, self.residual_sq = zeros(n, t.Real), zeros(n, t.Real)
         self.contact_state, self.contact_target = zeros(n, wp.int32), zeros(n, t.Vec3)
@@ -177,17 +182,54 @@ class PDSolver:
                                      m.diagonal, int(step.reduced)],
                              outputs=[b.rhs, b.jacobi_point, b.vertex_energy, b.residual_sq, b.contact_force])
 
-    def _check(self, q: wp.array) -> None:
-        """Convergence check of iterate q (block reductions, guard, best iterate, stop test)."""
-        g, b, n = self.kernels, self.buffers, self.model.particle_count
+    def _lanes(self) -> int:
         # threads per tile: a CUDA block shares the reduction; on the CPU one thread sums the tile
         # (more would each walk it)
-        lanes = g.REDUCTION_BLOCK if self.model.device.is_cuda else 1
+        return self.kernels.REDUCTION_BLOCK if self.model.device.is_cuda else 1
+
+    def _reduce(self) -> None:
+        """Block partials of the latest evaluation's objective and squared gradient norm."""
+        g, b, lanes = self.kernels, self.buffers, self._lanes()
         self.launches.launch("constraint sums", g.block_sums, (b.constraint_blocks, lanes), block_dim=lanes,
                              inputs=[b.constraint_energy, 0], outputs=[b.energy_partials])
         self.launches.launch("vertex sums", g.block_sums_pair, (b.vertex_blocks, lanes), block_dim=lanes,
                              inputs=[b.vertex_energy, b.residual_sq, b.constraint_blocks],
                              outputs=[b.energy_partials, b.residual_partials])
+
+    def _objective_into(self, slot: int) -> None:
+        """sched[slot] = objective of the latest evaluation."""
+        b, lanes = self.buffers, self._lanes()
+        self._reduce()
+        self.launches.launch("objective", self.kernels.energy_total, (1, lanes), block_dim=lanes,
+                             inputs=[b.energy_partials, slot], outputs=[b.sched])
+
+    def _first_iterate(self, state_in: State, control: Control, dt: float, step: GlobalStep) -> None:
+        """Of the prediction (in iterates[0], contact resolved) and the shifted start (free
+        vertices moved with their component's resting held ones), keep the one with the lower objective as
+        the first iterate, evaluated (only the prediction without colliders or gravity)."""
+        m, g, b = self.model, self.kernels, self.buffers
+        cur, prev = b.iterates
+        if m.collider_count and any(m.gravity):
+            self._evaluate(cur, state_in.q, control, dt, step)
+            self._objective_into(g.SCHED_PREDICTION_ENERGY)
+            self.launches.launch("held shift", g.held_shift, m.component_count,
+                                 inputs=[m.component_offsets, m.component_vertices, b.prediction, state_in.q,
+                                         b.contact_state, b.contact_normal, cur,
+                                         m.types.Real(RESTING_GAP * dt * dt * float(np.linalg.norm(m.gravity)))],
+                                 outputs=[b.component_shift])
+            self.launches.launch("shifted start", g.shifted_start, m.particle_count,
+                                 inputs=[b.prediction, m.pinned, b.contact_state, m.vertex_component,
+                                         b.component_shift, cur], outputs=[b.shifted_start])
+            self._evaluate(b.shifted_start, state_in.q, control, dt, step)
+            self._objective_into(g.SCHED_SHIFTED_ENERGY)
+            self.launches.launch("pick start", g.pick_start, m.particle_count,
+                                 inputs=[b.shifted_start, b.sched], outputs=[cur, prev])
+        self._evaluate(cur, state_in.q, control, dt, step)
+
+    def _check(self, q: wp.array) -> None:
+        """Convergence check of iterate q (block reductions, guard, best iterate, stop test)."""
+        g, b, n, lanes = self.kernels, self.buffers, self.model.particle_count, self._lanes()
+        self._reduce()
         self.launches.launch("check", g.check, (1, lanes), block_dim=lanes,
                              inputs=[b.energy_partials, b.residual_partials, b.params],
                              outputs=[b.sched, b.energy_history, b.gradient_history, b.running])
@@ -224,7 +266,7 @@ class PDSolver:
                   outputs=[b.prediction, cur, prev, b.contact_state])
         self._contact(cur, prev, state_in.q, dt)
         wp.launch(g.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
-        self._evaluate(cur, state_in.q, control, dt, step)
+        self._first_iterate(state_in, control, dt, step)
         self._check(cur)
         if run.tolerance is None:
             for k in range(1, run.iterations + 1):
