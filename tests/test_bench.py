@@ -123,7 +123,7 @@ def test_bench_peers_without_newton_says_how_to_install(tmp_path, box_file, monk
     (["scale", "--materials", "rubber"], "unknown material 'rubber'"),
     (["scale", "--max-tets", "10"], "--max-tets must be at least"),
     (["scale", "--json", "{tmp}/out.txt"], "unsupported file type"),
-    (["scale", "--device", "tpu"], "device 'tpu' is not available"),
+    (["scale", "--device", "tpu"], "device 'tpu' is not a device name"),
     (["frames", "--tests", "4"], "paper test 4 does not exist"),
     (["frames", "--tests", "one"], "--tests must be comma-separated numbers"),
     (["frames", "--frames", "0"], "--frames and --warmup must be at least 1"),

@@ -77,20 +77,16 @@ def run_command(source: str, out: Path, frames: int | None, device: str | None, 
         err_console.print(f"interrupted: {out}/ holds {summary['frames']} frames; continue with --resume",
                           highlight=False)
         raise typer.Exit(code=130)
-    worst = summary.get("max_gradient_ratio")
-    if worst is not None and worst > FAR_FROM_CONVERGED:
-        err_console.print(f"[yellow]warning:[/] {summary['unconverged_steps']} steps ended unconverged (relative "
-                          f"gradient up to {worst:.2g} after {summary['iterations']} iterations): the object may "
-                          "be softer than its material; raise solver.iterations or use the direct global step",
-                          soft_wrap=True, highlight=False)
+    if summary["inverted_elements"]:
+        err_console.print(f"[yellow]warning:[/] {summary['inverted_elements']} elements are inverted at the end: the "
+                          f"steps did not keep the material's stiffness ({summary['unconverged_steps']} steps "
+                          f"ended unconverged after {summary['iterations']} iterations); raise solver.iterations "
+                          "or use the direct global step", soft_wrap=True, highlight=False)
     if not quiet:
         console.print(f"wrote {out}/: {summary['frames']} frames, {summary['mean_sim_ms_per_frame']:.0f} ms "
                       f"simulation and {summary['mean_render_ms_per_frame']:.0f} ms rendering per frame on "
                       f"{summary['device']}, {summary['inverted_elements']} inverted elements at the end",
                       highlight=False)
-
-
-FAR_FROM_CONVERGED = 0.1  # a step's relative gradient above which `frepd run` warns
 
 
 @app.command("run")
