@@ -140,9 +140,9 @@ def test_reliability_report_counts_the_corpus(tmp_path):
 
 
 def test_reliability_report_puts_given_grid_rows_on_the_page(tmp_path):
-    """`--grid FILE.json` reports rows of frepd.bench.extremes.measure instead of running the grid:
-    a 1 MPa box dropped for 0.1 s with the direct solver is one row of the page; rows of another
-    shape are refused in one line."""
+    """`--grid FILE.json` reports rows of frepd.bench.extremes.measure (a list, or an earlier report)
+    instead of running the grid: a 1 MPa box dropped for 0.1 s with the direct solver is one row of
+    the page; rows of another shape are refused in one line."""
     row = extremes.measure(extremes.box(1e6), "direct", 1 / 60, duration_s=0.1)
     assert row["finite"] and row["energy_bounded"] and row["inverted_tets"] == 0
     rows, bad = tmp_path / "rows.json", tmp_path / "bad.json"
@@ -155,6 +155,9 @@ def test_reliability_report_puts_given_grid_rows_on_the_page(tmp_path):
     assert json.loads(out.read_text())["grid_summary"]["cases"] == 1
     assert f"| 1e+06 | 1/60 | box | drop | direct | yes | 0 of 6 | yes | 0 | {row['height_ratio']:.4g} |" in \
         page.read_text()
+    again = runner.invoke(app, ["bench", "reliability", "--no-resume", "--grid", str(out), "--corpus", str(HOSTILE),
+                                "--json", str(tmp_path / "again.json")])  # an earlier report's rows
+    assert again.exit_code == 0 and json.loads((tmp_path / "again.json").read_text())["grid"] == [row], again.output
     refused = runner.invoke(app, ["bench", "reliability", "--no-resume", "--grid", str(bad), "--json",
                                   str(tmp_path / "b.json")])
     assert refused.exit_code == 2 and "missing E_pa" in " ".join(refused.output.split()), refused.output

@@ -73,8 +73,8 @@ def bench_reliability(
     markdown_path: Path | None = typer.Option(None, "--markdown", help="The page to write (docs/reliability.md)."),
     corpus: Path = typer.Option(Path("tests/data/hostile"), help="The hostile-input folder (with expected.toml)."),
     soak_json: Path | None = typer.Option(None, "--soak", help="A `frepd bench soak` record to include."),
-    grid_json: Path | None = typer.Option(None, "--grid", help="Report these grid rows (a JSON list, e.g. the "
-                                          "\"grid\" of an earlier report) instead of running the grid."),
+    grid_json: Path | None = typer.Option(None, "--grid", help="Report these grid rows (a JSON list, or an "
+                                          "earlier report whose \"grid\" to take) instead of running the grid."),
     extremes: bool = typer.Option(True, help="Run the extreme-parameter grid (E, dt, starts, methods; a few "
                                   "minutes on a CPU)."),
     full_grid: bool = typer.Option(False, "--full-grid", help="The full grid: E every decade 1e3 … 1e9 Pa and five "
@@ -103,6 +103,8 @@ def bench_reliability(
             check_output_path(markdown_path, (".md",), option="--markdown")
         soak_record = None if soak_json is None else read_json(soak_json, "--soak")
         grid = None if grid_json is None else read_json(grid_json, "--grid")
+        if isinstance(grid, dict) and "grid" in grid:  # an earlier report: its rows
+            grid = grid["grid"]
         if grid is not None and not (isinstance(grid, list) and grid and all(isinstance(r, dict) for r in grid)):
             raise FrepdInputError(f"--grid {grid_json} must hold a non-empty JSON list of rows (objects)")
         missing = [] if grid is None else [k for k in extreme_grid.ROW_KEYS if any(k not in r for r in grid)]
