@@ -16,6 +16,7 @@ from frepd.physics.model import Control, Model, State
 from frepd.precision import kernel_module
 from frepd.solvers import parameters as params
 from frepd.solvers.pd import options
+from frepd.solvers.pd.coarse import CoarseCorrection
 from frepd.solvers.pd.launches import GraphCache, RecordedLaunches
 from frepd.solvers.pd.local_step import LocalStep
 from frepd.solvers.pd.stats import StepStats
@@ -42,6 +43,7 @@ class _Run:
     guard: bool
     history: bool
     graph: bool
+    coarse: bool  # affine coarse correction before each iteration's global step
 
 
 class _Buffers:
@@ -91,13 +93,16 @@ class PDSolver:
     convergence checks (1 evaluates every iterate, as ``bench convergence`` needs). ``history``:
     StepStats carry the objective and gradient norm of every check (one more read per step).
     ``use_graph``: on CUDA the Jacobi-type loops run as one captured graph (``capture_while``
-    with a tolerance), cached for the last few (state, control, dt, model version) combinations."""
+    with a tolerance), cached for the last few (state, control, dt, model version) combinations.
+    ``coarse``: the Jacobi-type steps move each object by the Galerkin solution of the global step
+    over its 12 affine modes before every global step (solvers/pd/coarse.py), which Jacobi
+    iterations alone converge only over many element rings (a stiff object on the ground sags)."""
 
     def __init__(self, model: Model, method: str = "chebyshev", iterations: int = 64, *,
                  rho="auto", gamma="auto", delay: int = 10, guard: bool = True, guard_window: int = 12,
                  cg_iterations: int = 10, tune_iterations: int | None = None, use_graph: bool = True,
                  check_every: int = 8, tolerance: float | None = None, max_iterations: int | None = None,
-                 history: bool = False):
+                 history: bool = False, coarse: bool = True):
         if method not in GLOBAL_STEPS:
             raise FrepdInputError(f"unknown global step '{method}'; choose one of {', '.join(METHODS)}")
         self.model = model
@@ -116,11 +121,13 @@ class PDSolver:
         self.rho = options.parameter("rho", rho)
         self.gamma = options.parameter("gamma", gamma)
         self.history = bool(history)
+        self.coarse = bool(coarse)
         self.use_graph = bool(use_graph) and model.device.is_cuda
         self.global_step = GLOBAL_STEPS[method](self.cg_iterations)
         self.kernels = kernel_module("global_step", model.precision)
         self.contact_kernels = kernel_module("contact", model.precision)
         self.launches = RecordedLaunches(model.device)
+        self.coarse_correction = CoarseCorrection(model, self.launches)
         self.graphs = GraphCache()
         self._tunings: dict = {}
         self._spectra: dict = {}
@@ -205,6 +212,8 @@ class PDSolver:
         def iteration() -> None:
             nonlocal cur, prev
             t0 = clock()
+            if run.coarse:
+                self.coarse_correction.apply(cur, prev, b.jacobi_point, b.contact_state, dt)
             self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(step.chebyshev)],
                                  outputs=[b.sched])
             step.solve(cur, b.rhs, b.jacobi_point, b.contact_state)
@@ -256,6 +265,8 @@ class PDSolver:
             self._allocate(checks)
             b = self.buffers
         run.step.prepare(m, dt)  # factorise outside the timed region
+        if run.coarse:
+            self.coarse_correction.prepare()
         window = -(-self.guard_window // run.check_every)
         limit = run.iterations if run.tolerance is None else checks * run.check_every - run.check_every
         values = np.zeros(g.PARAM_SIZE)
@@ -339,8 +350,13 @@ class PDSolver:
         rho, gamma = self.parameters(dt)
         limit = self.iterations if self.tolerance is None else self.max_iterations
         run = _Run(self.global_step, rho, gamma, limit, self.check_every, self.tolerance, self.guard,
-                   self.history, self.use_graph and self.global_step.capturable)
+                   self.history, self.use_graph and self.global_step.capturable, self._coarse_for(self.global_step))
         return self._run(state_in, state_out, control, dt, run)
+
+    def _coarse_for(self, step: GlobalStep) -> bool:
+        """Whether steps of this global step take the coarse correction (the Jacobi-type ones;
+        the reduced steps solve the global step exactly or by CG already)."""
+        return self.coarse and not step.reduced
 
     def _default_control(self) -> Control:
         if self._control is None:
@@ -370,7 +386,7 @@ class PDSolver:
         dt = options.time_step(dt)
         budget = self.iterations if self.tolerance is None else self.max_iterations
         key = (self.model.version, dt, self.method, budget, self.delay, self.guard, self.guard_window,
-               self.check_every, self.tune_iterations, self.rho, self.gamma)
+               self.check_every, self.tune_iterations, self.rho, self.gamma, self.coarse)
         if key not in self._tunings:
             self._tunings = {k: v for k, v in self._tunings.items() if k[0] == self.model.version}
             self._tunings[key] = tune(self.global_step.tuning, lambda r, g, name: self._probe(dt, r, g, name),
@@ -382,6 +398,8 @@ class PDSolver:
         m = self.model
         if method not in self._probe_steps:
             self._probe_steps[method] = GLOBAL_STEPS[method](self.cg_iterations)
-        run = _Run(self._probe_steps[method], rho, gamma, self.tune_iterations, 1, None, False, True, False)
+        probe_step = self._probe_steps[method]
+        run = _Run(probe_step, rho, gamma, self.tune_iterations, 1, None, False, True, False,
+                   self._coarse_for(probe_step))
         stats = self._run(m.state(params.probe_positions(m.rest_positions)), m.state(), m.control(), dt, run)
         return np.asarray(stats.energy), np.asarray(stats.gradient_norm)
