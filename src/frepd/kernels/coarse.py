@@ -21,8 +21,8 @@ T = scalar_types(__name__)
 Real, Vec3, Vec4 = T.Real, T.Vec3, T.Vec4
 Mat44 = wp.types.matrix(shape=(4, 4), dtype=Real)
 
-COARSE_BLOCK = 64  # rows per tile of the coarse reduction (a 64 × 28 tile fits a CUDA block's shared memory)
-TERMS = 28  # per vertex: Φᵀ r (4 weights × 3 coordinates), then Φᵀ A Φ (4 × 4)
+COARSE_BLOCK = 64  # rows per tile of the coarse reduction (a 64 × 29 tile fits a CUDA block's shared memory)
+TERMS = 29  # per vertex: Φᵀ r (4 weights × 3 coordinates), Φᵀ A Φ (4 × 4), 1 if held
 # det(ΦᵀAΦ) relative to the product of its diagonal (in (0, 1] for a symmetric positive definite
 # matrix, by Hadamard) below which an object's coarse system counts as singular (every vertex
 # held, or the free ones nearly coplanar): it then gets no correction.
@@ -60,9 +60,11 @@ def coarse_terms(
     i = wp.tid()
     row = row_of[i]
     if not is_free(i, pinned, contact_state):
-        for k in range(TERMS):
+        for k in range(TERMS - 1):
             terms[row, k] = Real(0.0)
+        terms[row, TERMS - 1] = Real(1.0)
         return
+    terms[row, TERMS - 1] = Real(0.0)
     wi = weights(offsets[i])
     m = mass[i] * inv_dt2
     r = (q_hat[i] - q[i]) * (m + diagonal[i])
@@ -86,7 +88,10 @@ def coarse_solve(
 ):
     """Object o's coarse coefficients C = (ΦᵀAΦ)⁻¹ Φᵀ r (4 Vec3: translation, then the linear part)
     from its rows of ``terms`` (blocks block_offsets[o] .. block_offsets[o + 1]), summed tile by
-    tile in a fixed order; zero when its coarse system is singular."""
+    tile in a fixed order. Zero when its coarse system is singular, and for an object with no held
+    vertex: its rigid modes are then resisted by inertia alone, so the coarse solve would turn the
+    rounding noise of r (K q ≫ M q / h² for a stiff object: in float32 at E = 1e9 many times its
+    weight) into a drift; its prediction already is the inertial solution of those modes."""
     o, lane = wp.tid()
     acc = wp.tile_zeros(shape=TERMS, dtype=Real)
     for b in range(block_offsets[o], block_offsets[o + 1]):
@@ -99,7 +104,7 @@ def coarse_solve(
         for col in range(4):
             a[k, col] = acc[12 + 4 * k + col]
     product = a[0, 0] * a[1, 1] * a[2, 2] * a[3, 3]
-    ok = product > Real(0.0) and wp.determinant(a) > Real(SINGULAR) * product
+    ok = acc[TERMS - 1] > Real(0.0) and product > Real(0.0) and wp.determinant(a) > Real(SINGULAR) * product
     inverse = Mat44()
     if ok:
         inverse = wp.inverse(a)
