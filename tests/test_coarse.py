@@ -39,11 +39,11 @@ def test_coarse_move_is_the_galerkin_solution_and_lowers_the_objective():
     held = np.zeros(n, dtype=np.int32)
     held[:5] = 1  # a few vertices of the first box held by contact, none of the second
     dev = model.device
-    arrays = [wp.array(v, dtype=model.types.Vec3, device=dev) for v in (q, q + 0.5, q_hat)]
+    arrays = [wp.array(v, dtype=model.types.Vec3, device=dev) for v in (q, q_hat)]
     coarse = CoarseCorrection(model, RecordedLaunches(dev))
     coarse.prepare()
     coarse.apply(*arrays, wp.array(held, dtype=wp.int32, device=dev), DT)
-    moved, moved_previous, moved_hat = (a.numpy() for a in arrays)
+    moved, moved_hat = (a.numpy() for a in arrays)
 
     first = np.arange(n // 2)
     free = first[held[first] == 0]
@@ -53,7 +53,6 @@ def test_coarse_move_is_the_galerkin_solution_and_lowers_the_objective():
     delta[free] = W @ np.linalg.solve(W.T @ A[np.ix_(free, free)] @ W, W.T @ r[free])
     assert np.abs(moved - q - delta).max() < 1e-9 * max(np.abs(delta).max(), 1e-3)
     assert np.abs(delta).max() > 1e-4  # the test moves something
-    assert np.abs(moved_previous - moved - 0.5).max() < 1e-12  # the Chebyshev momentum is kept
     is_free = held == 0  # the Jacobi point of the moved iterate; held vertices keep theirs
     assert np.abs(moved_hat - (moved + (b - A @ moved) / D[:, None]))[is_free].max() < 1e-9
     assert np.all(moved_hat[~is_free] == q_hat[~is_free])

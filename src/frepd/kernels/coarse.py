@@ -124,11 +124,12 @@ def coarse_move(
     pinned: wp.array(dtype=wp.int32),
     contact_state: wp.array(dtype=wp.int32),
     q: wp.array(dtype=Vec3),
-    q_previous: wp.array(dtype=Vec3),
     delta: wp.array(dtype=Vec3),
 ):
-    """δ_i = Φ_i C at the free vertices (zero at the held ones), added to the iterate and to its
-    predecessor, so the Chebyshev recurrence's momentum q - q⁻ is unchanged."""
+    """δ_i = Φ_i C at the free vertices (zero at the held ones), added to the iterate. Its
+    predecessor stays, so the move becomes part of the Chebyshev momentum q - q⁻: shifting both
+    (momentum kept as it was) let a block on a 20° incline (tests/test_friction.py) slide 12 % too
+    far at 64 iterations, and 33-48 % with the correction every 2-8 iterations; this way 1.7 %."""
     i = wp.tid()
     d = Vec3()
     if is_free(i, pinned, contact_state):
@@ -137,7 +138,6 @@ def coarse_move(
         d = coefficients[o, 0] + coefficients[o, 1] * w[0] + coefficients[o, 2] * w[1] + coefficients[o, 3] * w[2]
     delta[i] = d
     q[i] = q[i] + d
-    q_previous[i] = q_previous[i] + d
 
 
 @wp.kernel

@@ -53,9 +53,8 @@ class CoarseCorrection:
         self.objects = objects
         self._version = m.version
 
-    def apply(self, q: wp.array, q_previous: wp.array, q_hat: wp.array, contact_state: wp.array,
-              dt: float) -> None:
-        """Move the free vertices of q (and q_previous) by δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r, r the residual
+    def apply(self, q: wp.array, q_hat: wp.array, contact_state: wp.array, dt: float) -> None:
+        """Move the free vertices of q by δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r, r the residual
         behind the Jacobi point q_hat, and update q_hat to the moved iterate."""
         m, k = self.model, self.kernels
         inv_dt2 = m.types.Real(1.0 / (dt * dt))
@@ -68,7 +67,7 @@ class CoarseCorrection:
                              inputs=[self.terms, self.block_offsets], outputs=[self.coefficients])
         self.launches.launch("coarse move", k.coarse_move, m.particle_count,
                              inputs=[self.offsets, self.object_of, self.coefficients, m.pinned, contact_state],
-                             outputs=[q, q_previous, self.delta])
+                             outputs=[q, self.delta])
         self.launches.launch("coarse jacobi", k.coarse_jacobi, m.particle_count,
                              inputs=[self.delta, m.pinned, contact_state, m.mass, inv_dt2, m.diagonal, *csr],
                              outputs=[q_hat])

@@ -213,7 +213,7 @@ class PDSolver:
             nonlocal cur, prev
             t0 = clock()
             if run.coarse:
-                self.coarse_correction.apply(cur, prev, b.jacobi_point, b.contact_state, dt)
+                self.coarse_correction.apply(cur, b.jacobi_point, b.contact_state, dt)
             self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(step.chebyshev)],
                                  outputs=[b.sched])
             step.solve(cur, b.rhs, b.jacobi_point, b.contact_state)
