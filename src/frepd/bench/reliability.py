@@ -299,7 +299,11 @@ def markdown(report: dict) -> str:
                 + ".", "",
                 "*energy bounded*: the kinetic + gravitational energy never rose above its start by more than the "
                 "elastic energy the start stores (½ Σ w ‖G − R‖², bounded by the start's deformation) + 0.1 % of "
-                "M·g·(0.3 m). *inverted tets*: tetrahedra inside out at the end. *height ratio*: the box's height at "
+                "M·g·(0.3 m). That allowance is an estimate: it counts the strain (membrane) weights only and a "
+                "uniform deformation, so a **no** for a pulled start (hard pins jump, and the layer next to them "
+                "stretches more than the average) or an inverted soft box (its volume term stores energy too) may "
+                "be an allowance too small rather than energy from nothing; `energy_rise_j` in the JSON gives the "
+                "rise. *inverted tets*: tetrahedra inside out at the end. *height ratio*: the box's height at "
                 "the end over 0.3 m (inverted, crushed and stiff starts may still be in flight after the release "
                 "of their stored energy; a dropped stiff box is at rest). Shells report neither (—).", "",
                 _table(["E (Pa)", "dt (s)", "body", "start", "method", "finite", "failed steps", "energy bounded",
