@@ -304,8 +304,9 @@ def markdown(report: dict) -> str:
                 "stretches more than the average) or an inverted soft box (its volume term stores energy too) may "
                 "be an allowance too small rather than energy from nothing; `energy_rise_j` in the JSON gives the "
                 "rise. *inverted tets*: tetrahedra inside out at the end. *height ratio*: the box's height at "
-                "the end over 0.3 m (inverted, crushed and stiff starts may still be in flight after the release "
-                "of their stored energy; a dropped stiff box is at rest). Shells report neither (—).", "",
+                "the end over 0.3 m (an inverted or crushed stiff box, launched by the energy it stored, may still "
+                "tumble at 0.6 s, and a turned cube spans up to √3 ≈ 1.73 of its edge; a dropped stiff box is at "
+                "rest). Shells report neither (—).", "",
                 _table(["E (Pa)", "dt (s)", "body", "start", "method", "finite", "failed steps", "energy bounded",
                         "inverted tets", "height ratio"],
                        [[_number(r["E_pa"]), f"1/{round(1 / r['dt_s'])}", r["body"], r["start"], r["method"],
