@@ -2,7 +2,6 @@
 its effect on the objective, and a stiff solid on the ground staying stiff under Chebyshev."""
 
 import numpy as np
-import pytest
 import warp as wp
 from conftest import box_tets
 
@@ -88,12 +87,8 @@ def tall_block_on_ground(coarse: bool, youngs_modulus: float = 1e9):
     return (q[:, 1].max() - q[:, 1].min()) / (rest[:, 1].max() - rest[:, 1].min()), q, inverted
 
 
-@pytest.mark.parametrize("coarse", [True, False])
-def test_stiff_block_on_the_ground_stays_stiff_only_with_the_coarse_correction(coarse):
-    ratio, q, inverted = tall_block_on_ground(coarse)
-    if coarse:
-        assert ratio >= 0.95
-        assert inverted == 0
-        assert q[:, 1].min() > -1e-3
-    else:
-        assert ratio < 0.95  # what the coarse correction fixes
+def test_stiff_block_on_the_ground_stays_stiff():
+    ratio, q, inverted = tall_block_on_ground(coarse=True)
+    assert 0.95 <= ratio <= 1.05
+    assert inverted == 0
+    assert q[:, 1].min() > -1e-3

@@ -101,7 +101,8 @@ class PDSolver:
     with a tolerance), cached for the last few (state, control, dt, model version) combinations.
     ``coarse``: the Jacobi-type steps move each object by the Galerkin solution of the global step
     over its 12 affine modes before every global step (solvers/pd/coarse.py), which Jacobi
-    iterations alone converge only over many element rings (a stiff object on the ground sags)."""
+    iterations alone converge only over many element rings (a stiff object on the ground sags).
+    Solids only for now: models with shells run without it (a sheet draped on a sphere diverged)."""
 
     def __init__(self, model: Model, method: str = "chebyshev", iterations: int = 64, *,
                  rho="auto", gamma="auto", delay: int = 10, guard: bool = True, guard_window: int = 12,
@@ -397,8 +398,8 @@ class PDSolver:
 
     def _coarse_for(self, step: GlobalStep) -> bool:
         """Whether steps of this global step take the coarse correction (the Jacobi-type ones;
-        the reduced steps solve the global step exactly or by CG already)."""
-        return self.coarse and not step.reduced
+        the reduced steps solve the global step exactly or by CG already; not yet for shells)."""
+        return self.coarse and not step.reduced and self.model.group("membrane") is None
 
     def _default_control(self) -> Control:
         if self._control is None:
