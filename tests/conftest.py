@@ -1,8 +1,16 @@
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import warp as wp
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (CI stays repeatable); set
+# HYPOTHESIS_PROFILE=explore for fresh random examples.
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 wp.config.quiet = True
 wp.init()

@@ -240,7 +240,9 @@ def test_strain_projection_is_the_closest_rotation(G):
                                          wp.array([[1.0, 1.0]], dtype=t.Vec2), k.STRAIN, 0, 0,
                                          wp.zeros(4, dtype=t.Vec3), energy])
     expected = polar_reference_energy(G)
-    assert abs(energy.numpy()[0] - expected) <= 1e-9 * max(1.0, expected)
+    # the rotation from invariants loses digits with the conditioning of G until the SVD fallback
+    # takes over (a wrong rotation would be off by O(1))
+    assert abs(energy.numpy()[0] - expected) <= 1e-8 * max(1.0, expected)
 
 
 # -- surface heights and patch frames -------------------------------------------------------
