@@ -24,7 +24,6 @@ from frepd.precision import resolve_device
 from frepd.scene.objects import rotation_matrix
 from frepd.scene.schema import Scene
 from frepd.scene.sim import SceneSim, StepFailed, motion_at
-from frepd.solvers.pd.solver import CONVERGED_RATIO
 
 CHECKPOINTS = "checkpoints"
 
@@ -184,6 +183,7 @@ class _Run:
         self.render_ms: list[float] = []
         self.iterations: list[int] = []
         self.gradient_ratios: list[float] = []
+        self.unconverged = 0
         self.last_stats = None
         self.pictures = Pictures(sim, scene.render) if self.output.video or self.output.frames else None
         self.video = None
@@ -250,6 +250,7 @@ class _Run:
             self.sim_ms.append(sim_ms)
             self.iterations += [s.iterations for s in stats]
             self.gradient_ratios += [s.gradient_ratio for s in stats]
+            self.unconverged += sum(not s.converged for s in stats)
             self.last_stats = stats[-1]
         if render_ms is not None:
             self.render_ms.append(render_ms)
@@ -341,9 +342,8 @@ class _Run:
             "mean_sim_ms_per_frame": float(np.mean(self.sim_ms)) if self.sim_ms else 0.0,
             "mean_render_ms_per_frame": float(np.mean(self.render_ms)) if self.render_ms else 0.0,
             "mean_iterations": float(np.mean(self.iterations)) if self.iterations else 0.0,
-            # steps whose relative gradient ‖∇ε‖/‖∇ε₀‖ stayed above 1e-2: unconverged, the object
-            # may come out softer than its material (the CLI warns when the worst is far off)
-            "unconverged_steps": int(sum(r > CONVERGED_RATIO for r in self.gradient_ratios)),
+            # steps the solver did not report converged: the object may come out softer than its material
+            "unconverged_steps": self.unconverged,
             "max_gradient_ratio": float(max(self.gradient_ratios)) if self.gradient_ratios else None,
             "final_energy": None if self.last_stats is None else float(self.last_stats.objective),
             "lowest_point_m": float(q[:, 1].min()),
