@@ -8,9 +8,15 @@ include the 6 rigid ones at any rotation of the object. The vertices held (pinne
 excluded from Φ: a coarse move never drags them, they act as the constraints of the coarse problem.
 
 Because A = (M/h² + K) ⊗ I₃, the Galerkin system Φᵀ A Φ is a 4×4 matrix per object, shared by the
-three coordinates; it is summed on the device from the CSR with the current held set (no host read),
-together with Φᵀ r, in one fixed-order tile reduction. The correction δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r minimises
-the global step's quadratic objective over the coarse space exactly, so it never raises it.
+three coordinates. With W the weights [1, w(i)] of every vertex, F the free and H the held ones,
+ΦᵀAΦ = W_Fᵀ A_FF W_F = W_Fᵀ (A W)_F - W_Fᵀ A_FH W_H. A W = M W / h² + K W, and K W is constant per
+model (the host computes it in float64), so a free vertex adds w ⊗ (A W)_i without visiting its
+neighbours; only a held vertex walks its row (its coupling to its free neighbours). Likewise the
+moved residual drops by A δ = (A W)_i C at a vertex without a held neighbour. The correction
+δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r minimises the global step's quadratic objective over the coarse space exactly,
+so it never raises it; it is summed on the device with the current held set (no host read), per
+object in a fixed order (strided over a block's lanes, then a tile reduction), so it is
+deterministic.
 """
 
 import warp as wp
@@ -21,8 +27,10 @@ T = scalar_types(__name__)
 Real, Vec3, Vec4 = T.Real, T.Vec3, T.Vec4
 Mat44 = wp.types.matrix(shape=(4, 4), dtype=Real)
 
-COARSE_BLOCK = 64  # rows per tile of the coarse reduction (a 64 × 29 tile fits a CUDA block's shared memory)
-TERMS = 29  # per vertex: Φᵀ r (4 weights × 3 coordinates), Φᵀ A Φ (4 × 4), 1 if held
+COARSE_LANES = 128  # CUDA threads per object in the coarse sums (one per block on the CPU)
+# Per object: Φᵀ r (4 weights × 3 coordinates), the upper triangle of ΦᵀAΦ (10), the held count.
+RHS, SYSTEM, HELD, TERMS = 0, 12, 22, 23
+Terms = wp.types.vector(length=TERMS, dtype=Real)
 # det(ΦᵀAΦ) relative to the product of its diagonal (in (0, 1] for a symmetric positive definite
 # matrix, by Hadamard) below which an object's coarse system counts as singular (every vertex
 # held, or the free ones nearly coplanar): it then gets no correction.
@@ -39,12 +47,26 @@ def is_free(i: int, pinned: wp.array(dtype=wp.int32), contact_state: wp.array(dt
     return pinned[i] == 0 and contact_state[i] == 0
 
 
+@wp.func
+def upper(k: int, col: int):
+    """Index in Terms of entry (k, col), k <= col, of ΦᵀAΦ's upper triangle (row by row)."""
+    return SYSTEM + 4 * k - k * (k - 1) // 2 + col - k
+
+
+@wp.func
+def affine(w: Vec4, c0: Vec3, c1: Vec3, c2: Vec3, c3: Vec3):
+    """Σ_k w_k C_k: a move (or its image under A) from the coarse coefficients C."""
+    return c0 * w[0] + c1 * w[1] + c2 * w[2] + c3 * w[3]
+
+
 @wp.kernel
-def coarse_terms(
+def coarse_solve(
     q: wp.array(dtype=Vec3),
     q_hat: wp.array(dtype=Vec3),
     offsets: wp.array(dtype=Vec3),
-    row_of: wp.array(dtype=wp.int32),
+    stiffness_weights: wp.array(dtype=Vec4),
+    object_offsets: wp.array(dtype=wp.int32),
+    object_vertices: wp.array(dtype=wp.int32),
     pinned: wp.array(dtype=wp.int32),
     contact_state: wp.array(dtype=wp.int32),
     mass: wp.array(dtype=Real),
@@ -53,96 +75,74 @@ def coarse_terms(
     row_offsets: wp.array(dtype=wp.int32),
     columns: wp.array(dtype=wp.int32),
     values: wp.array(dtype=Real),
-    terms: wp.array2d(dtype=Real),
-):
-    """Vertex i's share of Φᵀ r and Φᵀ A Φ (zero when held) in its row of ``terms``. The residual
-    is read back from the Jacobi point: r_i = (q̂_i - q_i)(m_i/h² + K_ii)."""
-    i = wp.tid()
-    row = row_of[i]
-    if not is_free(i, pinned, contact_state):
-        for k in range(TERMS - 1):
-            terms[row, k] = Real(0.0)
-        terms[row, TERMS - 1] = Real(1.0)
-        return
-    terms[row, TERMS - 1] = Real(0.0)
-    wi = weights(offsets[i])
-    m = mass[i] * inv_dt2
-    r = (q_hat[i] - q[i]) * (m + diagonal[i])
-    aw = weights(offsets[i]) * m  # row i of A W over the free vertices
-    for e in range(row_offsets[i], row_offsets[i + 1]):
-        j = columns[e]
-        if is_free(j, pinned, contact_state):
-            aw = aw + weights(offsets[j]) * values[e]
-    for k in range(4):
-        for a in range(3):
-            terms[row, 3 * k + a] = wi[k] * r[a]
-        for col in range(4):
-            terms[row, 12 + 4 * k + col] = wi[k] * aw[col]
-
-
-@wp.kernel
-def coarse_solve(
-    terms: wp.array2d(dtype=Real),
-    block_offsets: wp.array(dtype=wp.int32),
     coefficients: wp.array2d(dtype=Vec3),
+    corrected: wp.array(dtype=wp.int32),
+    near_held: wp.array(dtype=wp.int32),
 ):
-    """Object o's coarse coefficients C = (ΦᵀAΦ)⁻¹ Φᵀ r (4 Vec3: translation, then the linear part)
-    from its rows of ``terms`` (blocks block_offsets[o] .. block_offsets[o + 1]), summed tile by
-    tile in a fixed order. Zero when its coarse system is singular, and for an object with no held
-    vertex: its rigid modes are then resisted by inertia alone, so the coarse solve would turn the
-    rounding noise of r (K q ≫ M q / h² for a stiff object: in float32 at E = 1e9 many times its
-    weight) into a drift; its prediction already is the inertial solution of those modes."""
+    """Object o's coarse coefficients C = (ΦᵀAΦ)⁻¹ Φᵀ r (4 Vec3: translation, then the linear part),
+    the residual read back from the Jacobi point: r_i = (q̂_i - q_i)(m_i/h² + K_ii). ``stiffness_weights``
+    is K W (per vertex), the object's vertices are object_vertices[object_offsets[o] ..
+    object_offsets[o + 1]]. Marks the free neighbours of held vertices in ``near_held`` (for
+    coarse_move, which clears them). C is zero and ``corrected[o]`` 0 when the coarse system is
+    singular, and for an object with no held vertex: its rigid modes are then resisted by inertia alone, so the coarse
+    solve would turn the rounding noise of r (K q ≫ M q / h² for a stiff object: in float32 at
+    E = 1e9 many times its weight) into a drift; its prediction already is the inertial solution
+    of those modes."""
     o, lane = wp.tid()
-    acc = wp.tile_zeros(shape=TERMS, dtype=Real)
-    for b in range(block_offsets[o], block_offsets[o + 1]):
-        tile = wp.tile_load(terms, shape=(COARSE_BLOCK, TERMS), offset=(b * COARSE_BLOCK, 0))
-        acc += wp.tile_sum(tile, axis=0)
+    acc = Terms()
+    for v in range(object_offsets[o] + lane, object_offsets[o + 1], wp.block_dim()):
+        i = object_vertices[v]
+        wi = weights(offsets[i])
+        if is_free(i, pinned, contact_state):
+            m = mass[i] * inv_dt2
+            r = (q_hat[i] - q[i]) * (m + diagonal[i])
+            aw = wi * m + stiffness_weights[i]  # row i of A W
+            for k in range(4):
+                for a in range(3):
+                    acc[RHS + 3 * k + a] += wi[k] * r[a]
+            for k in range(4):
+                for col in range(k, 4):
+                    acc[upper(k, col)] += wi[k] * aw[col]
+        else:
+            coupling = Vec4()  # Σ_j A_ij w_j over the free neighbours j of the held vertex i
+            for e in range(row_offsets[i], row_offsets[i + 1]):
+                j = columns[e]
+                if is_free(j, pinned, contact_state):
+                    coupling += weights(offsets[j]) * values[e]
+                    near_held[j] = 1
+            for k in range(4):
+                for col in range(k, 4):
+                    acc[upper(k, col)] -= coupling[k] * wi[col]
+            acc[HELD] += Real(1.0)
+    total = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
     if lane != 0:
         return
-    a = Mat44()
+    system = Mat44()
     for k in range(4):
-        for col in range(4):
-            a[k, col] = acc[12 + 4 * k + col]
-    product = a[0, 0] * a[1, 1] * a[2, 2] * a[3, 3]
-    ok = acc[TERMS - 1] > Real(0.0) and product > Real(0.0) and wp.determinant(a) > Real(SINGULAR) * product
+        for col in range(k, 4):
+            system[k, col] = total[upper(k, col)]
+            system[col, k] = total[upper(k, col)]
+    product = system[0, 0] * system[1, 1] * system[2, 2] * system[3, 3]
+    ok = total[HELD] > Real(0.0) and product > Real(0.0) and wp.determinant(system) > Real(SINGULAR) * product
     inverse = Mat44()
     if ok:
-        inverse = wp.inverse(a)
+        inverse = wp.inverse(system)
     for k in range(4):
         c = Vec3()
         if ok:
             for col in range(4):
-                c = c + Vec3(acc[3 * col], acc[3 * col + 1], acc[3 * col + 2]) * inverse[k, col]
+                c += Vec3(total[RHS + 3 * col], total[RHS + 3 * col + 1], total[RHS + 3 * col + 2]) * inverse[k, col]
         coefficients[o, k] = c
+    corrected[o] = wp.where(ok, 1, 0)
 
 
 @wp.kernel
 def coarse_move(
     offsets: wp.array(dtype=Vec3),
+    stiffness_weights: wp.array(dtype=Vec4),
     object_of: wp.array(dtype=wp.int32),
     coefficients: wp.array2d(dtype=Vec3),
-    pinned: wp.array(dtype=wp.int32),
-    contact_state: wp.array(dtype=wp.int32),
-    q: wp.array(dtype=Vec3),
-    delta: wp.array(dtype=Vec3),
-):
-    """δ_i = Φ_i C at the free vertices (zero at the held ones), added to the iterate. Its
-    predecessor stays, so the move becomes part of the Chebyshev momentum q - q⁻: shifting both
-    (momentum kept as it was) let a block on a 20° incline (tests/test_friction.py) slide 12 % too
-    far at 64 iterations, and 33-48 % with the correction every 2-8 iterations; this way 1.7 %."""
-    i = wp.tid()
-    d = Vec3()
-    if is_free(i, pinned, contact_state):
-        o = object_of[i]
-        w = offsets[i]
-        d = coefficients[o, 0] + coefficients[o, 1] * w[0] + coefficients[o, 2] * w[1] + coefficients[o, 3] * w[2]
-    delta[i] = d
-    q[i] = q[i] + d
-
-
-@wp.kernel
-def coarse_jacobi(
-    delta: wp.array(dtype=Vec3),
+    corrected: wp.array(dtype=wp.int32),
     pinned: wp.array(dtype=wp.int32),
     contact_state: wp.array(dtype=wp.int32),
     mass: wp.array(dtype=Real),
@@ -151,16 +151,40 @@ def coarse_jacobi(
     row_offsets: wp.array(dtype=wp.int32),
     columns: wp.array(dtype=wp.int32),
     values: wp.array(dtype=Real),
+    near_held: wp.array(dtype=wp.int32),
+    stride: int,
+    q: wp.array(dtype=Vec3),
     q_hat: wp.array(dtype=Vec3),
 ):
-    """The Jacobi point of the moved iterate, q̂ + δ - D⁻¹ A δ (the residual drops by A δ; the
-    local step's projections are kept until the next evaluation). Held vertices keep theirs."""
-    i = wp.tid()
-    if not is_free(i, pinned, contact_state):
-        return
-    m = mass[i] * inv_dt2
-    d = delta[i]
-    ad = d * m
-    for e in range(row_offsets[i], row_offsets[i + 1]):
-        ad = ad + delta[columns[e]] * values[e]
-    q_hat[i] = q_hat[i] + d - ad / (m + diagonal[i])
+    """δ_i = Φ_i C at the free vertices (zero at the held ones), added to the iterate, and the
+    Jacobi point of the moved iterate, q̂ + δ - D⁻¹ A δ (the residual drops by A δ; the local
+    step's projections are kept until the next evaluation). A δ is (A W)_i C less the terms of the
+    held neighbours, which only the vertices marked in ``near_held`` have (the mark is cleared).
+    Objects without a correction (``corrected`` 0) are left alone. Thread t takes the vertices t,
+    t + stride, ...: one thread per vertex on CUDA; on the CPU one thread for all, which saves Warp's
+    per-thread setup (~30 % of this kernel on spot).
+
+    The predecessor of q stays, so the move becomes part of the Chebyshev momentum q - q⁻:
+    shifting both (momentum kept as it was) let a block on a 20° incline (tests/test_friction.py)
+    slide 12 % too far at 64 iterations, and 33-48 % with the correction every 2-8 iterations;
+    this way 1.7 %."""
+    for i in range(wp.tid(), q.shape[0], stride):
+        if not is_free(i, pinned, contact_state):
+            continue
+        near = near_held[i]
+        if near != 0:
+            near_held[i] = 0
+        o = object_of[i]
+        if corrected[o] != 0:
+            c0, c1, c2, c3 = coefficients[o, 0], coefficients[o, 1], coefficients[o, 2], coefficients[o, 3]
+            wi = weights(offsets[i])
+            m = mass[i] * inv_dt2
+            d = affine(wi, c0, c1, c2, c3)
+            ad = affine(wi * m + stiffness_weights[i], c0, c1, c2, c3)
+            if near != 0:
+                for e in range(row_offsets[i], row_offsets[i + 1]):
+                    j = columns[e]
+                    if not is_free(j, pinned, contact_state):
+                        ad -= affine(weights(offsets[j]), c0, c1, c2, c3) * values[e]
+            q[i] = q[i] + d
+            q_hat[i] = q_hat[i] + d - ad / (m + diagonal[i])

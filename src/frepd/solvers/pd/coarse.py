@@ -5,8 +5,6 @@ connected object, the iterate moves by the Galerkin solution of the global step 
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.csgraph as csgraph
 import warp as wp
 
 from frepd.physics.model import Model
@@ -16,7 +14,7 @@ from frepd.solvers.pd.launches import RecordedLaunches
 
 class CoarseCorrection:
     """The coarse space of ``model`` (objects = connected components of K, weights from the rest
-    shape), rebuilt when ``model.version`` changes, and :meth:`apply`, a few launches."""
+    shape, K W), rebuilt when ``model.version`` changes, and :meth:`apply`, two launches."""
 
     def __init__(self, model: Model, launches: RecordedLaunches):
         self.model = model
@@ -26,31 +24,25 @@ class CoarseCorrection:
 
     def prepare(self) -> None:
         """(Re)build the coarse space and its buffers if the model changed (outside any capture)."""
-        m, k = self.model, self.kernels
+        m = self.model
         if self._version == m.version:
             return
-        n = m.particle_count
-        objects, object_of = csgraph.connected_components(m.stiffness_matrix + sp.eye(n), directed=False)
+        object_of = m.vertex_component.numpy()
+        objects = m.component_count
         x = m.rest_positions.astype(np.float64)
         weight = np.maximum(m.masses, 0.0) + 1e-30  # pinned vertices may carry no mass
         centres = np.stack([np.bincount(object_of, weight * x[:, a], objects) for a in range(3)], 1)
         centres /= np.bincount(object_of, weight, objects)[:, None]
-        counts = np.bincount(object_of, minlength=objects)
-        blocks = -(-counts // k.COARSE_BLOCK)
-        block_offsets = np.concatenate([[0], np.cumsum(blocks)])
-        order = np.argsort(object_of, kind="stable")
-        rank = np.empty(n, dtype=np.int64)
-        rank[order] = np.arange(n) - np.repeat(np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
-        row_of = block_offsets[object_of] * k.COARSE_BLOCK + rank  # each object starts a fresh block
+        offsets = x - centres[object_of]
         t, dev = m.types, m.device
-        self.offsets = wp.array(x - centres[object_of], dtype=t.Vec3, device=dev)
-        self.object_of = wp.array(object_of.astype(np.int32), dtype=wp.int32, device=dev)
-        self.row_of = wp.array(row_of.astype(np.int32), dtype=wp.int32, device=dev)
-        self.block_offsets = wp.array(block_offsets.astype(np.int32), dtype=wp.int32, device=dev)
-        self.terms = wp.zeros((int(block_offsets[-1]) * k.COARSE_BLOCK, k.TERMS), dtype=t.Real, device=dev)
+        self.offsets = wp.array(offsets, dtype=t.Vec3, device=dev)
+        # K [1, w] in float64: K W vanishes in an object's interior (the patch test), so summing it
+        # from the rounded CSR on the device would leave only rounding noise there
+        stiffness_weights = m.stiffness_matrix @ np.hstack([np.ones((len(x), 1)), offsets])
+        self.stiffness_weights = wp.array(stiffness_weights, dtype=t.Vec4, device=dev)
         self.coefficients = wp.zeros((objects, 4), dtype=t.Vec3, device=dev)
-        self.delta = wp.zeros(n, dtype=t.Vec3, device=dev)
-        self.objects = objects
+        self.corrected = wp.zeros(objects, dtype=wp.int32, device=dev)
+        self.near_held = wp.zeros(m.particle_count, dtype=wp.int32, device=dev)  # all clear between applies
         self._version = m.version
 
     def apply(self, q: wp.array, q_hat: wp.array, contact_state: wp.array, dt: float) -> None:
@@ -58,16 +50,14 @@ class CoarseCorrection:
         behind the Jacobi point q_hat, and update q_hat to the moved iterate."""
         m, k = self.model, self.kernels
         inv_dt2 = m.types.Real(1.0 / (dt * dt))
-        csr = [m.row_offsets, m.columns, m.values]
-        self.launches.launch("coarse terms", k.coarse_terms, m.particle_count,
-                             inputs=[q, q_hat, self.offsets, self.row_of, m.pinned, contact_state, m.mass,
-                                     inv_dt2, m.diagonal, *csr], outputs=[self.terms])
-        lanes = k.COARSE_BLOCK if m.device.is_cuda else 1
-        self.launches.launch("coarse solve", k.coarse_solve, (self.objects, lanes), block_dim=lanes,
-                             inputs=[self.terms, self.block_offsets], outputs=[self.coefficients])
-        self.launches.launch("coarse move", k.coarse_move, m.particle_count,
-                             inputs=[self.offsets, self.object_of, self.coefficients, m.pinned, contact_state],
-                             outputs=[q, self.delta])
-        self.launches.launch("coarse jacobi", k.coarse_jacobi, m.particle_count,
-                             inputs=[self.delta, m.pinned, contact_state, m.mass, inv_dt2, m.diagonal, *csr],
-                             outputs=[q_hat])
+        common = [m.pinned, contact_state, m.mass, inv_dt2, m.diagonal, m.row_offsets, m.columns, m.values]
+        lanes = k.COARSE_LANES if m.device.is_cuda else 1
+        self.launches.launch("coarse solve", k.coarse_solve, (m.component_count, lanes), block_dim=lanes,
+                             inputs=[q, q_hat, self.offsets, self.stiffness_weights, m.component_offsets,
+                                     m.component_vertices, *common],
+                             outputs=[self.coefficients, self.corrected, self.near_held])
+        threads = m.particle_count if m.device.is_cuda else 1
+        self.launches.launch("coarse move", k.coarse_move, threads,
+                             inputs=[self.offsets, self.stiffness_weights, m.vertex_component, self.coefficients,
+                                     self.corrected, *common, self.near_held, threads],
+                             outputs=[q, q_hat])
