@@ -20,6 +20,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from frepd.geometry.field import PatchField
 from frepd.geometry.tessellate import Tessellator
@@ -215,6 +216,53 @@ class SimulationLoop:
                 self._wake.clear()
 
 
+class LiveSurface:
+    """A level-L tessellation of one patch object whose rest-space part is computed once.
+
+    The surface height h and the gradient of F' at a sample depend on rest-space quantities
+    only, so the rest samples X = P + h·n and their exact field normals n₀ ∝ -∇F'(X) come from
+    one float64 :class:`Tessellator` run at rest (where every frame Φ is the identity). A frame
+    then only maps them, with the tessellation kernel's own formulas x = Φ_p(X) = x₁ + G (X - X₁)
+    and n ∝ G⁻ᵀ n₀: two sparse products (4 and 3 entries a row) with the patches' frames, in
+    place of a root search per sample, and scipy runs them without holding the GIL, so the
+    simulation thread keeps its core."""
+
+    def __init__(self, obj, level: int, device: str = "cpu"):
+        self.field = PatchField(obj, device, "float64")
+        tessellator = Tessellator(self.field, level)  # checks the level
+        self.level = level
+        self.rest_vertices, self.faces, self.rest_normals = tessellator.mesh()
+        self.sample_patch = tessellator.sample_patch.numpy().astype(np.int64)
+        count, patches = len(self.sample_patch), obj.patch_count
+        origin = obj.vertices[obj.triangles[self.sample_patch, 0]]
+        offsets = np.concatenate([self.rest_vertices - origin, np.ones((count, 1))], axis=1)  # [X - X₁; 1]
+
+        def per_patch(values: np.ndarray) -> sp.csr_matrix:
+            """Row s holds ``values[s]`` in the columns of its patch's block (width k)."""
+            k = values.shape[1]
+            columns = (k * self.sample_patch[:, None] + np.arange(k)).ravel()
+            return sp.csr_matrix((values.ravel(), (np.repeat(np.arange(count), k), columns)),
+                                 shape=(count, k * patches))
+
+        self._place = per_patch(offsets)  # times the stacked [G | x₁]ᵀ (4P×3): positions
+        self._turn = per_patch(self.rest_normals)  # times the stacked G⁻¹ (3P×3): G⁻ᵀ n₀
+
+    def face_patch(self, faces: np.ndarray) -> np.ndarray:
+        """Patch (base triangle) of each face index: faces come L² per patch, in patch order."""
+        return np.asarray(faces) // (self.level * self.level)
+
+    def mesh(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(vertices V×3 m, faces F×3, unit normals V×3) of the surface at positions ``q`` (N×3 m
+        of this object's vertices)."""
+        self.field.update_frames(np.asarray(q, np.float64))
+        origin, gradient = self.field.frames()
+        affine = np.concatenate([gradient, origin[:, :, None]], axis=2)  # P×3×4
+        vertices = self._place @ affine.transpose(0, 2, 1).reshape(-1, 3)
+        normals = self._turn @ self.field.frame_inverse.numpy().reshape(-1, 3)  # row 3p+j: (G⁻¹)_j·
+        normals /= np.sqrt(np.einsum("ij,ij->i", normals, normals))[:, None]
+        return vertices, self.faces, normals
+
+
 @dataclass
 class SurfaceMesh:
     """Tessellated surfaces of one frame: per object (vertices V×3, faces F×3, normals V×3), and
@@ -231,21 +279,21 @@ class SurfaceMesher:
     """Tessellates the latest frame of ``frames`` on its own thread at :attr:`level`."""
 
     def __init__(self, objects, object_ranges, frames: LatestSlot, level: int, device: str = "cpu"):
-        self.fields = [PatchField(obj, device) for obj in objects]
+        self.objects = list(objects)
+        self.device = device
         self.ranges = [range(r.start, r.stop) for r in object_ranges]
         self.frames = frames
         self.meshes = LatestSlot()
+        self.surfaces = [LiveSurface(obj, level, device) for obj in self.objects]
         self.level = level
-        self._tessellators = [Tessellator(f, level) for f in self.fields]  # checks the level
         self._stop = threading.Event()
         self._rate = RateMeter()
         self._thread: threading.Thread | None = None
 
     def set_level(self, level: int) -> None:
-        """Tessellate at ``level`` (1 to 64) from the next frame on: the layouts are built here,
+        """Tessellate at ``level`` (1 to 64) from the next frame on: the surfaces are built here,
         then swapped in whole, so the thread never sees a mix of levels."""
-        tessellators = [Tessellator(f, int(level)) for f in self.fields]
-        self._tessellators = tessellators
+        self.surfaces = [LiveSurface(obj, int(level), self.device) for obj in self.objects]
         self.level = int(level)
 
     def rate(self) -> float:
@@ -254,10 +302,10 @@ class SurfaceMesher:
 
     def tessellate(self, frame: SimFrame) -> SurfaceMesh:
         """Meshes of every object at the frame's positions."""
-        tessellators = self._tessellators
+        surfaces = self.surfaces
         start, cpu_start = time.perf_counter(), time.thread_time()
-        meshes = [t.mesh(frame.positions[r]) for t, r in zip(tessellators, self.ranges, strict=True)]
-        return SurfaceMesh(frame.number, tessellators[0].level, meshes, 1e3 * (time.perf_counter() - start),
+        meshes = [s.mesh(frame.positions[r]) for s, r in zip(surfaces, self.ranges, strict=True)]
+        return SurfaceMesh(frame.number, surfaces[0].level, meshes, 1e3 * (time.perf_counter() - start),
                            1e3 * (time.thread_time() - cpu_start))
 
     def update(self, frame: SimFrame) -> None:
@@ -288,16 +336,18 @@ def start_tessellation(loop: SimulationLoop, mesher: SurfaceMesher) -> None:
     """Tessellate every frame of ``loop``: on the mesher's own thread on a CPU; on the
     simulation thread on a GPU, where it is cheap and where a second thread could launch into
     the solver's CUDA graph capture (Warp's current stream is per device, not per thread)."""
-    if mesher.fields[0].device.is_cuda:
+    if mesher.surfaces[0].field.device.is_cuda:
         loop.on_frame = mesher.update
     else:
         mesher.start()
 
 
-def measure_rate(sim, level: int, seconds: float, device: str = "cpu") -> dict:
+def measure_rate(sim, level: int, seconds: float | None = None, device: str = "cpu",
+                 frames: int | None = None) -> dict:
     """Run ``sim`` unpaced on the simulation thread with tessellation at ``level`` on its own
-    thread for ``seconds`` (after one warm-up frame) and return frames per second of both and
-    their mean milliseconds (simulation per frame and per step, tessellation per frame). On a
+    thread for ``seconds`` or ``frames`` simulated frames, whichever ends first (after one
+    warm-up frame), and return frames per second of both and their mean milliseconds
+    (simulation per frame and per step, tessellation per frame). On a
     busy machine the wall times include waiting for a core; the threads' CPU times do not, and
     ``idle_rate_fps`` = 1000 / the larger CPU time per frame is the rate with a core each."""
     loop = SimulationLoop(sim, realtime=False, paused=True)
@@ -311,7 +361,9 @@ def measure_rate(sim, level: int, seconds: float, device: str = "cpu") -> dict:
     start = time.perf_counter()
     loop.set_paused(False)
     seen_frame, seen_mesh = frames_before, 0
-    while time.perf_counter() - start < seconds:
+    seconds = float("inf") if seconds is None else seconds
+    frames = frames or (1 << 62)
+    while time.perf_counter() - start < seconds and seen_frame - frames_before < frames:
         version, frame = loop.frames.wait_newer(seen_frame, 0.1)
         if version > seen_frame and frame.stats:
             sim_ms.append(frame.sim_ms)
