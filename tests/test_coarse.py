@@ -2,8 +2,12 @@
 its effect on the objective, and a stiff solid on the ground staying stiff under Chebyshev."""
 
 import numpy as np
+import pytest
+import scipy.sparse.csgraph as csgraph
 import warp as wp
 from conftest import box_tets
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import frepd
 from frepd.solvers.pd.coarse import CoarseCorrection
@@ -12,12 +16,12 @@ from frepd.solvers.pd.launches import RecordedLaunches
 DT = 1 / 60
 
 
-def two_boxes(precision="float64"):
+def two_boxes(precision="float64", device="cpu", shifts=(0.0, 2.0)):
     builder = frepd.ModelBuilder()
-    for shift in (0.0, 2.0):
+    for shift in shifts:
         rest, tets = box_tets(3, size=(0.5, 1.0, 0.4))
         builder.add_solid(rest + [shift, 0.6, 0.0], tets, frepd.Material(youngs_modulus=1e6, density=1000))
-    return builder.finalize("cpu", precision)
+    return builder.finalize(device, precision)
 
 
 def affine_basis(model, vertices):
@@ -66,6 +70,82 @@ def test_coarse_move_is_the_galerkin_solution_and_lowers_the_objective():
         trial = moved.copy()
         trial[free] += W @ (1e-3 * rng.standard_normal((4, 3)))
         assert objective(trial) > objective(moved)
+
+
+def reference_correction(model, q, q_hat, held, dt):
+    """δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r per object (dense, float64; r = D (q̂ - q), the residual behind the
+    Jacobi point), zero for an object without a held vertex, and the moved Jacobi point
+    q̂ + δ - D⁻¹ A δ at the free vertices."""
+    A = model.system_matrix(dt).toarray()
+    D = np.diag(A)
+    r = (q_hat - q) * D[:, None]
+    objects, object_of = csgraph.connected_components(model.stiffness_matrix, directed=False)
+    delta = np.zeros_like(q)
+    for o in range(objects):
+        vertices = np.flatnonzero(object_of == o)
+        free = vertices[held[vertices] == 0]
+        if len(free) < len(vertices):
+            W = affine_basis(model, vertices)[held[vertices] == 0]
+            delta[free] = W @ np.linalg.solve(W.T @ A[np.ix_(free, free)] @ W, W.T @ r[free])
+    moved_hat = np.where(held[:, None] == 0, q_hat + delta - (A @ delta) / D[:, None], q_hat)
+    return delta, moved_hat
+
+
+def held_sets(count):
+    """Draw a held set (the first third of them pinned, the rest in contact) of at most half of
+    each of three boxes of ``count`` vertices; a box may have none (then it is not moved)."""
+    box = st.lists(st.integers(0, count - 1), max_size=count // 2, unique=True)
+    return st.tuples(box, box, box)
+
+
+BOX_VERTICES = 4**3
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)])
+@settings(max_examples=15, deadline=None)
+@given(first=held_sets(BOX_VERTICES), second=held_sets(BOX_VERTICES))
+def test_coarse_correction_matches_a_float64_galerkin_solve(device, first, second):
+    """Two corrections in a row with other held sets (pinned and in contact) on three boxes: each
+    equals the dense solve to ~1e-10 relative, and leaves no vertex marked near a held one."""
+    model = two_boxes(device=device, shifts=(0.0, 2.0, 4.0))
+    n, rng = model.particle_count, np.random.default_rng(len(first[0]) + 7 * len(second[1]))
+    coarse = CoarseCorrection(model, RecordedLaunches(model.device))
+    q = model.rest_positions + 0.01 * rng.standard_normal((n, 3))
+    for boxes in (first, second):
+        held = np.zeros(n, dtype=np.int32)
+        for b, vertices in enumerate(boxes):
+            held[b * BOX_VERTICES + np.asarray(vertices, dtype=np.int64)] = 1
+        held_indices = np.flatnonzero(held)
+        pinned = held_indices[: len(held_indices) // 3]
+        model.set_pinned(pinned)
+        contact = held.copy()
+        contact[pinned] = 0
+        q_hat = q + 0.02 * rng.standard_normal((n, 3))
+        arrays = [wp.array(v, dtype=model.types.Vec3, device=model.device) for v in (q, q_hat)]
+        coarse.prepare()
+        coarse.apply(*arrays, wp.array(contact, dtype=wp.int32, device=model.device), DT)
+        delta, moved_hat = reference_correction(model, q, q_hat, held, DT)
+        scale = max(np.abs(delta).max(), 1e-3)
+        assert np.abs(arrays[0].numpy() - q - delta).max() < 1e-10 * scale
+        assert np.abs(arrays[1].numpy() - moved_hat).max() < 1e-10 * max(np.abs(moved_hat - q_hat).max(), 1e-3)
+        assert not coarse.near_held.numpy().any()
+        q = arrays[0].numpy()
+
+
+def test_float32_correction_is_the_galerkin_solve_to_float32_rounding():
+    model = two_boxes("float32")
+    n, rng = model.particle_count, np.random.default_rng(5)
+    held = np.zeros(n, dtype=np.int32)
+    held[rng.choice(n // 2, 12, replace=False)] = 1  # the second box holds nothing
+    q = (model.rest_positions + 0.01 * rng.standard_normal((n, 3))).astype(np.float32)
+    q_hat = (q + 0.02 * rng.standard_normal((n, 3))).astype(np.float32)
+    arrays = [wp.array(v, dtype=model.types.Vec3, device=model.device) for v in (q, q_hat)]
+    coarse = CoarseCorrection(model, RecordedLaunches(model.device))
+    coarse.prepare()
+    coarse.apply(*arrays, wp.array(held, dtype=wp.int32, device=model.device), DT)
+    delta, _ = reference_correction(model, q.astype(np.float64), q_hat.astype(np.float64), held, DT)
+    assert np.abs(delta).max() > 1e-3
+    assert np.abs(arrays[0].numpy() - q - delta).max() < 1e-4 * np.abs(delta).max()
 
 
 def tall_block_on_ground(coarse: bool, youngs_modulus: float = 1e9):
