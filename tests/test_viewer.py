@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 import viser.transforms as vtf
 
+from frepd.geometry.field import PatchField
+from frepd.geometry.tessellate import Tessellator
 from frepd.scene import SceneSim, load_scene
 from frepd.viewer import Viewer
 from frepd.viewer.picking import ray_mesh_hit
@@ -203,6 +205,39 @@ class TestInBrowser:
             return image.std() > 5.0 and np.abs(patch.mean(axis=(0, 1)) - background).max() > 20.0
 
         wait_for(drawn, 90, "the canvas to show the surface", interval=1.0)
+
+    def test_browser_draws_with_the_exact_field_normals(self, served):
+        viewer, browser, _client = served
+        viewer.loop.set_paused(True)
+        read = """
+            const nodes = window.frepdViewerNodes && window.frepdViewerNodes();
+            const surface = nodes && nodes["/surface/0"];
+            let mesh = null;
+            if (surface) surface.traverse((o) => { if (!mesh && o.isMesh) mesh = o; });
+            const p = mesh && mesh.geometry.getAttribute("position"), n = mesh && mesh.geometry.getAttribute("normal");
+            return p && n ? [Array.from(p.array), Array.from(n.array)] : null;"""
+        q = viewer.positions()
+        obj, particles = viewer.sim.objects[0], viewer.sim.object_ranges[0]
+        # reference: the tessellation kernel's exact normals (float64) at the simulation's positions
+        V, F, N = Tessellator(PatchField(obj, "cpu", "float64"), viewer.mesher.level).mesh(q[particles])
+
+        def drawn():  # the browser's arrays once it shows the paused frame
+            arrays = browser.execute_script(read)
+            if arrays is None or len(arrays[0]) != V.size:
+                return None
+            shown = np.reshape(arrays[0], (-1, 3))
+            return arrays if np.abs(shown - V).max() < 1e-5 else None
+        positions, normals = (np.reshape(a, (-1, 3)) for a in wait_for(drawn, 60, "the browser to show the frame"))
+        np.testing.assert_allclose(normals, N, atol=1e-5)
+        # and they are not what the browser would compute from the triangles (area-weighted face normals)
+        faces = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        averaged = np.zeros_like(V)
+        for k in range(3):
+            np.add.at(averaged, F[:, k], faces)
+        averaged /= np.linalg.norm(averaged, axis=1)[:, None]
+        turn = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", averaged, normals)), -1, 1)))
+        assert turn.max() > 5.0, "the test surface is too flat to tell exact from averaged normals"
+        viewer.loop.set_paused(False)
 
     def test_pointer_drag_moves_the_grabbed_vertex(self, served):
         viewer, browser, client = served

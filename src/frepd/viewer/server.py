@@ -18,11 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 import viser.transforms as vtf
+from viser._messages import RunJavascriptMessage
 
 from frepd.errors import FrepdInputError
 from frepd.physics.builder import COLLIDER_KINDS
 from frepd.solvers.pd import METHODS, PDSolver
 from frepd.viewer.loop import SimulationLoop, SurfaceMesher, start_tessellation
+from frepd.viewer.normals import EXACT_NORMALS_JS, normals_node, surface_node
 from frepd.viewer.picking import ray_mesh_hit
 
 SURFACE_COLOR = (214, 160, 110)
@@ -98,6 +100,7 @@ class Viewer:
             self.server = viser.ViserServer(host=host, port=port, label="frepd", verbose=False)
         self.server.scene.set_up_direction("+y")
         self._surfaces: list[viser.MeshHandle] = []
+        self._normal_nodes: list[viser.PointCloudHandle] = []  # exact normals for the browser (frepd.viewer.normals)
         self._surface_level: int | None = None
         self._collider_nodes: list = []
         self._markers: dict = {}
@@ -117,6 +120,8 @@ class Viewer:
             frame = self.loop.frames.get()[1]
         self._add_colliders()
         self._frame_camera(frame.positions)
+        # once: every client, present and future, runs it (viser replays it to each new page)
+        self.server.scene._websock_interface.queue_message(RunJavascriptMessage(source=EXACT_NORMALS_JS))
         self._show(self.mesher.tessellate(frame), frame)
         start_tessellation(self.loop, self.mesher)
         self.loop.start()
@@ -207,18 +212,24 @@ class Viewer:
         V_all, F_all, offset = [], [], 0
         rebuild = surface.level != self._surface_level
         with self.server.atomic():
-            for i, (V, F, _N) in enumerate(surface.meshes):
+            for i, (V, F, N) in enumerate(surface.meshes):
+                normals = N.astype(np.float32)
                 if rebuild:
                     if len(self._surfaces) > i:
                         self._surfaces[i].remove()
-                    handle = scene.add_mesh_simple(f"/surface/{i}", V, F, color=SURFACE_COLOR, side="double")
+                        self._normal_nodes[i].remove()
+                    handle = scene.add_mesh_simple(surface_node(i), V, F, color=SURFACE_COLOR, side="double")
+                    normal_node = scene.add_point_cloud(normals_node(i), normals, colors=SURFACE_COLOR,
+                                                        point_size=0.0, precision="float32", visible=False)
                     self._wire_surface(handle)
                     if len(self._surfaces) > i:
-                        self._surfaces[i] = handle
+                        self._surfaces[i], self._normal_nodes[i] = handle, normal_node
                     else:
                         self._surfaces.append(handle)
+                        self._normal_nodes.append(normal_node)
                 else:
                     self._surfaces[i].vertices = V
+                    self._normal_nodes[i].points = normals
                 V_all.append(V)
                 F_all.append(F + offset)
                 offset += len(V)
