@@ -27,7 +27,7 @@ T = scalar_types(__name__)
 Real, Vec3, Vec4 = T.Real, T.Vec3, T.Vec4
 Mat44 = wp.types.matrix(shape=(4, 4), dtype=Real)
 
-COARSE_LANES = 128  # CUDA threads per object in the coarse sums (one per block on the CPU)
+COARSE_LANES = 128  # CUDA threads per object in coarse_solve (Warp's CPU blocks have one)
 # Per object: Φᵀ r (4 weights × 3 coordinates), the upper triangle of ΦᵀAΦ (10), the held count.
 RHS, SYSTEM, HELD, TERMS = 0, 12, 22, 23
 Terms = wp.types.vector(length=TERMS, dtype=Real)
@@ -79,12 +79,13 @@ def coarse_solve(
     corrected: wp.array(dtype=wp.int32),
     near_held: wp.array(dtype=wp.int32),
 ):
-    """Object o's coarse coefficients C = (ΦᵀAΦ)⁻¹ Φᵀ r (4 Vec3: translation, then the linear part),
-    the residual read back from the Jacobi point: r_i = (q̂_i - q_i)(m_i/h² + K_ii). ``stiffness_weights``
-    is K W (per vertex), the object's vertices are object_vertices[object_offsets[o] ..
-    object_offsets[o + 1]]. Marks the free neighbours of held vertices in ``near_held`` (for
-    coarse_move, which clears them). C is zero and ``corrected[o]`` 0 when the coarse system is
-    singular, and for an object with no held vertex: its rigid modes are then resisted by inertia alone, so the coarse
+    """Object o's coarse coefficients C = (ΦᵀAΦ)⁻¹ Φᵀ r (4 Vec3: translation, then the linear
+    part), the residual read back from the Jacobi point: r_i = (q̂_i - q_i)(m_i/h² + K_ii).
+    ``stiffness_weights`` is K W (per vertex); the object's vertices are object_vertices[
+    object_offsets[o] .. object_offsets[o + 1]], lane l of its block takes every block_dim-th from
+    the l-th. Marks the free neighbours of held vertices in ``near_held`` (for coarse_move, which
+    clears them). C is zero and ``corrected[o]`` 0 when the coarse system is singular, and for an
+    object with no held vertex: its rigid modes are then resisted by inertia alone, so the coarse
     solve would turn the rounding noise of r (K q ≫ M q / h² for a stiff object: in float32 at
     E = 1e9 many times its weight) into a drift; its prediction already is the inertial solution
     of those modes."""
