@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import viser.transforms as vtf
 
+from frepd.errors import FrepdInputError
 from frepd.geometry.field import PatchField
 from frepd.geometry.tessellate import Tessellator
 from frepd.scene import SceneSim, load_scene
@@ -120,7 +121,7 @@ def served(sheet_scene):
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
-    sim = SceneSim(load_scene(sheet_scene), device="cpu", grab_slots=4)
+    sim = SceneSim(load_scene(sheet_scene), device="cpu", grab_slots=9)  # three point grabs
     viewer = Viewer(sim, port=0, level=3)
     viewer.start()
     options = webdriver.ChromeOptions()
@@ -239,7 +240,7 @@ class TestInBrowser:
         assert turn.max() > 5.0, "the test surface is too flat to tell exact from averaged normals"
         viewer.loop.set_paused(False)
 
-    def test_pointer_drag_moves_the_grabbed_vertex(self, served):
+    def test_pointer_drag_moves_the_grabbed_point(self, served):
         viewer, browser, client = served
         canvas, width, height = canvas_view(browser)
         lift = 80  # pixels up the screen
@@ -249,19 +250,20 @@ class TestInBrowser:
             time.sleep(0.2)
             return np.abs(viewer.positions() - before).max() < 1e-3
         wait_for(settled, 30, "the sheet to settle")
-        rest = viewer.positions()
-        _, (px, py) = surface_pixel(viewer, client, width, height, 0.9)  # near the free edge
+        aimed, (px, py) = surface_pixel(viewer, client, width, height, 0.9)  # near the free edge
         steps = [("move", px, py), ("down",), ("pause", 0.2)]
         steps += [("move", px, py - lift * k / 8) for k in range(1, 9)] + [("pause", 0.3)]
         pointer(browser, canvas, steps)  # held at the end: the drag is still on
-        slot, vertex = next(iter(wait_for(lambda: viewer.active_grabs(), 20, "the drag to grab a vertex").items()))
-        start = rest[vertex]
+        slot = next(iter(wait_for(lambda: viewer.active_grabs(), 20, "the drag to grab a point")))
+        start = next(iter(viewer.drags.values())).point  # the surface point under the pointer at the start
+        size = np.linalg.norm(np.ptp(viewer._last_mesh[0], axis=0))
+        assert np.linalg.norm(start - aimed) < 0.02 * size
         # the drag plane faces the camera: lifting the pointer pulls along the camera's up direction
         up = -vtf.SO3(np.asarray(client.camera.wxyz)).as_matrix()[:, 1]
         depth = np.linalg.norm(start - np.asarray(client.camera.position))
         expected = lift * depth * 2 * np.tan(0.5 * client.camera.fov) / height  # metres on the drag plane
-        wait_for(lambda: (viewer.positions()[vertex] - start) @ up > 0.5 * expected, 30,
-                 f"vertex {vertex} to follow the pointer {expected:.3f} m up")
+        wait_for(lambda: (viewer.active_grabs()[slot] - start) @ up > 0.5 * expected, 30,
+                 f"the grabbed point to follow the pointer {expected:.3f} m up")
         pointer(browser, canvas, [("up",)])
         wait_for(lambda: not viewer.active_grabs(), 20, "the release to let go")
 
@@ -286,24 +288,25 @@ class TestInBrowser:
                     time.sleep(0.1)
                 if len(viewer.grabs) >= count:
                     break
-            assert len(viewer.grabs) == count, f"click {count} did not grab a vertex (or grabbed twice)"
+            assert len(viewer.grabs) == count, f"click {count} did not grab a point (or grabbed twice)"
             points.append(point)
         grabs = sorted(viewer.grabs.values(), key=lambda g: g.slot)
         assert len({g.slot for g in grabs}) == 2 and all(g.gizmo is not None for g in grabs)
-        for grab, point in zip(grabs, points, strict=True):  # each the vertex under its click
-            assert np.linalg.norm(viewer.positions()[grab.vertex] - point) < 0.05 * size
+        for grab, point in zip(grabs, points, strict=True):  # each the surface point under its click
+            assert np.linalg.norm(grab.point - point) < 0.02 * size
+            np.testing.assert_allclose(viewer.active_grabs()[grab.slot], grab.point, atol=1e-6)
 
-        # drag the first gizmo's y arrow (the green one, up) 60 pixels up: its grab pulls its vertex up
+        # drag the first gizmo's y arrow (the green one, up) 60 pixels up: its grab pulls its point up
         grab = grabs[0]
         viewer.loop.set_paused(False)
-        start = viewer.positions()[grab.vertex]
+        start = grab.point
         shaft = np.asarray(grab.gizmo.position) + np.array([0.0, 0.5 * grab.gizmo.scale, 0.0])
         x, y = project(client.camera, shaft, width, height)
         steps = [("move", x, y), ("down",), ("pause", 0.2)] + [("move", x, y - 60 * k / 6) for k in range(1, 7)]
         pointer(browser, canvas, [*steps, ("pause", 0.3), ("up",)])
         wait_for(lambda: grab.gizmo.position[1] > shaft[1] - 0.5 * grab.gizmo.scale + 0.02, 20,
                  "the gizmo to move up")
-        wait_for(lambda: viewer.positions()[grab.vertex][1] > start[1] + 0.02, 30, "the vertex to follow its gizmo")
+        wait_for(lambda: viewer.active_grabs()[grab.slot][1] > start[1] + 0.02, 30, "the point to follow its gizmo")
         viewer.release_all()
         wait_for(lambda: not viewer.active_grabs(), 20, "the grabs to be released")
         viewer.loop.set_paused(False)
@@ -419,3 +422,42 @@ def test_cli_refuses_an_address_it_cannot_listen_on(sheet_scene):
     assert result.exit_code == 2
     assert "--host 192.0.2.1: cannot listen on this address" in result.output
     assert "Traceback" not in result.output
+
+
+def test_grab_point_pulls_the_patch_point_to_its_target(sheet_scene):
+    sim = SceneSim(load_scene(sheet_scene), device="cpu", grab_slots=4)
+    for _ in range(5):
+        sim.step_frame()
+    obj, particles = sim.objects[0], sim.object_ranges[0]
+    tessellator = Tessellator(PatchField(obj, "cpu", "float64"), 4)  # an independent view of the surface
+    rest, _, _ = tessellator.mesh()  # at rest every frame is the identity: the rest-space samples
+    interior = np.flatnonzero(tessellator.sample_interior.numpy())
+    # the material point on the highest bump in the lower half of the sheet (the top edge is pinned)
+    lower = interior[rest[interior, 1] < -0.05]
+    sample = int(lower[np.argmax(np.abs(rest[lower, 2]))])
+    patch = int(tessellator.sample_patch.numpy()[sample])
+
+    def point_now() -> np.ndarray:  # Φ_p(X) of that sample at the simulation's positions
+        return tessellator.mesh(sim.positions()[particles])[0][sample]
+
+    start = point_now()
+    target = start + np.array([0.03, 0.04, 0.10])
+    slot = sim.grab_point(start, start, stiffness=1e5, patch=(0, patch))
+    assert sim.held_grabs() == [slot]
+    np.testing.assert_allclose(sim.grab_position(slot), start, atol=1e-9)
+    sim.move_grab(slot, target)
+    for _ in range(40):
+        sim.step_frame()
+    now = point_now()
+    np.testing.assert_allclose(sim.grab_position(slot), now, atol=1e-6)
+    # the point went 11.5 cm and ends within 1 mm of the target (the soft pull against the sheet;
+    # 0.03 mm here, where a grab of the nearest vertex leaves the point 18 mm off)
+    assert np.linalg.norm(now - target) < 0.001, (now, target)
+    assert (now - start) @ (target - start) > 0.95 * np.linalg.norm(target - start) ** 2
+
+    sim.release(slot)
+    assert sim.held_grabs() == []
+    weights = sim.model.group("attachment").weights
+    assert not weights[sim.grab_slots.start:sim.grab_slots.stop].any()
+    with pytest.raises(FrepdInputError, match="not in use"):
+        sim.move_grab(slot, target)

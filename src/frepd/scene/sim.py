@@ -3,6 +3,7 @@ frame, with handles and moving colliders following their keys, and grab slots fo
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,42 @@ def motion_at(keys, t: float) -> tuple[np.ndarray, np.ndarray]:
     move = np.stack([np.interp(t, times, [m[a] for m in moves]) for a in range(3)])
     turn = np.stack([np.interp(t, times, [r[a] for r in turns]) for a in range(3)])
     return move, turn
+
+
+@dataclass
+class _Grab:
+    """A grab: its attachment ``slots`` (indices into the grab slots) holding ``vertices`` at
+    ``target`` plus ``offsets`` (k×3) in the frame of the particles ``triangle`` (world axes
+    when None), and for a point grab ``point`` = (object, patch, rest-space point)."""
+
+    slots: list[int]
+    vertices: np.ndarray
+    offsets: np.ndarray
+    triangle: np.ndarray | None
+    point: tuple[int, int, np.ndarray] | None
+    target: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+def _triangle_frame(corners: np.ndarray) -> np.ndarray:
+    """Orthonormal frame (3×3, columns: first edge, in-plane normal to it, triangle normal) of a
+    triangle's corners (3×3 m)."""
+    e1, e2 = corners[1] - corners[0], corners[2] - corners[0]
+    t = e1 / np.linalg.norm(e1)
+    n = np.cross(e1, e2)
+    n /= np.linalg.norm(n)
+    return np.stack([t, np.cross(n, t), n], axis=1)
+
+
+def _barycentric(y: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (...×3) of ``y``'s projection onto the plane of each triangle
+    ``corners`` (...×3×3)."""
+    a, b, c = corners[..., 0, :], corners[..., 1, :], corners[..., 2, :]
+    e1, e2, d = b - a, c - a, y - a
+    dot = lambda u, v: np.einsum("...i,...i->...", u, v)  # noqa: E731
+    d11, d12, d22, d1, d2 = dot(e1, e1), dot(e1, e2), dot(e2, e2), dot(d, e1), dot(d, e2)
+    det = d11 * d22 - d12 * d12
+    v, w = (d22 * d1 - d12 * d2) / det, (d11 * d2 - d12 * d1) / det
+    return np.stack([1.0 - v - w, v, w], axis=-1)
 
 
 def _material(spec) -> Material:
@@ -89,7 +126,9 @@ class SceneSim:
         self._attach_targets = np.zeros((len(self._attach_vertices), 3))
         for h in self.handles:
             self._attach_targets[h["slots"].start: h["slots"].stop] = h["rest"]
-        self._grabbed = [False] * grab_slots
+        self._grabbed = [False] * grab_slots  # per grab slot: in use
+        self._grabs: dict[int, _Grab] = {}  # by the grab's first slot
+        self._fields: dict[int, object] = {}  # float64 PatchField per object, made for point grabs
         self._initial_velocity = np.concatenate(velocities)
         self.parameters: tuple[float, float] | None = None
         self.camera = self._camera()
@@ -151,6 +190,7 @@ class SceneSim:
         for slot in range(len(self._grabbed)):
             self._grabbed[slot] = False
             self._attach_weights[self.grab_slots.start + slot] = 0.0
+        self._grabs.clear()
         self._release_handles(0.0)
         self._push_weights()
         self._update_controls(0.0, 0.0)
@@ -196,9 +236,10 @@ class SceneSim:
         return (handle["rest"] - handle["centroid"]) @ rotation_matrix(turn).T + handle["centroid"] + move
 
     def _update_controls(self, t_start: float, t_end: float) -> None:
-        """Handles and moving colliders at ``t_end`` (the end of the coming step, s)."""
+        """Handles, point grabs and moving colliders at ``t_end`` (the end of the coming step, s)."""
         for h in self.handles:
             self._attach_targets[h["slots"].start: h["slots"].stop] = self._handle_targets(h, t_end)
+        self._place_turning_grabs()
         if len(self._attach_targets):
             self.control.set_attachment_targets(self._attach_targets)
         for index, c in enumerate(self.colliders):
@@ -231,41 +272,145 @@ class SceneSim:
         return stats
 
     # -- grabbing -------------------------------------------------------------------------
+    def _take_slots(self, count: int) -> list[int]:
+        free = [s for s, used in enumerate(self._grabbed) if not used]
+        if not free:
+            raise FrepdInputError(f"all {len(self._grabbed)} grab slots are in use; release one first")
+        if len(free) < count:
+            raise FrepdInputError(f"{len(free)} of {len(self._grabbed)} grab slots are free and this grab needs "
+                                  f"{count}; release a grab first")
+        return free[:count]
+
+    def _hold(self, vertices, weights, offsets: np.ndarray, target, triangle: np.ndarray | None,
+              point=None) -> int:
+        """Attach ``vertices`` with ``weights`` (N/m) to ``target`` (3,) m plus their ``offsets``
+        (k×3, in the frame of ``triangle``'s current positions, or in world axes when None);
+        returns the grab's slot."""
+        slots = self._take_slots(len(vertices))
+        grab = _Grab(slots, np.asarray(vertices, np.int64), np.asarray(offsets, float), triangle, point)
+        for slot, vertex, weight in zip(slots, grab.vertices, weights, strict=True):
+            self._grabbed[slot] = True
+            self._attach_vertices[self.grab_slots.start + slot] = int(vertex)
+            self._attach_weights[self.grab_slots.start + slot] = float(weight)
+        self._grabs[slots[0]] = grab
+        self._push_weights()
+        self.move_grab(slots[0], target)
+        return slots[0]
+
+    @staticmethod
+    def _grab_weight(stiffness: float | None) -> float:
+        weight = DEFAULT_GRAB_STIFFNESS if stiffness is None else float(stiffness)
+        if not np.isfinite(weight) or weight <= 0:
+            raise FrepdInputError(f"grab: stiffness must be a positive number (N/m), got {stiffness!r}")
+        return weight
+
     def grab(self, vertex: int, target, stiffness: float | None = None) -> int:
         """Attach particle ``vertex`` to ``target`` (3,) m with ``stiffness`` N/m; returns the slot."""
         if not 0 <= int(vertex) < self.model.particle_count:
             raise FrepdInputError(f"grab: vertex {vertex} does not exist (0..{self.model.particle_count - 1})")
-        weight = DEFAULT_GRAB_STIFFNESS if stiffness is None else float(stiffness)
-        if not np.isfinite(weight) or weight <= 0:
-            raise FrepdInputError(f"grab: stiffness must be a positive number (N/m), got {stiffness!r}")
-        free = [s for s, used in enumerate(self._grabbed) if not used]
-        if not free:
-            raise FrepdInputError(f"all {len(self._grabbed)} grab slots are in use; release one first")
-        slot = free[0]
-        self._grabbed[slot] = True
-        index = self.grab_slots.start + slot
-        self._attach_vertices[index] = int(vertex)
-        self._attach_weights[index] = weight
-        self._attach_targets[index] = np.asarray(target, dtype=float)
-        self._push_weights()
-        self.control.set_attachment_targets(self._attach_targets)
-        return slot
+        return self._hold([int(vertex)], [self._grab_weight(stiffness)], np.zeros((1, 3)), target, None)
 
-    def _slot(self, slot: int) -> int:
-        if not (0 <= slot < len(self._grabbed)) or not self._grabbed[slot]:
+    def grab_point(self, point, target, stiffness: float | None = None,
+                   patch: tuple[int, int] | None = None) -> int:
+        """Attach the material point at ``point`` (3,) m of the current surface to ``target`` (3,) m
+        with ``stiffness`` N/m, through its patch's base triangle: each of the triangle's three
+        vertices is held at the target plus its offset from the point, with the point's barycentric
+        share of the stiffness, and the offsets turn with the triangle's frame; so the pull acts at
+        the point and moves it to the target while the triangle may turn. ``patch`` is
+        (object index, patch index); None: the patch whose deformed base triangle is nearest to
+        ``point``. Returns the grab's slot (it uses three grab slots); :meth:`grab_position` gives
+        the point's position."""
+        y = np.asarray(point, float).reshape(3)
+        q = self.positions()
+        if patch is None:
+            patch = self._nearest_patch(y, q)
+        o, p = int(patch[0]), int(patch[1])
+        if not (0 <= o < len(self.objects) and 0 <= p < self.objects[o].patch_count):
+            raise FrepdInputError(f"grab_point: patch {patch} does not exist")
+        triangle = self.objects[o].triangles[p] + self.object_ranges[o].start
+        weights = self._grab_weight(stiffness) * _barycentric(y, q[triangle])
+        frame = _triangle_frame(q[triangle])
+        rest = self._rest_point(o, p, y, q)
+        return self._hold(triangle, weights, (q[triangle] - y) @ frame, target, triangle, (o, p, rest))
+
+    def _nearest_patch(self, y: np.ndarray, q: np.ndarray) -> tuple[int, int]:
+        best = (np.inf, (0, 0))
+        for o, (obj, r) in enumerate(zip(self.objects, self.object_ranges, strict=True)):
+            corners = q[obj.triangles + r.start]  # P×3×3
+            b = np.clip(_barycentric(y, corners), 0.0, None)
+            nearest = np.einsum("pk,pkj->pj", b / b.sum(axis=1, keepdims=True), corners)
+            distance = np.linalg.norm(nearest - y, axis=1)
+            if distance.min() < best[0]:
+                best = (float(distance.min()), (o, int(np.argmin(distance))))
+        return best[1]
+
+    def _field(self, o: int):
+        from frepd.geometry.field import PatchField
+
+        if o not in self._fields:
+            self._fields[o] = PatchField(self.objects[o], self.device, "float64")
+        return self._fields[o]
+
+    def _frame_of(self, o: int, p: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x₁, G) of patch ``p`` of object ``o``: Φ_p(X) = x₁ + G (X - X₁) at positions ``q``."""
+        field = self._field(o)
+        r = self.object_ranges[o]
+        field.update_frames(q[r.start:r.stop])
+        origin, gradient = field.frames()
+        return origin[p], gradient[p]
+
+    def _rest_point(self, o: int, p: int, y: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Rest-space point X of patch ``p`` with Φ_p(X) = ``y`` at positions ``q``."""
+        origin, gradient = self._frame_of(o, p, q)
+        X1 = self.objects[o].vertices[self.objects[o].triangles[p, 0]]
+        return X1 + np.linalg.solve(gradient, y - origin)
+
+    def held_grabs(self) -> list[int]:
+        """Slots of the grabs held now."""
+        return list(self._grabs)
+
+    def grab_position(self, slot: int) -> np.ndarray:
+        """Where the grabbed vertex or material point is now (3,) m."""
+        grab = self._grab(slot)
+        q = self.positions()
+        if grab.point is None:
+            return q[grab.vertices[0]]
+        o, p, rest = grab.point
+        origin, gradient = self._frame_of(o, p, q)
+        return origin + gradient @ (rest - self.objects[o].vertices[self.objects[o].triangles[p, 0]])
+
+    def _grab(self, slot: int) -> _Grab:
+        if slot not in self._grabs:
             raise FrepdInputError(f"grab slot {slot} is not in use")
-        return self.grab_slots.start + slot
+        return self._grabs[slot]
+
+    def _place_grab(self, grab: _Grab, q: np.ndarray | None) -> None:
+        """Targets of a grab's vertices: its target plus the offsets in the triangle's frame now."""
+        frame = np.eye(3) if grab.triangle is None else _triangle_frame(q[grab.triangle])
+        for slot, offset in zip(grab.slots, grab.offsets, strict=True):
+            self._attach_targets[self.grab_slots.start + slot] = grab.target + frame @ offset
+
+    def _place_turning_grabs(self) -> None:
+        """Turn the offsets of point grabs with their triangles (before each step)."""
+        turning = [g for g in self._grabs.values() if g.triangle is not None]
+        if turning:
+            q = self.positions()
+            for grab in turning:
+                self._place_grab(grab, q)
 
     def move_grab(self, slot: int, target) -> None:
         """Move the target (3,) m of a grab."""
-        self._attach_targets[self._slot(slot)] = np.asarray(target, dtype=float)
+        grab = self._grab(slot)
+        grab.target = np.asarray(target, dtype=float).reshape(3)
+        self._place_grab(grab, None if grab.triangle is None else self.positions())
         self.control.set_attachment_targets(self._attach_targets)
 
     def release(self, slot: int) -> None:
         """Let go of a grab."""
-        index = self._slot(slot)
-        self._grabbed[slot] = False
-        self._attach_weights[index] = 0.0
+        grab = self._grabs.pop(self._grab(slot).slots[0])
+        for s in grab.slots:
+            self._grabbed[s] = False
+            self._attach_weights[self.grab_slots.start + s] = 0.0
         self._push_weights()
 
     def nearest_surface_vertex(self, point) -> int:
@@ -297,6 +442,11 @@ class SceneSim:
         self._attach_weights[:] = data["attach_weights"]
         self._attach_targets[:] = data["attach_targets"]
         self._grabbed = [bool(g) for g in data["grabbed"]]
+        # each held slot comes back as a vertex grab at its stored target (a point grab's turning
+        # offsets are not checkpointed: its three vertices stay held where they were)
+        self._grabs = {s: _Grab([s], self._attach_vertices[self.grab_slots.start + s: self.grab_slots.start + s + 1],
+                                np.zeros((1, 3)), None, None, self._attach_targets[self.grab_slots.start + s].copy())
+                       for s, used in enumerate(self._grabbed) if used}
         self._push_weights()
         self.control.set_attachment_targets(self._attach_targets)
         self.set_parameters(float(data["rho"]), float(data["gamma"]))

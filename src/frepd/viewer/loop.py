@@ -1,9 +1,9 @@
 """The viewer's two worker threads and what they hand over.
 
 The simulation thread steps a scene simulation (the :class:`frepd.scene.SceneSim` interface:
-``step_frame()``, ``positions()``, ``objects``, ``object_ranges``, ``grab/move_grab/release``,
-``nearest_surface_vertex``, ``reset()``, ``model``, ``solver``, ``control``) at its own rate and
-publishes every frame into a lock-protected latest-frame slot. Everything that changes the
+``step_frame()``, ``positions()``, ``objects``, ``object_ranges``, ``grab/grab_point/move_grab/release``,
+``held_grabs``, ``grab_position``, ``reset()``, ``model``, ``solver``, ``control``) at its own
+rate and publishes every frame into a lock-protected latest-frame slot. Everything that changes the
 simulation (grabs, controls, reset) is queued as a command and run on that thread between
 frames, so the simulation is never touched by two threads at once and the viewer never waits
 for it. The tessellation thread takes the latest frame, tessellates every object at the level
@@ -80,7 +80,7 @@ class SimFrame:
     """One simulated frame: ``positions`` (N×3, m) after it, the frame's step statistics
     (``frepd.solvers.pd.StepStats``), its wall and CPU time ``sim_ms``, ``sim_cpu_ms``, the pinned positions (P×3), the
     active soft attachments (vertex positions A×3 and targets A×3, m) and the collider poses
-    (positions C×3, rotations C×3×3)."""
+    (positions C×3, rotations C×3×3), and where each grab's grabbed point is."""
 
     number: int
     time: float
@@ -93,6 +93,7 @@ class SimFrame:
     attachment_targets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     collider_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     collider_rotations: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    grab_positions: dict[int, np.ndarray] = field(default_factory=dict)  # grab slot -> its grabbed point (3,) m
 
 
 def capture_frame(sim, number: int, stats: list, sim_ms: float, sim_cpu_ms: float = 0.0) -> SimFrame:
@@ -110,6 +111,7 @@ def capture_frame(sim, number: int, stats: list, sim_ms: float, sim_cpu_ms: floa
         pins=q[model.pinned_mask], attached=attached, attachment_targets=targets,
         collider_positions=model.collider_positions.numpy().astype(np.float64).reshape(-1, 3),
         collider_rotations=model.collider_rotations.numpy().astype(np.float64).reshape(-1, 3, 3),
+        grab_positions={slot: sim.grab_position(slot) for slot in sim.held_grabs()},
     )
 
 

@@ -8,6 +8,14 @@ import numpy as np
 def ray_mesh_hit(origin, direction, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
     """First intersection (3,) of the ray ``origin + t·direction`` (t > 0) with the triangles
     ``faces`` (F×3) of ``vertices`` (V×3), both sides counted; None when the ray misses."""
+    hit = first_hit(origin, direction, vertices, faces)
+    return None if hit is None else hit[0]
+
+
+def first_hit(origin, direction, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int] | None:
+    """(point (3,), face index) of the first intersection of the ray ``origin + t·direction``
+    (t > 0) with the triangles ``faces`` (F×3) of ``vertices`` (V×3), both sides counted; None
+    when the ray misses."""
     o = np.asarray(origin, np.float64)
     d = np.asarray(direction, np.float64)
     a, b, c = (vertices[faces[:, k]] for k in range(3))
@@ -24,4 +32,5 @@ def ray_mesh_hit(origin, direction, vertices: np.ndarray, faces: np.ndarray) -> 
     hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
     if not hit.any():
         return None
-    return o + float(t[hit].min()) * d
+    face = int(np.flatnonzero(hit)[np.argmin(t[hit])])
+    return o + float(t[face]) * d, face

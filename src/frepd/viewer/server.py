@@ -25,7 +25,7 @@ from frepd.physics.builder import COLLIDER_KINDS
 from frepd.solvers.pd import METHODS, PDSolver
 from frepd.viewer.loop import SimulationLoop, SurfaceMesher, start_tessellation
 from frepd.viewer.normals import EXACT_NORMALS_JS, normals_node, surface_node
-from frepd.viewer.picking import ray_mesh_hit
+from frepd.viewer.picking import first_hit
 
 SURFACE_COLOR = (214, 160, 110)
 COLLIDER_COLOR = (150, 165, 185)
@@ -39,11 +39,11 @@ MAX_LEVEL = 16
 
 @dataclass
 class Grab:
-    """A soft attachment made in the viewer: its slot, the vertex it holds, and its gizmo (None
-    for a pointer drag, which ends at release)."""
+    """A grab made in the viewer: its slot, the surface point (3,) m it took hold of, and its
+    gizmo (None for a pointer drag, which ends at release)."""
 
     slot: int
-    vertex: int
+    point: np.ndarray
     gizmo: viser.TransformControlsHandle | None = None
     button: viser.GuiButtonHandle | None = None
 
@@ -87,13 +87,13 @@ class Viewer:
         self.mesher = SurfaceMesher(sim.objects, sim.object_ranges, self.loop.frames, level, device)
         self.grabs: dict[int, Grab] = {}
         self.drags: dict[int, Grab] = {}  # client id -> the grab its pointer drag holds
-        self._drag_origin: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # client id -> (vertex, pointer) at start
         self._grabs_lock = threading.Lock()
         self._base_weights = {k: sim.model.group(k).weights.copy() for k in ELASTIC_KINDS if sim.model.group(k)}
         self.display_hz = DISPLAY_HZ
         self._stop = threading.Event()
         self._display_thread: threading.Thread | None = None
         self._last_mesh: tuple[np.ndarray, np.ndarray] | None = None  # for picking (world space)
+        self._face_offsets = np.zeros(1, np.int64)  # first face of each object in _last_mesh, and the total
         self._status = ""
         check_host(host)
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; the CLI prints the URL
@@ -142,10 +142,13 @@ class Viewer:
         """Particle positions (N×3, m) of the latest simulated frame."""
         return self.loop.frames.get()[1].positions
 
-    def active_grabs(self) -> dict[int, int]:
-        """Slot -> vertex of every grab held now (gizmo grabs and pointer drags)."""
+    def active_grabs(self) -> dict[int, np.ndarray]:
+        """Slot -> where its grabbed point is in the latest simulated frame (3,) m, for every grab
+        held now (gizmo grabs and pointer drags)."""
+        frame = self.loop.frames.get()[1]
         with self._grabs_lock:
-            return {g.slot: g.vertex for g in [*self.grabs.values(), *self.drags.values()]}
+            slots = [g.slot for g in [*self.grabs.values(), *self.drags.values()]]
+        return {s: frame.grab_positions[s] for s in slots if s in frame.grab_positions}
 
     # -- scene ----------------------------------------------------------------------------
     def _frame_camera(self, q: np.ndarray) -> None:
@@ -235,6 +238,7 @@ class Viewer:
                 offset += len(V)
             self._surface_level = surface.level
             self._last_mesh = (np.concatenate(V_all), np.concatenate(F_all))
+            self._face_offsets = np.cumsum([0] + [len(F) for _V, F, _N in surface.meshes])
             size = float(np.linalg.norm(np.ptp(self._last_mesh[0], axis=0)))
             self._marker("/pins", frame.pins, PIN_COLOR, 0.012 * size)
             self._marker("/handles", frame.attachment_targets, HANDLE_COLOR, 0.012 * size)
@@ -290,40 +294,53 @@ class Viewer:
         handle.on_click(self._on_surface_click)
         handle.on_drag("left")(self._on_surface_drag)
 
-    def _on_surface_click(self, event) -> None:
-        """A click on the surface: grab the nearest surface vertex and give it a gizmo."""
-        if self._last_mesh is None:
-            return
-        point = ray_mesh_hit(event.ray_origin, event.ray_direction, *self._last_mesh)
-        if point is None:
-            return
+    def _surface_patch(self, point: np.ndarray, face: int | None = None) -> tuple[int, int]:
+        """(object, patch) of ``face`` of the shown mesh, or of its face nearest to ``point``."""
+        V, F = self._last_mesh
+        if face is None:
+            face = int(np.argmin(np.linalg.norm(V[F].mean(axis=1) - point, axis=1)))
+        obj = int(np.searchsorted(self._face_offsets, face, side="right")) - 1
+        return obj, int(self.mesher.surfaces[obj].face_patch(face - self._face_offsets[obj]))
+
+    def _grab_point(self, point: np.ndarray, patch: tuple[int, int]) -> int:
+        """Queue a grab of the surface ``point`` of ``patch`` held where it is, and a frame that
+        shows it (also while paused); returns the slot (waits for the simulation thread)."""
         stiffness = self._grab_stiffness()
 
-        def grab():
-            vertex = self.sim.nearest_surface_vertex(point)
-            return vertex, self.sim.grab(vertex, point, stiffness)
+        def grab() -> int:
+            slot = self.sim.grab_point(point, point, stiffness, patch)
+            self.loop.publish()
+            return slot
+        return self.loop.call(grab).result(timeout=30.0)
 
+    def _on_surface_click(self, event) -> None:
+        """A click on the surface: grab the point under the pointer and give it a gizmo."""
+        if self._last_mesh is None:
+            return
+        hit = first_hit(event.ray_origin, event.ray_direction, *self._last_mesh)
+        if hit is None:
+            return
+        point, face = hit
         try:
-            vertex, slot = self.loop.call(grab).result(timeout=30.0)
+            slot = self._grab_point(point, self._surface_patch(point, face))
         except Exception as exc:
             self._status = f"grab failed: {exc}"
             return
         scale = 0.15 * float(np.linalg.norm(np.ptp(self._last_mesh[0], axis=0)))
         gizmo = self.server.scene.add_transform_controls(f"/grabs/{slot}", scale=scale, position=point,
                                                          disable_rotations=True, depth_test=False)
-        button = self._gui_grab_folder_button(slot, vertex)
-        grab_record = Grab(slot, vertex, gizmo, button)
+        button = self._gui_grab_folder_button(slot)
         with self._grabs_lock:
-            self.grabs[slot] = grab_record
+            self.grabs[slot] = Grab(slot, point, gizmo, button)
 
         @gizmo.on_update
         def _(_event) -> None:
             target = np.asarray(gizmo.position, np.float64)
             self.loop.call(lambda: self.sim.move_grab(slot, target))
 
-    def _gui_grab_folder_button(self, slot: int, vertex: int) -> viser.GuiButtonHandle:
+    def _gui_grab_folder_button(self, slot: int) -> viser.GuiButtonHandle:
         with self._grab_folder:
-            button = self.server.gui.add_button(f"Release grab {slot} (vertex {vertex})")
+            button = self.server.gui.add_button(f"Release grab {slot}")
         button.on_click(lambda _event: self.release(slot))
         return button
 
@@ -342,20 +359,19 @@ class Viewer:
             self.release(slot)
 
     async def _on_surface_drag(self, event) -> None:
-        """A pointer drag on the surface: hold the nearest vertex at the pointer until release.
-        Async, so the phases of one drag arrive in order; the work is queued, never awaited."""
+        """A pointer drag on the surface: hold the surface point under the pointer at the pointer
+        until release. Async, so the phases of one drag arrive in order; the work is queued,
+        never awaited."""
         client = event.client_id
         if event.phase == "start":
             start = np.asarray(event.start_position, np.float64)
             stiffness = self._grab_stiffness()
+            patch = self._surface_patch(start)
 
             def grab():
-                vertex = self.sim.nearest_surface_vertex(start)
-                origin = self.sim.positions()[vertex]
-                slot = self.sim.grab(vertex, origin, stiffness)
+                slot = self.sim.grab_point(start, start, stiffness, patch)
                 with self._grabs_lock:
-                    self.drags[client] = Grab(slot, vertex)
-                self._drag_origin[client] = (origin, start)
+                    self.drags[client] = Grab(slot, start)
 
             self.loop.call(grab)
         elif event.phase == "update":
@@ -363,8 +379,7 @@ class Viewer:
 
             def move():
                 if client in self.drags:
-                    origin, start = self._drag_origin[client]
-                    self.sim.move_grab(self.drags[client].slot, origin + (end - start))
+                    self.sim.move_grab(self.drags[client].slot, end)
 
             self.loop.call(move)
         else:
