@@ -31,6 +31,9 @@ COARSE_LANES = 128  # CUDA threads per object in coarse_solve (Warp's CPU blocks
 # Per object: Φᵀ r (4 weights × 3 coordinates), the upper triangle of ΦᵀAΦ (10), the held count.
 RHS, SYSTEM, HELD, TERMS = 0, 12, 22, 23
 Terms = wp.types.vector(length=TERMS, dtype=Real)
+# Vertices per partial sum of a lane: one running float32 sum over spot's 2930 vertices left δ up to
+# 4× less accurate than partial sums of 64 (Φᵀ r is a small sum of large terms of either sign)
+CHUNK = 64
 # det(ΦᵀAΦ) relative to the product of its diagonal (in (0, 1] for a symmetric positive definite
 # matrix, by Hadamard) below which an object's coarse system counts as singular (every vertex
 # held, or the free ones nearly coplanar): it then gets no correction.
@@ -90,31 +93,36 @@ def coarse_solve(
     E = 1e9 many times its weight) into a drift; its prediction already is the inertial solution
     of those modes."""
     o, lane = wp.tid()
+    lanes = wp.block_dim()
+    end = object_offsets[o + 1]
     acc = Terms()
-    for v in range(object_offsets[o] + lane, object_offsets[o + 1], wp.block_dim()):
-        i = object_vertices[v]
-        wi = weights(offsets[i])
-        if is_free(i, pinned, contact_state):
-            m = mass[i] * inv_dt2
-            r = (q_hat[i] - q[i]) * (m + diagonal[i])
-            aw = wi * m + stiffness_weights[i]  # row i of A W
-            for k in range(4):
-                for a in range(3):
-                    acc[RHS + 3 * k + a] += wi[k] * r[a]
-            for k in range(4):
-                for col in range(k, 4):
-                    acc[upper(k, col)] += wi[k] * aw[col]
-        else:
-            coupling = Vec4()  # Σ_j A_ij w_j over the free neighbours j of the held vertex i
-            for e in range(row_offsets[i], row_offsets[i + 1]):
-                j = columns[e]
-                if is_free(j, pinned, contact_state):
-                    coupling += weights(offsets[j]) * values[e]
-                    near_held[j] = 1
-            for k in range(4):
-                for col in range(k, 4):
-                    acc[upper(k, col)] -= coupling[k] * wi[col]
-            acc[HELD] += Real(1.0)
+    for first in range(object_offsets[o] + lane, end, lanes * CHUNK):
+        part = Terms()
+        for v in range(first, wp.min(first + lanes * CHUNK, end), lanes):
+            i = object_vertices[v]
+            wi = weights(offsets[i])
+            if is_free(i, pinned, contact_state):
+                m = mass[i] * inv_dt2
+                r = (q_hat[i] - q[i]) * (m + diagonal[i])
+                aw = wi * m + stiffness_weights[i]  # row i of A W
+                for k in range(4):
+                    for a in range(3):
+                        part[RHS + 3 * k + a] += wi[k] * r[a]
+                for k in range(4):
+                    for col in range(k, 4):
+                        part[upper(k, col)] += wi[k] * aw[col]
+            else:
+                coupling = Vec4()  # Σ_j A_ij w_j over the free neighbours j of the held vertex i
+                for e in range(row_offsets[i], row_offsets[i + 1]):
+                    j = columns[e]
+                    if is_free(j, pinned, contact_state):
+                        coupling += weights(offsets[j]) * values[e]
+                        near_held[j] = 1
+                for k in range(4):
+                    for col in range(k, 4):
+                        part[upper(k, col)] -= coupling[k] * wi[col]
+                part[HELD] += Real(1.0)
+        acc += part
     total = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
     if lane != 0:
         return
