@@ -216,20 +216,23 @@ class TestInBrowser:
             let mesh = null;
             if (surface) surface.traverse((o) => { if (!mesh && o.isMesh) mesh = o; });
             const p = mesh && mesh.geometry.getAttribute("position"), n = mesh && mesh.geometry.getAttribute("normal");
-            return p && n ? [Array.from(p.array), Array.from(n.array)] : null;"""
+            // once the page has hooked this mesh (at most one frame after it mounted)
+            return p && n && mesh.frepdNormals ? [Array.from(p.array), Array.from(n.array)] : null;"""
         q = viewer.positions()
         obj, particles = viewer.sim.objects[0], viewer.sim.object_ranges[0]
-        # reference: the tessellation kernel's exact normals (float64) at the simulation's positions
-        V, F, N = Tessellator(PatchField(obj, "cpu", "float64"), viewer.mesher.level).mesh(q[particles])
+        for level in (3, 2, 3):  # and after level changes, which replace the surface's mesh in the page
+            viewer.mesher.set_level(level)
+            viewer.loop.call(viewer.loop.publish).result(timeout=30)  # a frame to tessellate while paused
+            # reference: the tessellation kernel's exact normals (float64) at the simulation's positions
+            V, F, N = Tessellator(PatchField(obj, "cpu", "float64"), level).mesh(q[particles])
 
-        def drawn():  # the browser's arrays once it shows the paused frame
-            arrays = browser.execute_script(read)
-            if arrays is None or len(arrays[0]) != V.size:
-                return None
-            shown = np.reshape(arrays[0], (-1, 3))
-            return arrays if np.abs(shown - V).max() < 1e-5 else None
-        positions, normals = (np.reshape(a, (-1, 3)) for a in wait_for(drawn, 60, "the browser to show the frame"))
-        np.testing.assert_allclose(normals, N, atol=1e-5)
+            def drawn(V=V):  # the browser's arrays once it shows the paused frame at this level
+                arrays = browser.execute_script(read)
+                if arrays is None or len(arrays[0]) != V.size or len(arrays[1]) != V.size:
+                    return None
+                return arrays if np.abs(np.reshape(arrays[0], (-1, 3)) - V).max() < 1e-5 else None
+            _, normals = (np.reshape(a, (-1, 3)) for a in wait_for(drawn, 60, f"the browser to show level {level}"))
+            np.testing.assert_allclose(normals, N, atol=1e-5)
         # and they are not what the browser would compute from the triangles (area-weighted face normals)
         faces = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
         averaged = np.zeros_like(V)

@@ -8,7 +8,8 @@ sends each surface's exact normals as the positions of a hidden float32 point cl
 and :data:`EXACT_NORMALS_JS`, run once in every client, copies them into the surface mesh's
 ``normal`` attribute: it replaces that geometry's ``computeVertexNormals`` with the copy and
 copies again before each render in which either array changed (a three.js ``Scene``
-``onBeforeRender``, which runs before any attribute upload of the frame).
+``onBeforeRender``, which runs before any attribute upload of the frame; it also hooks a
+surface mounted since the last frame, after a level change, before that surface is drawn).
 
 The script finds viser's scene nodes the only way its client offers: the ``mutable`` object of
 its React viewer context (``nodeRefFromName``: node name -> three.js object), reached from the
@@ -69,6 +70,7 @@ EXACT_NORMALS_JS = """
     hooked.add(object);
     const previous = object.onBeforeRender;
     object.onBeforeRender = function (...args) {
+      scan();  // a surface mounted since the last frame is hooked before it is first drawn
       for (const copy of copiers) copy(false);
       return previous.apply(this, args);
     };
@@ -92,8 +94,15 @@ EXACT_NORMALS_JS = """
       last = [source, source.version, position, position.version, normal];
       return true;
     };
-    const computed = geometry.computeVertexNormals.bind(geometry);
-    geometry.computeVertexNormals = () => { if (!copy(true)) computed(); };
+    // three.js's own, kept once per geometry (a geometry is hooked again when its normals node is new)
+    geometry.frepdComputed = geometry.frepdComputed || geometry.computeVertexNormals.bind(geometry);
+    // a mesh update whose normals are not there yet (the point cloud syncs after the mesh, in the same
+    // React commit): three.js's normals for now, and the copy once the commit is done
+    geometry.computeVertexNormals = () => {
+      if (copy(true)) return;
+      geometry.frepdComputed();
+      queueMicrotask(() => copy(true));
+    };
     const copier = (always) => {
       if (!mesh.parent) copiers.delete(copier);  // the mesh was removed (a level change)
       else copy(always);
@@ -102,23 +111,24 @@ EXACT_NORMALS_JS = """
     copy(true);
     hookScene(mesh);
   };
-  const tick = () => {
+  const scan = () => {
     const nodes = window.frepdViewerNodes();
-    if (nodes) {
-      for (const name of Object.keys(nodes)) {
-        if (!name.startsWith(NORMALS) || !nodes[name]) continue;
-        const surface = nodes[SURFACE + name.slice(NORMALS.length)];
-        const mesh = surface && first(surface, (o) => o.isMesh);
-        const points = first(nodes[name], (o) => o.isPoints);
-        if (!mesh || !points || (mesh.frepdNormals === points && mesh.frepdGeometry === mesh.geometry)) continue;
-        mesh.frepdNormals = points;
-        mesh.frepdGeometry = mesh.geometry;
-        install(mesh, points);
-        if (viewer.requestRender) viewer.requestRender();
-      }
+    if (!nodes) return;
+    for (const name of Object.keys(nodes)) {
+      if (!name.startsWith(NORMALS) || !nodes[name]) continue;
+      const surface = nodes[SURFACE + name.slice(NORMALS.length)];
+      if (!surface || !surface.parent || !nodes[name].parent) continue;  // removed (the table keeps the last)
+      const mesh = first(surface, (o) => o.isMesh);
+      const points = first(nodes[name], (o) => o.isPoints);
+      if (!mesh || !points || (mesh.frepdNormals === points && mesh.frepdGeometry === mesh.geometry)) continue;
+      mesh.frepdNormals = points;
+      mesh.frepdGeometry = mesh.geometry;
+      install(mesh, points);
+      if (viewer.requestRender) viewer.requestRender();
     }
-    setTimeout(tick, 100);
   };
+  // until the first surface has hooked the scene (then every render scans first)
+  const tick = () => { scan(); if (!copiers.size) setTimeout(tick, 50); };
   tick();
 })();
 """.replace("@NORMALS@", NORMALS_PREFIX).replace("@SURFACE@", SURFACE_PREFIX)
