@@ -98,6 +98,15 @@ def predict(
     contact_state[i] = 0
 
 
+@wp.func
+def resting(q_first: Vec3, s: Vec3, q_start: Vec3, n: Vec3, fall: Vec3, resting_gap: Real):
+    """Whether a vertex held by the prediction's contact step rests on its collider: its target is
+    less than ``resting_gap`` (m) from its start along the normal, and so is its normal motion over
+    the step apart from the fall h²g (s - q_start - h²g = h v): not an arrival from above."""
+    return (wp.abs(wp.dot(q_first - q_start, n)) <= resting_gap
+            and wp.abs(wp.dot(s - q_start - fall, n)) <= resting_gap)
+
+
 @wp.kernel
 def held_shift(
     component_offsets: wp.array(dtype=wp.int32),
@@ -107,25 +116,37 @@ def held_shift(
     contact_state: wp.array(dtype=wp.int32),
     contact_normal: wp.array(dtype=Vec3),
     q_first: wp.array(dtype=Vec3),
+    fall: Vec3,
     resting_gap: Real,
     shift: wp.array(dtype=Vec3),
+    lift: wp.array(dtype=wp.int32),
 ):
     """shift[c] = the largest contact correction (q_first - s) among the vertices of connected
-    component c that rest on a collider: held by the prediction's contact step at a target less
-    than ``resting_gap`` (m) from their start along the normal (zero if none). A vertex arriving
-    from above (an impact) does not count: there the prediction is the better start (measured on
-    a 1 GPa box dropped at h = 0.1 s: the shifted start made it bounce and gain energy). One
+    component c that rest on a collider, lift[c] = 0. Where none rests but some arrive (an
+    impact), shift[c] is the largest normal part of their corrections and lift[c] = 1: the rigid
+    lift out of the collider, the stiff limit of an impact. Zero shift if no vertex touches. One
     thread per component, its vertices in a fixed order (deterministic)."""
     c = wp.tid()
-    total = Vec3()
+    rest = Vec3()
+    impact = Vec3()
     for e in range(component_offsets[c], component_offsets[c + 1]):
         i = component_vertices[e]
         if contact_state[i] > 0:
-            if wp.abs(wp.dot(q_first[i] - q_start[i], contact_normal[i])) <= resting_gap:
-                correction = q_first[i] - s[i]
-                if wp.dot(correction, correction) > wp.dot(total, total):
-                    total = correction
-    shift[c] = total
+            n = contact_normal[i]
+            correction = q_first[i] - s[i]
+            if resting(q_first[i], s[i], q_start[i], n, fall, resting_gap):
+                if wp.dot(correction, correction) > wp.dot(rest, rest):
+                    rest = correction
+            else:
+                normal_part = n * wp.dot(correction, n)
+                if wp.dot(normal_part, normal_part) > wp.dot(impact, impact):
+                    impact = normal_part
+    lifted = 0
+    if wp.dot(rest, rest) == Real(0.0) and wp.dot(impact, impact) > Real(0.0):
+        rest = impact
+        lifted = 1
+    shift[c] = rest
+    lift[c] = lifted
 
 
 @wp.kernel
@@ -133,21 +154,41 @@ def shifted_start(
     s: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
     contact_state: wp.array(dtype=wp.int32),
+    contact_target: wp.array(dtype=Vec3),
+    contact_normal: wp.array(dtype=Vec3),
     vertex_component: wp.array(dtype=wp.int32),
     shift: wp.array(dtype=Vec3),
+    lift: wp.array(dtype=wp.int32),
+    squash_depth: Real,
     q_first: wp.array(dtype=Vec3),
     shifted: wp.array(dtype=Vec3),
 ):
     """The other candidate first iterate: each free vertex at its prediction moved by its
-    component's ``held_shift``, held and pinned ones where the prediction's contact step put them.
+    component's ``held_shift``, pinned ones at their targets, held ones where the prediction's
+    contact step put them, unless the shift lifts them off their collider (``pick_start`` then
+    frees them): in a lifted component (an impact), and elsewhere where it would lift them by more
+than ``squash_depth`` (m).
+
     An object resting (or sliding) on a collider then starts next to its solution: the prediction
     sinks it by h²g and the iterations would have to lift the whole body back off its held
-    vertices, a slow low-frequency mode. Both candidates depend only on the step's input, so a
-    step stays history-free."""
+    vertices, a slow low-frequency mode. Held vertices move too where the prediction squashed more
+    than about an element layer flat onto the collider, which a stiff object's Jacobi-type
+    iterations undo one element ring per iteration (measured: spot at 1 GPa dropped at h = 0.1 s
+    ended at 17 % of its height with 885 inverted tets); freeing the shallow ones as well left a
+    1 GPa spot at h = 1/60 s balanced on a vertex or two, rising step after step. The shifted start
+    is only taken where its objective is lower, so soft objects keep the squash. Both candidates
+    depend only on the step's input, so a step stays history-free."""
     i = wp.tid()
     x = q_first[i]
-    if pinned[i] == 0 and contact_state[i] <= 0:
-        x = s[i] + shift[vertex_component[i]]
+    if pinned[i] == 0:
+        c = vertex_component[i]
+        moved = s[i] + shift[c]
+        if contact_state[i] <= 0:
+            x = moved
+        else:
+            squash = wp.dot(moved - contact_target[i], contact_normal[i])
+            if squash > squash_depth or (lift[c] != 0 and squash > Real(0.0)):
+                x = moved
     shifted[i] = x
 
 
@@ -369,14 +410,20 @@ def energy_total(energy_partials: wp.array(dtype=Real), slot: int, sched: wp.arr
 def pick_start(
     shifted: wp.array(dtype=Vec3),
     sched: wp.array(dtype=Real),
+    contact_target: wp.array(dtype=Vec3),
+    contact_normal: wp.array(dtype=Vec3),
     q_first: wp.array(dtype=Vec3),
     q_previous: wp.array(dtype=Vec3),
+    contact_state: wp.array(dtype=wp.int32),
 ):
     """First iterate (and its predecessor): the shifted start where its objective is lower than
-    the prediction's (a NaN objective never wins)."""
+    the prediction's (a NaN objective never wins). A held vertex the shifted start lifted off its
+    collider is free again (state 0: touching later in the step is a fresh contact)."""
     i = wp.tid()
     if sched[SCHED_SHIFTED_ENERGY] < sched[SCHED_PREDICTION_ENERGY]:
         x = shifted[i]
+        if contact_state[i] > 0 and wp.dot(x - contact_target[i], contact_normal[i]) > Real(0.0):
+            contact_state[i] = 0
         q_first[i] = x
         q_previous[i] = x
 

@@ -31,6 +31,9 @@ SLACK = 1e-2
 # a held vertex rests on its collider (and lifts its body in the shifted first iterate) when it
 # started within this fraction of one step's fall h²|g| of its contact target, along the normal
 RESTING_GAP = 0.1
+# a held vertex the prediction pushed deeper than this many median rest edges into its collider
+# is lifted with its body in the shifted first iterate (see kernels/global_step.shifted_start)
+SQUASH_LAYERS = 0.5
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,16 @@ class _Run:
     coarse: bool  # affine coarse correction before each iteration's global step
 
 
+def _median_edge_length(model: Model) -> float:
+    """Median rest length (m) of the vertex pairs the constraints couple (inf if none)."""
+    coupled = model.stiffness_matrix.tocoo()
+    pairs = coupled.row < coupled.col
+    if not pairs.any():
+        return math.inf
+    x = model.rest_positions
+    return float(np.median(np.linalg.norm(x[coupled.row[pairs]] - x[coupled.col[pairs]], axis=1)))
+
+
 class _Buffers:
     """Device arrays of the iteration, named by what they hold."""
 
@@ -65,6 +78,7 @@ class _Buffers:
         self.best = zeros(n, t.Vec3)
         self.shifted_start = zeros(n, t.Vec3)
         self.component_shift = zeros(n, t.Vec3)  # one per connected component (at most n)
+        self.component_lift = zeros(n, wp.int32)
         self.slots, self.constraint_energy = zeros(max(model.slot_count, 1), t.Vec3), zeros(nc, t.Real)
         self.vertex_energy, self.residual_sq = zeros(n, t.Real), zeros(n, t.Real)
         self.contact_state, self.contact_target = zeros(n, wp.int32), zeros(n, t.Vec3)
@@ -139,6 +153,7 @@ class PDSolver:
         self._spectra: dict = {}
         self._probe_steps: dict[str, GlobalStep] = {}
         self._control: Control | None = None
+        self._squash_depth = SQUASH_LAYERS * _median_edge_length(model)
         self._weight = float(np.linalg.norm(model.masses) * np.linalg.norm(model.gravity))  # ‖(m_i g)‖, N
         self._allocate(self._checks_needed(self.iterations, 1))
 
@@ -220,18 +235,22 @@ class PDSolver:
         if m.collider_count and any(m.gravity):
             self._evaluate(cur, state_in.q, control, dt, step)
             self._objective_into(g.SCHED_PREDICTION_ENERGY)
+            gap = m.types.Real(RESTING_GAP * dt * dt * float(np.linalg.norm(m.gravity)))
             self.launches.launch("held shift", g.held_shift, m.component_count,
                                  inputs=[m.component_offsets, m.component_vertices, b.prediction, state_in.q,
                                          b.contact_state, b.contact_normal, cur,
-                                         m.types.Real(RESTING_GAP * dt * dt * float(np.linalg.norm(m.gravity)))],
-                                 outputs=[b.component_shift])
+                                         m.types.Vec3(*(np.asarray(m.gravity) * dt * dt)), gap],
+                                 outputs=[b.component_shift, b.component_lift])
             self.launches.launch("shifted start", g.shifted_start, m.particle_count,
-                                 inputs=[b.prediction, m.pinned, b.contact_state, m.vertex_component,
-                                         b.component_shift, cur], outputs=[b.shifted_start])
+                                 inputs=[b.prediction, m.pinned, b.contact_state, b.contact_target,
+                                         b.contact_normal, m.vertex_component, b.component_shift,
+                                         b.component_lift, m.types.Real(self._squash_depth), cur],
+                                 outputs=[b.shifted_start])
             self._evaluate(b.shifted_start, state_in.q, control, dt, step)
             self._objective_into(g.SCHED_SHIFTED_ENERGY)
             self.launches.launch("pick start", g.pick_start, m.particle_count,
-                                 inputs=[b.shifted_start, b.sched], outputs=[cur, prev])
+                                 inputs=[b.shifted_start, b.sched, b.contact_target, b.contact_normal],
+                                 outputs=[cur, prev, b.contact_state])
         self._evaluate(cur, state_in.q, control, dt, step)
 
     def _check(self, q: wp.array) -> None:
