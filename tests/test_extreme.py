@@ -6,14 +6,15 @@ energy bounded. The models and starts are those of frepd.bench.extremes (the rep
 import numpy as np
 import pytest
 
-from frepd.bench.extremes import SIZE, box, shell, simulate, volume_ratios
+from frepd.bench.extremes import SIZE, box, shell, simulate, spot, volume_ratios
 
 
 def checked_run(case, method, dt, steps):
     """simulate() with every state finite and every step's stats consistent."""
     run = simulate(case, method, dt, steps)
     assert run.first_non_finite is None
-    assert all(s.failed == (s.reason is not None) and np.isfinite(s.objective) for s in run.stats)
+    assert all((s.reason is not None) >= s.failed and not (s.converged and s.reason) and np.isfinite(s.objective)
+               for s in run.stats)
     return run
 
 
@@ -38,6 +39,22 @@ def test_stiff_limit_is_a_rigid_motion_with_bounded_energy(dt):
     assert np.abs(volume_ratios(case.rest, case.elements, p) - 1.0).max() < 0.01
     assert np.all(np.diff(energies) <= 1e-3 * abs(energies[0]))
     assert p[:, 1].min() == pytest.approx(0.0, abs=1e-4)  # resting on the ground
+
+
+def test_stiff_spot_lands_rigid_under_the_default_step():
+    """The 1 m spot at 1 GPa dropped 5 cm with h = 0.1 s under the default Chebyshev step: it once
+    ended at 17 % of its height with 885 inverted tets (the prediction squashed the layer that
+    penetrates the ground, which Jacobi-type iterations undo one element ring per iteration).
+    Now it lands as a rigid body would: on the ground, at its height, nothing inverted, no
+    energy gained, and at rest."""
+    case = spot(1e9)
+    run = checked_run(case, "chebyshev", 0.1, steps=6)
+    p = run.state.positions()
+    assert np.ptp(p[:, 1]) / np.ptp(case.rest[:, 1]) == pytest.approx(1.0, abs=0.01)
+    assert np.sum(volume_ratios(case.rest, case.elements, p) <= 0) == 0
+    assert p[:, 1].min() == pytest.approx(0.0, abs=1e-4)
+    assert run.energies.max() <= run.energies[0] + 1e-3 * abs(run.energies[0])
+    assert np.abs(run.state.velocities()).max() < 0.01  # m/s
 
 
 @pytest.mark.parametrize("method", ["direct", "chebyshev"])

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib import resources
 
 import numpy as np
 
@@ -29,6 +30,7 @@ ENERGY_TOLERANCE = 1e-3  # of M·|g|·SIZE, on top of what the start stores
 # up to 3, (3 - 1)² = 4. The start holds at most ½ Σ w of that: the energy it may release.
 STORED_STRAIN = {"drop": 0.0, "crushed": 2.0, "inverted": 4.0, "pulled": 4.0}
 ROW_KEYS = ("E_pa", "dt_s", "body", "start", "method", "steps", "finite", "first_non_finite_step", "failed_steps",
+            "unconverged_steps",
             "energy_bounded", "energy_rise_j", "inverted_tets", "height_ratio")  # what :func:`measure` returns
 
 
@@ -50,7 +52,7 @@ class Case:
     @property
     def stored_energy_j(self) -> float:
         """The most elastic energy (J) the start can release: ½ Σ w · STORED_STRAIN[start]."""
-        group = self.model.group("strain" if self.body == "box" else "membrane")
+        group = self.model.group("membrane" if self.body == "shell" else "strain")
         return 0.5 * float(group.weights.sum()) * STORED_STRAIN[self.start]
 
 
@@ -127,7 +129,27 @@ def shell(youngs_modulus: float, start: str = "drop", device: str = "cpu", preci
     return Case("shell", start, youngs_modulus, model, rest, triangles, q, control)
 
 
-BUILDERS = {"box": box, "shell": shell}
+def spot(youngs_modulus: float, start: str = "drop", device: str = "cpu", precision: str = "float32") -> Case:
+    """The bundled spot tet mesh (9621 tets) scaled to 1 m across, ν = 0.3, 1000 kg/m³, dropped
+    from 5 cm above a ground with friction 0.5 (the case of issue 10: at 1 GPa and h = 0.1 s the
+    Chebyshev step once crushed it to 17 % of its height). Only the "drop" start."""
+    import frepd
+    from frepd.io.meshes import load_tet_mesh
+
+    if start != "drop":
+        raise ValueError(f"the spot case has only the 'drop' start, not {start!r}")
+    rest, tets = load_tet_mesh(resources.files("frepd") / "data" / "spot_tets.vtk")
+    rest = (rest - rest.min(axis=0)) / np.ptp(rest, axis=0).max()
+    rest[:, 1] += 0.05
+    builder = frepd.ModelBuilder()
+    builder.add_solid(rest, tets, frepd.Material(youngs_modulus=youngs_modulus, poisson_ratio=0.3, density=1000))
+    builder.add_ground(0.0, friction=0.5)
+    model = builder.finalize(device, precision)
+    return Case("spot", start, youngs_modulus, model, rest, tets, rest.copy(), model.control())
+
+
+BUILDERS = {"box": box, "shell": shell, "spot": spot}
+SOLIDS = ("box", "spot")
 
 
 def mechanical_energy(model, state) -> float:
@@ -184,12 +206,13 @@ def measure(case: Case, method: str, dt: float, duration_s: float = DURATION_S, 
     finite = run.first_non_finite is None
     q = run.state.positions() if finite else None
     inverted = height = None
-    if finite and case.body == "box":
+    if finite and case.body in SOLIDS:
         inverted = int(np.sum(volume_ratios(case.rest, case.elements, q) <= 0))
-        height = float(np.ptp(q[:, 1])) / SIZE
+        height = float(np.ptp(q[:, 1]) / np.ptp(case.rest[:, 1]))
     return {"E_pa": case.youngs_modulus, "dt_s": dt, "body": case.body, "start": case.start, "method": method,
             "steps": steps, "finite": finite, "first_non_finite_step": run.first_non_finite,
             "failed_steps": sum(bool(s.failed) for s in run.stats),
+            "unconverged_steps": sum(not s.converged for s in run.stats),
             "energy_bounded": finite and energy_bounded(case, run.energies),
             "energy_rise_j": float(run.energies.max() - run.energies[0]),
             "inverted_tets": inverted, "height_ratio": height}
@@ -198,9 +221,9 @@ def measure(case: Case, method: str, dt: float, duration_s: float = DURATION_S, 
 def grid(full: bool = False, device: str = "cpu", progress: Callable[[int, int], None] | None = None) -> list[dict]:
     """Every case of the grid (bodies × starts × E × dt × methods) measured with :func:`measure`;
     ``full`` takes E every decade and five time steps instead of the coarse 3 × 3; all four starts
-    run on both bodies. ``progress(done, total)`` is called after each case."""
+    run on the box and the shell, the dropped spot on top. ``progress(done, total)`` is called after each case."""
     moduli, steps = (FULL_YOUNGS_MODULI, FULL_TIME_STEPS) if full else (YOUNGS_MODULI, TIME_STEPS)
-    cases = list(itertools.product(BODIES, STARTS, moduli))
+    cases = list(itertools.product(BODIES, STARTS, moduli)) + [("spot", "drop", e) for e in moduli]
     rows, total = [], len(cases) * len(steps) * len(METHODS)
     for body, start, youngs_modulus in cases:
         case = BUILDERS[body](youngs_modulus, start, device)
@@ -213,12 +236,16 @@ def grid(full: bool = False, device: str = "cpu", progress: Callable[[int, int],
 
 def summary(rows: list[dict]) -> dict:
     """Counts over grid rows: cases, finite, energy bounded, with failed steps, and the lowest and
-    highest height ratio of the stiffest dropped box (E = max) with each method."""
+    highest height ratio of the stiffest dropped box and spot (E = max) with each method."""
     stiff = max(r["E_pa"] for r in rows)
-    ratios = {m: [r["height_ratio"] for r in rows if r["E_pa"] == stiff and r["body"] == "box" and r["start"] == "drop"
-                  and r["method"] == m and r["height_ratio"] is not None] for m in METHODS}
+
+    def ratios(body: str) -> dict:
+        return {m: [r["height_ratio"] for r in rows if r["E_pa"] == stiff and r["body"] == body
+                    and r["start"] == "drop" and r["method"] == m and r["height_ratio"] is not None] for m in METHODS}
+
     return {"cases": len(rows), "finite": sum(r["finite"] for r in rows),
             "energy_bounded": sum(r["energy_bounded"] for r in rows),
             "with_failed_steps": sum(r["failed_steps"] > 0 for r in rows),
-            "stiff_drop_height_ratio": {m: [min(v), max(v)] if v else None for m, v in ratios.items()},
+            "stiff_drop_height_ratio": {body: {m: [min(v), max(v)] if v else None for m, v in ratios(body).items()}
+                                        for body in SOLIDS},
             "duration_s": DURATION_S, "stiffest_pa": stiff}

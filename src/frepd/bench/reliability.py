@@ -290,28 +290,35 @@ def markdown(report: dict) -> str:
                 "1000 kg/m³) 5 cm above the ground and a 0.5 m square shell of 128 triangles (2 mm, 300 kg/m³) "
                 "0.3 m above it; starts: dropped at rest, inverted (mirrored), crushed to 1 % (the box's height, the "
                 "shell's width) and pins pulled to three times their distance (the box's two x faces, two corners "
-                "of the shell); 64 iterations, float32, on the CPU, "
-                f"{_number(g.get('duration_s'))} s of simulated time per case (whole steps of dt).", "",
+                "of the shell); and the bundled spot (9621 tets) scaled to 1 m, dropped from 5 cm; 64 iterations, "
+                f"float32, on the CPU, {_number(g.get('duration_s'))} s of simulated time per case (whole steps of "
+                "dt).", "",
                 f"{g.get('finite')} of {g.get('cases')} cases finite, {g.get('energy_bounded')} with the energy "
-                f"bounded, {g.get('with_failed_steps')} with failed steps (said in the step's stats). The stiffest "
-                f"dropped box (E = {_number(g.get('stiffest_pa'))} Pa) ends at a height ratio of "
-                + ", ".join(f"{_number(v[0], 4)} … {_number(v[1], 4)} with {m}" for m, v in ratios.items() if v)
-                + ".", "",
+                f"bounded, {g.get('with_failed_steps')} with failed steps (the iteration broke down: a non-finite "
+                "objective or the guard out of restarts; said in the step's stats, state kept finite). "
+                + " ".join(f"The stiffest dropped {body} (E = {_number(g.get('stiffest_pa'))} Pa) ends at a height "
+                           "ratio of " + ", ".join(f"{_number(v[0], 4)} … {_number(v[1], 4)} with {m}"
+                                                  for m, v in by_method.items() if v) + "."
+                           for body, by_method in ratios.items()), "",
+                "*unconverged steps*: steps whose gradient did not fall to 1 % of its start (or of the weight) in "
+                "64 iterations, including those that ran past their best iterate and kept it; a very stiff or "
+                "large step that K iterations cannot converge is reported so, and stays bounded.", "",
                 "*energy bounded*: the kinetic + gravitational energy never rose above its start by more than the "
                 "elastic energy the start stores (½ Σ w ‖G − R‖², bounded by the start's deformation) + 0.1 % of "
                 "M·g·(0.3 m). That allowance is an estimate: it counts the strain (membrane) weights only and a "
                 "uniform deformation, so a **no** for a pulled start (hard pins jump, and the layer next to them "
                 "stretches more than the average) or an inverted soft box (its volume term stores energy too) may "
                 "be an allowance too small rather than energy from nothing; `energy_rise_j` in the JSON gives the "
-                "rise. *inverted tets*: tetrahedra inside out at the end. *height ratio*: the box's height at "
-                "the end over 0.3 m (an inverted or crushed stiff box, launched by the energy it stored, may still "
-                "tumble at 0.6 s, and a turned cube spans up to √3 ≈ 1.73 of its edge; a dropped stiff box is at "
-                "rest). Shells report neither (—).", "",
-                _table(["E (Pa)", "dt (s)", "body", "start", "method", "finite", "failed steps", "energy bounded",
-                        "inverted tets", "height ratio"],
+                "rise. *inverted tets*: tetrahedra inside out at the end. *height ratio*: the solid's height "
+                "at the end over its rest height (an inverted or crushed stiff box, launched by the energy it stored, "
+                "may still tumble at 0.6 s, and a turned cube spans up to √3 ≈ 1.73 of its edge; a dropped stiff "
+                "box is at rest). Shells report neither (—).", "",
+                _table(["E (Pa)", "dt (s)", "body", "start", "method", "finite", "failed steps", "unconverged steps",
+                        "energy bounded", "inverted tets", "height ratio"],
                        [[_number(r["E_pa"]), f"1/{round(1 / r['dt_s'])}", r["body"], r["start"], r["method"],
                          "yes" if r["finite"] else f"no (step {r.get('first_non_finite_step')})",
-                         f"{r['failed_steps']} of {r['steps']}", "yes" if r["energy_bounded"] else "**no**",
+                         f"{r['failed_steps']} of {r['steps']}", r.get("unconverged_steps", "—"),
+                         "yes" if r["energy_bounded"] else "**no**",
                          "—" if r["inverted_tets"] is None else r["inverted_tets"], _number(r["height_ratio"], 4)]
                         for r in grid]), ""]
     else:

@@ -373,29 +373,32 @@ class PDSolver:
         ratio = float(gradient / g0) if g0 > 0 else 0.0
         scale = max(g0, self._weight)
         settled = gradient <= (run.tolerance or CONVERGED_RATIO) * scale if scale > 0 else True
-        reason = None
+        reason, failed = None, False
         if sched[g.SCHED_SANITIZED]:
             reason = "non-finite positions or velocities were replaced by the start of the step (zero velocity)"
+            failed = True
         elif fell_back:
+            # a broken iteration fails the step; one that only ran past its best iterate (a late
+            # divergence, a last iterate above the start) ends on that best iterate, unconverged
             best = int(sched[g.SCHED_BEST_ITERATION])
             if sched[g.SCHED_GAVE_UP]:
-                why = f"the divergence guard gave up after {int(sched[g.SCHED_RESTARTS])} restarts"
+                why, failed = f"the divergence guard gave up after {int(sched[g.SCHED_RESTARTS])} restarts", True
             elif sched[g.SCHED_FIRST_NONFINITE] >= 0 and not math.isfinite(sched[g.SCHED_ENERGY]):
                 why = f"the objective became non-finite at iteration {int(sched[g.SCHED_FIRST_NONFINITE])}"
+                failed = True
             elif sched[g.SCHED_RESTART_PENDING]:
                 why = "the objective was diverging when the iterations ran out"
             else:
                 why = (f"the objective ended at {sched[g.SCHED_ENERGY]:.6g} J, above its start "
                        f"{sched[g.SCHED_START_ENERGY]:.6g} J")
             reason = f"{why}; kept the best iterate (iteration {best}, objective {energy:.6g} J)"
-        failed = reason is not None
         return StepStats(
             method=self.method, iterations=iterations, objective=float(energy), gradient_ratio=ratio,
             rho=float(sched[g.SCHED_RHO]), gamma=float(sched[g.SCHED_GAMMA]),
             restarts=int(sched[g.SCHED_RESTARTS]),
             local_ms=None if timers is None else 1e3 * timers["local"],
             global_ms=None if timers is None else 1e3 * timers["global"],
-            total_ms=total_ms, converged=not failed and bool(settled),
+            total_ms=total_ms, converged=reason is None and bool(settled),
             failed=failed, reason=reason,
         )
 

@@ -12,10 +12,12 @@ class StepStats:
     ``iterations`` is the number of iterations actually used, ``objective`` the objective of the
     positions written to state_out; ``gradient_ratio`` = ‖∇ε‖/‖∇ε₀‖ there. ``converged``: the
     gradient norm reached the tolerance (the solver's ``tolerance``, or 1e-2 without one)
-    relative to the larger of ‖∇ε₀‖ and the object's weight ‖(m_i g)‖. ``failed``: the step did not
-    end with a usable last iterate (the objective became non-finite, ended above its start, or the
-    guard ran out of restarts) and state_out holds the best iterate of the step instead; ``reason``
-    says why in one sentence. ``energy`` / ``gradient_norm`` hold the values at each convergence
+    relative to the larger of ‖∇ε₀‖ and the object's weight ‖(m_i g)‖. ``reason`` (one sentence)
+    says why state_out holds the best iterate of the step instead of the last one: the objective
+    became non-finite, the guard ran out of restarts, or non-finite values were replaced — then
+    ``failed`` is set and a run stops —, or the iterations ran past the best iterate (diverging at
+    the end, or ending above the start: a very stiff step that K iterations cannot converge) —
+    then the step is only not ``converged``. ``energy`` / ``gradient_norm`` hold the values at each convergence
     check (every ``check_every`` iterations and the last) when the solver records histories."""
 
     method: str
