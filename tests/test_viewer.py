@@ -1,6 +1,7 @@
-"""The browser viewer in a real headless Chromium: the page draws the surface, a pointer drag and a
-click on it grab vertices in the server's simulation, the server binds where it is told and
-leaves no thread behind. Every wait is bounded, so a hung browser fails the test instead of
+"""The browser viewer in a real headless Chromium: the page draws the surface with the exact field
+normals, a pointer drag and a click on it grab surface points in the server's simulation, the
+server binds where it is told and leaves no thread behind; a grabbed patch point goes to its
+target. Every wait is bounded, so a hung browser fails the test instead of
 hanging the run."""
 
 from __future__ import annotations

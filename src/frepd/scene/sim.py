@@ -328,7 +328,8 @@ class SceneSim:
         if not (0 <= o < len(self.objects) and 0 <= p < self.objects[o].patch_count):
             raise FrepdInputError(f"grab_point: patch {patch} does not exist")
         triangle = self.objects[o].triangles[p] + self.object_ranges[o].start
-        weights = self._grab_weight(stiffness) * _barycentric(y, q[triangle])
+        share = np.clip(_barycentric(y, q[triangle]), 0.0, None)  # a point off the triangle: its nearest side
+        weights = self._grab_weight(stiffness) * share / share.sum()
         frame = _triangle_frame(q[triangle])
         rest = self._rest_point(o, p, y, q)
         return self._hold(triangle, weights, (q[triangle] - y) @ frame, target, triangle, (o, p, rest))

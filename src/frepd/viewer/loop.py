@@ -249,10 +249,6 @@ class LiveSurface:
         self._place = per_patch(offsets)  # times the stacked [G | x₁]ᵀ (4P×3): positions
         self._turn = per_patch(self.rest_normals)  # times the stacked G⁻¹ (3P×3): G⁻ᵀ n₀
 
-    def face_patch(self, faces: np.ndarray) -> np.ndarray:
-        """Patch (base triangle) of each face index: faces come L² per patch, in patch order."""
-        return np.asarray(faces) // (self.level * self.level)
-
     def mesh(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(vertices V×3 m, faces F×3, unit normals V×3) of the surface at positions ``q`` (N×3 m
         of this object's vertices)."""

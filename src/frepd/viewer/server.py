@@ -93,7 +93,7 @@ class Viewer:
         self._stop = threading.Event()
         self._display_thread: threading.Thread | None = None
         self._last_mesh: tuple[np.ndarray, np.ndarray] | None = None  # for picking (world space)
-        self._face_offsets = np.zeros(1, np.int64)  # first face of each object in _last_mesh, and the total
+        self._shown_layout = (np.zeros(1, np.int64), 1)  # (first face of each object in _last_mesh, level)
         self._status = ""
         check_host(host)
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; the CLI prints the URL
@@ -238,7 +238,7 @@ class Viewer:
                 offset += len(V)
             self._surface_level = surface.level
             self._last_mesh = (np.concatenate(V_all), np.concatenate(F_all))
-            self._face_offsets = np.cumsum([0] + [len(F) for _V, F, _N in surface.meshes])
+            self._shown_layout = (np.cumsum([0] + [len(F) for _V, F, _N in surface.meshes]), surface.level)
             size = float(np.linalg.norm(np.ptp(self._last_mesh[0], axis=0)))
             self._marker("/pins", frame.pins, PIN_COLOR, 0.012 * size)
             self._marker("/handles", frame.attachment_targets, HANDLE_COLOR, 0.012 * size)
@@ -297,10 +297,11 @@ class Viewer:
     def _surface_patch(self, point: np.ndarray, face: int | None = None) -> tuple[int, int]:
         """(object, patch) of ``face`` of the shown mesh, or of its face nearest to ``point``."""
         V, F = self._last_mesh
+        offsets, level = self._shown_layout
         if face is None:
             face = int(np.argmin(np.linalg.norm(V[F].mean(axis=1) - point, axis=1)))
-        obj = int(np.searchsorted(self._face_offsets, face, side="right")) - 1
-        return obj, int(self.mesher.surfaces[obj].face_patch(face - self._face_offsets[obj]))
+        obj = int(np.searchsorted(offsets, face, side="right")) - 1
+        return obj, int(face - offsets[obj]) // (level * level)  # a level-L surface has L² faces per patch
 
     def _grab_point(self, point: np.ndarray, patch: tuple[int, int]) -> int:
         """Queue a grab of the surface ``point`` of ``patch`` held where it is, and a frame that
