@@ -167,8 +167,8 @@ def test_reliability_report_puts_given_grid_rows_on_the_page(tmp_path):
 @pytest.mark.slow
 def test_ten_thousand_steps_of_spot_drop_stay_finite_bounded_and_at_rest():
     """The soak of issue 10: 10 000 PD steps of the bundled spot-drop scene on the CPU; no NaN, the
-    energy never rises above its start, the cow comes to rest (rms speed below 0.1 mm/s for 1 s,
-    not before 5 s) and from then on drifts less than 1 mm."""
+    energy never rises above its start, the cow comes to rest (no vertex moving more than 0.1 mm for
+    1 s, not before 5 s) and from then on drifts less than 1 mm."""
     record = soak("spot-drop", steps=10_000, overrides={"output.video": False}, device="cpu", settle_s=5.0)
     assert record["failure"] is None and record["first_nan_frame"] is None
     assert record["steps"] == 10_000

@@ -24,9 +24,11 @@ from frepd.errors import FrepdInputError
 
 DRIFT_LIMIT_M = 1e-3  # a resting object moves less than this over the soak
 ENERGY_GROWTH_LIMIT = 0.01  # of M·|g|·(object height): the total energy never rises above its start by more
-# "At rest": the mass-weighted rms speed sqrt(2·KE / M) stays below REST_SPEED_M_S for REST_WINDOW_S
-# (a rocking object passes through zero kinetic energy at each turn, so one quiet frame is not rest).
-REST_SPEED_M_S = 1e-4
+# "At rest": for REST_WINDOW_S no vertex moves more than REST_MOTION_M from where it was at the
+# window's start (a rocking object passes through zero speed at each turn, so one quiet frame is not
+# rest; a position test, not a speed test: in float32 a resting 1 MPa spot keeps a vibration of
+# 0.2-1 mm/s rms, micrometres in amplitude, which the rms speed reports separately).
+REST_MOTION_M = 1e-4
 REST_WINDOW_S = 1.0
 
 
@@ -43,11 +45,13 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
     check it: every state finite, the mechanical energy never above its start, nor above its
     value at ``settle_s``, by more than ENERGY_GROWTH_LIMIT of M·|g|·height (``energy_growth``,
     the larger rise), and the object at rest does not drift: from the first frame at or after
-    ``settle_s`` seconds whose rms speed then stays below REST_SPEED_M_S for REST_WINDOW_S
+    ``settle_s`` seconds from which no vertex moves more than REST_MOTION_M for REST_WINDOW_S
     (``rest_s``), the largest vertex displacement to the end (``drift_m``) is below DRIFT_LIMIT_M.
     ``moved_after_settle_m`` is the largest displacement from ``settle_s`` itself (settling
-    included). Ctrl-C ends it early with the steps done so far (``interrupted``). Returns the
-    record (per-frame series subsampled to at most 500 points)."""
+    included); ``rms_speed_at_rest_m_s`` the median and largest mass-weighted rms speed
+    √(2·KE/M) from ``rest_s`` on (the vibration left at rest). Ctrl-C ends it early with the steps
+    done so far (``interrupted``). Returns the record (per-frame series subsampled to at most 500
+    points)."""
     from frepd.scene import SceneSim, StepFailed, load_scene
 
     if steps < 1:
@@ -83,11 +87,9 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
             if frame == settle_frame:
                 settled = q
             if rest_frame is None and frame >= settle_frame:
-                if math.sqrt(2.0 * energies[-1][0] / total_mass) >= REST_SPEED_M_S:
-                    quiet_since = None
-                elif quiet_since is None:
+                if quiet_since is None or np.linalg.norm(q - quiet_since[1], axis=1).max() > REST_MOTION_M:
                     quiet_since = (frame, q)
-                if quiet_since is not None and frame - quiet_since[0] >= window:
+                elif frame - quiet_since[0] >= window:
                     rest_frame, rest_q = quiet_since
             if progress is not None:
                 progress(frame, frames)
@@ -104,6 +106,7 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
     moved = float(np.linalg.norm(q - settled, axis=1).max()) if settled is not None and finite else None
     drift = float(np.linalg.norm(q - rest_q, axis=1).max()) if rest_q is not None and finite else None
     rest = total[min(settle_frame, len(total) - 1):]
+    speeds = np.sqrt(2.0 * np.asarray(kinetic[rest_frame:]) / total_mass) if rest_frame is not None else None
     growth = float(max(total.max() - total[0], rest.max() - rest[0])) / scale
     every = max(1, len(total) // 500)
     result = {
@@ -115,7 +118,8 @@ def soak(scene_name: str = "spot-drop", steps: int = 10_000, overrides: dict | N
         "failed_steps": failed_steps, "failure": failure, "first_nan_frame": first_nan, "interrupted": interrupted,
         "energy_start_j": float(total[0]), "energy_max_j": float(total.max()), "energy_end_j": float(total[-1]),
         "energy_scale_j": scale, "height_m": height, "mass_kg": total_mass, "energy_growth": growth,
-        "kinetic_end_j": float(kinetic[-1]), "rest_speed_m_s": REST_SPEED_M_S, "rest_window_s": REST_WINDOW_S,
+        "kinetic_end_j": float(kinetic[-1]), "rest_motion_m": REST_MOTION_M, "rest_window_s": REST_WINDOW_S,
+        "rms_speed_at_rest_m_s": None if speeds is None else [float(np.median(speeds)), float(speeds.max())],
         "rest_s": None if rest_frame is None else rest_frame / sim.fps, "drift_m": drift,
         "moved_after_settle_m": moved,
         "series": {"frame": list(range(0, len(total), every)), "kinetic_j": kinetic[::every],
@@ -253,10 +257,12 @@ def markdown(report: dict) -> str:
                 f"start. Passed: **{'yes' if s['passed'] else 'no'}**"
                 + (f" (stopped by hand after {s['steps']} of {s['requested_steps']} steps: the checks below cover "
                    "the steps done)" if s.get("interrupted") else "") + ".", "",
-                f"*At rest* means: the mass-weighted rms speed √(2·KE/M) stays below {REST_SPEED_M_S * 1e3:g} mm/s "
-                f"for {REST_WINDOW_S:g} s, from the first such frame at or after {s['settle_s']:.3g} s (a rocking "
-                "object has no kinetic energy at each turn, so one quiet frame is not rest). The drift is the largest "
-                "vertex displacement from that frame to the end.", "",
+                f"*At rest* means: for {REST_WINDOW_S:g} s no vertex moves more than "
+                f"{s.get('rest_motion_m', REST_MOTION_M) * 1e3:g} mm from where it was, from the first such frame at "
+                f"or after {s['settle_s']:.3g} s (a rocking object has no speed at each turn, so one quiet frame is "
+                "not rest). The drift is the largest vertex displacement from that frame to the end. The rms speed "
+                "√(2·KE/M) at rest measures the vibration that remains (in float32 a few micrometres in amplitude; "
+                "it decays in float64).", "",
                 _table(["check", "measured", "limit"], [
                     ["non-finite state", "none" if s["first_nan_frame"] is None else f"frame {s['first_nan_frame']}",
                      "none"],
@@ -269,6 +275,9 @@ def markdown(report: dict) -> str:
                     [f"moved from {s['settle_s']:.3g} s to the end, settling included (m)",
                      _number(s.get("moved_after_settle_m")), "—"],
                     ["kinetic energy at the end (J)", _number(s["kinetic_end_j"]), "—"],
+                    ["rms speed at rest, median / largest (m/s)",
+                     " / ".join(_number(x) for x in s["rms_speed_at_rest_m_s"]) if s.get("rms_speed_at_rest_m_s")
+                     else "—", "—"],
                     ["rise or fall of the centre of mass over the last half (m)", _number(_last_half_height(s)), "—"],
                     ["mean iterations per step", _number(s["mean_iterations"]), "—"]]), ""]
     resume = report.get("resume")

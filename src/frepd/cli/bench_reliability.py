@@ -26,8 +26,9 @@ def _print_soak(result: dict) -> None:
     console.print(f"  first non-finite frame: {result['first_nan_frame']}, failed steps: {result['failed_steps']}, "
                   f"energy rise: {result['energy_growth']:.3g} of M·g·h", highlight=False)
     rest = "never at rest" if result["rest_s"] is None else f"at rest from {result['rest_s']:.3g} s"
-    console.print(f"  {rest} (rms speed below {result['rest_speed_m_s']:g} m/s for {result['rest_window_s']:g} s, "
-                  f"not before {result['settle_s']:.3g} s), drift at rest: {result['drift_m']} m, moved after "
+    console.print(f"  {rest} (no vertex moving more than {result['rest_motion_m']:g} m for {result['rest_window_s']:g} "
+                  f"s, not before {result['settle_s']:.3g} s), drift at rest: {result['drift_m']} m, rms speed at "
+                  f"rest (median, largest): {result['rms_speed_at_rest_m_s']} m/s, moved after "
                   f"{result['settle_s']:.3g} s: {result['moved_after_settle_m']} m — "
                   f"{'passed' if result['passed'] else 'FAILED'}", highlight=False)
     if result["failure"]:
