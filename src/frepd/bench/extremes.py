@@ -24,11 +24,9 @@ FULL_YOUNGS_MODULI = (1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9)
 FULL_TIME_STEPS = (1 / 600, 1 / 240, 1 / 60, 1 / 30, 1 / 10)
 DURATION_S = 0.6  # simulated time per case: a 5 cm drop lands and, when stiff, rests
 ENERGY_TOLERANCE = 1e-3  # of M·|g|·SIZE, on top of what the start stores
-# Upper bound of ‖G - R‖²_F per element at the start, G its deformation gradient and R the nearest
-# rotation: crushing a box to 1 % of its height gives 0.99²; a shell crushed to 1 % in its plane
-# 2·0.99²; mirroring (G = diag(-1, 1, 1)) 4; pins pulled to three times their distance stretch by
-# up to 3, (3 - 1)² = 4. The start holds at most ½ Σ w of that: the energy it may release.
-STORED_STRAIN = {"drop": 0.0, "crushed": 2.0, "inverted": 4.0, "pulled": 4.0}
+# time step (s) of the one evaluation that measures the elastic energy a start holds: short enough
+# that gravity moves nothing (h²g ~ 1e-11 m)
+PROBE_DT = 1e-6
 ROW_KEYS = ("E_pa", "dt_s", "body", "start", "method", "steps", "finite", "first_non_finite_step", "failed_steps",
             "unconverged_steps",
             "energy_bounded", "energy_rise_j", "inverted_tets", "height_ratio")  # what :func:`measure` returns
@@ -51,9 +49,14 @@ class Case:
 
     @property
     def stored_energy_j(self) -> float:
-        """The most elastic energy (J) the start can release: ½ Σ w · STORED_STRAIN[start]."""
-        group = self.model.group("membrane" if self.body == "shell" else "strain")
-        return 0.5 * float(group.weights.sum()) * STORED_STRAIN[self.start]
+        """The elastic energy (J) the start holds with its pins at their targets, which the motion
+        may release: PD's potential ½ Σ w ‖A q - P(A q)‖² over every constraint group (strain,
+        volume, membrane, bending), evaluated by frepd's own projections at the start."""
+        import frepd
+
+        solver = frepd.PDSolver(self.model, "jacobi", iterations=1, rho=0.0, gamma=1.0, history=True)
+        stats = solver.step(self.model.state(self.q), self.model.state(), self.control, PROBE_DT)
+        return float(stats.energy[0])
 
 
 def tet_volumes(q: np.ndarray, tets: np.ndarray) -> np.ndarray:
@@ -153,9 +156,12 @@ SOLIDS = ("box", "spot")
 
 
 def mechanical_energy(model, state) -> float:
-    """Kinetic plus gravitational energy (J) of ``state``; the potential is zero at the origin."""
-    q, v = state.positions(), state.velocities()
-    return float(0.5 * (model.masses[:, None] * v * v).sum() - (model.masses * (q @ model.gravity)).sum())
+    """Kinetic plus gravitational energy (J) of the free particles of ``state`` (the potential is
+    zero at the origin). Pinned particles are kinematic: their motion is the input (pins pulled to
+    their targets in one step move at hundreds of m/s in that step), not energy of the body."""
+    free = ~model.pinned_mask
+    q, v, masses = state.positions()[free], state.velocities()[free], model.masses[free]
+    return float(0.5 * (masses[:, None] * v * v).sum() - (masses * (q @ model.gravity)).sum())
 
 
 @dataclass
