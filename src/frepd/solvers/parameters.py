@@ -9,23 +9,76 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+# Lanczos stops once the residual bound of both extreme Ritz values is this fraction of them
+LANCZOS_TOLERANCE = 1e-4
+LANCZOS_CHECK_EVERY = 10  # Lanczos steps between convergence checks of the tridiagonal matrix
+DENSE_SIZE = 400  # free vertices up to which a dense eigensolver on the host is the faster way
 
 
-def jacobi_spectrum(A: sp.spmatrix) -> tuple[float, float]:
-    """Smallest and largest eigenvalue of D⁻¹A for symmetric positive definite A (Lanczos on
-    the similar matrix D^-½ A D^-½; the smallest by shift-invert)."""
+def jacobi_spectrum(A: sp.spmatrix, device: str = "cpu", tolerance: float = LANCZOS_TOLERANCE,
+                    max_steps: int | None = None) -> tuple[float, float]:
+    """Smallest and largest eigenvalue (μmin, μmax, dimensionless) of D⁻¹A for a symmetric
+    positive definite A (float64, host; D its diagonal): the eigenvalues of the similar matrix
+    B = D^-½ A D^-½.
+
+    Up to DENSE_SIZE rows a dense solve on the host; beyond, Lanczos on the Warp ``device``
+    (float64 ``bsr_mv`` products, no reorthogonalisation: lost orthogonality only repeats Ritz
+    values, the extreme ones still converge), stopped every LANCZOS_CHECK_EVERY steps once
+    both extreme Ritz values θ have a residual bound β|s_last| ≤ ``tolerance`` · θ (each is
+    then within that of an eigenvalue, in practice far closer), or after ``max_steps`` (default
+    min(n, 3000)); the Ritz values always lie inside [μmin, μmax]."""
+    import warp as wp
+    import warp.sparse as wsp
+    import warp.utils as wutils
+
+    from frepd.precision import kernel_module
+
     n = A.shape[0]
-    d = A.diagonal()
-    scale = sp.diags(1.0 / np.sqrt(d))
-    B = (scale @ A @ scale).tocsc()
-    if n <= 400:
-        w = np.linalg.eigvalsh(B.toarray())
+    scale = 1.0 / np.sqrt(A.diagonal())
+    C = sp.coo_matrix(A)
+    values = C.data * scale[C.row] * scale[C.col]
+    if n <= DENSE_SIZE:
+        w = np.linalg.eigvalsh(sp.coo_matrix((values, (C.row, C.col)), shape=A.shape).toarray())
         return float(w[0]), float(w[-1])
-    v0 = np.random.default_rng(0).standard_normal(n)
-    mu_max = spla.eigsh(B, k=1, which="LA", tol=1e-6, v0=v0, return_eigenvectors=False)[0]
-    mu_min = spla.eigsh(B, k=1, sigma=0.0, which="LM", tol=1e-6, v0=v0, return_eigenvectors=False)[0]
-    return float(mu_min), float(mu_max)
+    k = kernel_module("spectrum", "float64")
+    B = wsp.bsr_from_triplets(n, n, wp.array(C.row.astype(np.int32), device=device),
+                              wp.array(C.col.astype(np.int32), device=device),
+                              wp.array(values, dtype=wp.float64, device=device))
+    start = np.random.default_rng(0).standard_normal(n)
+    v = wp.array(start / np.linalg.norm(start), dtype=wp.float64, device=device)
+    w = wp.zeros_like(v)
+    alphas, betas = [], []
+    beta = 0.0
+    steps = min(n, 3000) if max_steps is None else max_steps
+    for j in range(1, steps + 1):
+        wsp.bsr_mv(B, v, w, alpha=1.0, beta=-beta)  # w ← B v_j − β_j v_(j-1) (w held v_(j-1))
+        alpha = wutils.array_inner(w, v)
+        wp.launch(k.subtract_scaled, n, inputs=[w, v, alpha], device=device)
+        beta = float(np.sqrt(wutils.array_inner(w, w)))
+        alphas.append(alpha)
+        betas.append(beta)
+        if j % LANCZOS_CHECK_EVERY == 0 or j == steps or beta == 0.0:
+            (low, low_residual), (high, high_residual) = _extreme_ritz_values(alphas, betas)
+            if max(low_residual / low, high_residual / high) <= tolerance or beta == 0.0:
+                break
+        wp.launch(k.scale, n, inputs=[w, 1.0 / beta], device=device)
+        v, w = w, v
+    return low, high
+
+
+def _extreme_ritz_values(alphas: list[float], betas: list[float]) -> tuple[tuple[float, float], ...]:
+    """((θmin, residual bound), (θmax, residual bound)) of the Lanczos tridiagonal matrix with
+    diagonal ``alphas`` and off-diagonal ``betas[:-1]``; the bound is β_last · |last component|
+    of the Ritz vector."""
+    from scipy.linalg import eigh_tridiagonal
+
+    d, e, m = np.asarray(alphas), np.asarray(betas[:-1]), len(alphas)
+    result = []
+    for index in (0, m - 1):
+        theta, s = eigh_tridiagonal(d, e, select="i", select_range=(index, index))
+        result.append((float(theta[0]), abs(betas[-1] * s[-1, 0])))
+    return tuple(result)
 
 
 def linear_optimum(mu_min: float, mu_max: float) -> tuple[float, float]:

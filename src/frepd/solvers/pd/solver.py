@@ -15,7 +15,7 @@ from frepd.errors import FrepdInputError
 from frepd.physics.model import Control, Model, State
 from frepd.precision import kernel_module
 from frepd.solvers import parameters as params
-from frepd.solvers.pd import options
+from frepd.solvers.pd import options, tuning_cache
 from frepd.solvers.pd.coarse import CoarseCorrection
 from frepd.solvers.pd.launches import GraphCache, RecordedLaunches
 from frepd.solvers.pd.local_step import LocalStep
@@ -408,32 +408,44 @@ class PDSolver:
 
     # -- parameters -----------------------------------------------------------------------
     def spectrum(self, dt: float) -> tuple[float, float]:
-        """(μmin, μmax) of D⁻¹A over the free vertices, cached per model version and dt."""
+        """(μmin, μmax) of D⁻¹A over the free vertices (Lanczos on the model's device,
+        parameters.jacobi_spectrum), cached per model version and dt."""
         dt = options.time_step(dt)
         key = (self.model.version, dt)
         if key not in self._spectra:
             self._spectra = {k: v for k, v in self._spectra.items() if k[0] == self.model.version}
             A = self.model.system_matrix(dt)
             free = self.model.free_indices
-            self._spectra[key] = params.jacobi_spectrum(A[free][:, free])
+            self._spectra[key] = params.jacobi_spectrum(A[free][:, free], self.model.device)
         return self._spectra[key]
 
     def parameters(self, dt: float) -> tuple[float, float]:
         """(ρ, γ) used for steps of ``dt``: the given values, or tuned ones (cached by the solver
-        per model version, dt and every setting the tuning depends on)."""
+        per model version, dt and every setting the tuning depends on, and on disk: see
+        solvers/pd/tuning_cache.py; ``FREPD_CACHE_DIR=""`` turns the disk cache off)."""
         tuning = self.tuning(dt)
         return tuning.rho, tuning.gamma
 
     def tuning(self, dt: float) -> Tuning:
-        """The Tuning behind :meth:`parameters` (candidates, scores, time)."""
+        """The Tuning behind :meth:`parameters` (rule, spectrum, candidates, scores, time, and
+        whether it was read from the disk cache)."""
         dt = options.time_step(dt)
         budget = self.iterations if self.tolerance is None else self.max_iterations
         key = (self.model.version, dt, self.method, budget, self.delay, self.guard, self.guard_window,
                self.check_every, self.tune_iterations, self.rho, self.gamma, self.coarse)
         if key not in self._tunings:
             self._tunings = {k: v for k, v in self._tunings.items() if k[0] == self.model.version}
-            self._tunings[key] = tune(self.global_step.tuning, lambda r, g, name: self._probe(dt, r, g, name),
-                                      lambda: self.spectrum(dt), self.rho, self.gamma, budget)
+            settings = {"dt": dt, "method": self.method, "budget": budget, "delay": self.delay, "guard": self.guard,
+                        "guard_window": self.guard_window, "check_every": self.check_every,
+                        "tune_iterations": self.tune_iterations, "cg_iterations": self.cg_iterations,
+                        "rho": self.rho, "gamma": self.gamma, "coarse": self._coarse_for(self.global_step)}
+            probe_work = float(self.model.constraint_count) * self.tune_iterations
+            tuning = tuning_cache.cached(self.model, settings, lambda: tune(
+                self.global_step.tuning, lambda r, g, name: self._probe(dt, r, g, name), lambda: self.spectrum(dt),
+                self.rho, self.gamma, budget, probe_work))
+            if tuning.spectrum is not None:  # a cached tuning spares the Lanczos run too
+                self._spectra.setdefault((self.model.version, dt), tuple(tuning.spectrum))
+            self._tunings[key] = tuning
         return self._tunings[key]
 
     def _probe(self, dt: float, rho: float, gamma: float, method: str) -> tuple[np.ndarray, np.ndarray]:

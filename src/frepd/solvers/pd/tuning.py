@@ -1,11 +1,20 @@
-"""Automatic ρ and γ of a global step (DESIGN §5): γ from the spectrum of D⁻¹A, ρ refined by
-short probe runs on a generic deformation. The solver caches the result."""
+"""Automatic ρ and γ of a global step (DESIGN §5): γ from the spectrum of D⁻¹A, ρ from the
+spectrum too, refined by short probe runs on a generic deformation where they pay.
+
+Budget: every probe run costs (constraints × probe iterations) constraint-iterations, about
+150–400 ns each on one CPU core (issue 9). The candidates ρ_j are first capped by the step's
+iteration budget and merged; one candidate left needs no probe. Otherwise all of them are
+probed when their runs together fit in PROBE_WORK constraint-iterations (≈ 1 s on this CPU:
+models up to a few thousand tets); larger models take the purely spectral rule
+1 − ρ = SPECTRAL_SCALE · (1 − ρ_lin)^SPECTRAL_POWER (capped), a fit of the best hand-picked ρ
+for a 1e-3 energy gap on spot at s = 1e4 … 1e6. The solver caches the result (in memory and on
+disk, solvers/pd/tuning_cache.py)."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -13,27 +22,66 @@ from frepd.solvers import parameters as params
 
 # probe(rho, gamma, method) -> (energy history, gradient-norm history) of one probe step
 Probe = Callable[[float, float, str], tuple[np.ndarray, np.ndarray]]
+PROBE_WORK = 4e6  # constraint-iterations all probe runs of one tuning may take
+# best ρ for a 1e-3 energy gap in 400 iterations on spot (strain s = 1e4, 1e5, 1e6, float32,
+# DESIGN §5 case): 1 − ρ = 3.6e-3, 1.11e-3, 2.7e-4 at 1 − ρ_lin = 2.6e-3, 3.9e-4, 4.1e-5
+SPECTRAL_SCALE, SPECTRAL_POWER = 0.15, 0.62
 
 
 @dataclass
 class Tuning:
-    """Chosen (ρ, γ) and how: the candidate ρ values and their scores (lower is better), ms."""
+    """Chosen (ρ, γ) and how: ``rule`` ("given", "fixed" for steps without ρ, "single
+    candidate", "probes", "spectral"), the spectrum (μmin, μmax) when one was needed, the
+    candidate ρ values and their probe scores (lower is better), the time it took (ms) and
+    whether it came from the disk cache (``ms`` is then the time to read it)."""
 
     rho: float
     gamma: float
     candidates: list[float] = field(default_factory=list)
     scores: list[float] = field(default_factory=list)
     ms: float = 0.0
+    rule: str = "given"
+    spectrum: list[float] | None = None
+    cached: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Tuning:
+        """The Tuning of :meth:`to_dict`'s output; raises TypeError / ValueError on anything else."""
+        tuning = cls(**data)
+        numbers = [tuning.rho, tuning.gamma, tuning.ms, *tuning.candidates, *tuning.scores, *(tuning.spectrum or [])]
+        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in numbers):
+            raise ValueError("a tuning holds numbers")
+        if not isinstance(tuning.rule, str) or not np.isfinite([tuning.rho, tuning.gamma]).all():
+            raise ValueError("a tuning has a rule and finite ρ, γ")
+        return tuning
+
+
+def horizon_cap(iterations: int) -> float:
+    """Largest ρ for a step of ``iterations`` iterations: a sequence with ρ needs ~1/(1-ρ)
+    iterations to pay off; tuned for a longer horizon than the step has (measured: ρ = 0.99997
+    at K = 64 on a 1 GPa box), it turns a contact into a launch."""
+    return 1.0 - 1.0 / iterations
+
+
+def spectral_rho(rho_lin: float) -> float:
+    """ρ of the purely spectral rule (module docstring) for the linear optimum ρ_lin."""
+    return 1.0 - SPECTRAL_SCALE * max(1.0 - rho_lin, 0.0) ** SPECTRAL_POWER
 
 
 def tune(kind: str, probe: Probe, spectrum: Callable[[], tuple[float, float]], rho, gamma,
-         iterations: int) -> Tuning:
+         iterations: int, probe_work: float) -> Tuning:
     """(ρ, γ) for a global step whose ``tuning`` kind is ``kind`` (see GlobalStep), scored for a
     solver that runs ``iterations`` iterations per step. ``rho`` / ``gamma`` are numbers to keep
-    or "auto"; ``spectrum()`` gives (μmin, μmax) of D⁻¹A."""
+    or "auto"; ``spectrum()`` gives (μmin, μmax) of D⁻¹A; ``probe_work`` is the cost of one
+    probe run in constraint-iterations (see the module docstring for the budget)."""
     t0 = time.perf_counter()
     if kind == "none":
-        return Tuning(0.0, 1.0)
+        return Tuning(0.0, 1.0, rule="fixed")
+    cap = horizon_cap(iterations)
+    bounds = None
     if kind == "direct":
         gamma = 1.0
         if rho != "auto":
@@ -42,22 +90,25 @@ def tune(kind: str, probe: Probe, spectrum: Callable[[], tuple[float, float]], r
         tail = g[-10:]
         ratio = (tail[-1] / tail[0]) ** (1.0 / (len(tail) - 1)) if tail[0] > 0 and tail[-1] > 0 else 0.9
         candidates = params.rho_candidates(float(np.clip(ratio, 0.0, 0.9999)), 5)
+        fallback = candidates[0]  # the direct solver's own gradient decay rate
         method = "direct+chebyshev"
     else:
-        mu_min, mu_max = spectrum()
-        rho_lin, gamma_opt = params.linear_optimum(mu_min, mu_max)
+        bounds = [float(x) for x in spectrum()]
+        rho_lin, gamma_opt = params.linear_optimum(*bounds)
         gamma = gamma_opt if gamma == "auto" else float(gamma)
         if kind == "jacobi":
-            return Tuning(0.0, gamma)
+            return Tuning(0.0, gamma, rule="fixed", spectrum=bounds, ms=1e3 * (time.perf_counter() - t0))
         if rho != "auto":
-            return Tuning(float(rho), gamma)
+            return Tuning(float(rho), gamma, spectrum=bounds, ms=1e3 * (time.perf_counter() - t0))
         candidates = params.rho_candidates(rho_lin)
+        fallback = spectral_rho(rho_lin)
         method = "chebyshev"
-    # A sequence with ρ needs ~1/(1-ρ) iterations to pay off; tuned for a longer horizon than the
-    # step has (measured: ρ = 0.99997 at K = 64 on a 1 GPa box), it turns a contact into a launch.
-    cap = 1.0 - 1.0 / iterations
     candidates = sorted({min(r, cap) for r in candidates}, reverse=True)
+    if len(candidates) == 1 or len(candidates) * probe_work > PROBE_WORK:
+        rule = "single candidate" if len(candidates) == 1 else "spectral"
+        chosen = candidates[0] if len(candidates) == 1 else min(fallback, cap)
+        return Tuning(chosen, gamma, candidates, [], 1e3 * (time.perf_counter() - t0), rule, bounds)
     histories = [probe(r, gamma, method)[0] for r in candidates]
     scores = params.convergence_score(histories, iterations)
     best = candidates[int(np.argmin(scores))]
-    return Tuning(best, gamma, candidates, scores, 1e3 * (time.perf_counter() - t0))
+    return Tuning(best, gamma, candidates, scores, 1e3 * (time.perf_counter() - t0), "probes", bounds)
