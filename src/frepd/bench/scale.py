@@ -12,6 +12,11 @@ whose load changes (absolute wall-clock times do not).
 Bytes per iteration are read from the data layout: every array each kernel of one iteration
 reads or writes, counted once per launch (an ideal cache), over the copy bandwidth of a Warp
 copy kernel measured in the same run on the same device: the roofline fraction.
+
+Tuning (up to ``tune_max_tets``): the automatic ρ/γ of a Chebyshev solver with the row's
+iteration count, timed cold in an empty temporary disk cache (``tuning_ms``: Lanczos bounds of
+D⁻¹A on the device, then the rule the budget allows, ``tuning_rule``) and by a second solver
+reading that cache (``tuning_cached_ms``).
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ RHO, GAMMA = 0.99, 0.9
 MATERIALS = {"strain": Material(stiffness=1e5), "E/nu": Material(youngs_modulus=1e5, poisson_ratio=0.3)}
 ORDERS = ("as-built", "shuffled", "morton", "rcm")
 DEFAULT_MAX_TETS = 110_000
-DEFAULT_TUNE_MAX_TETS = 12_000
+DEFAULT_TUNE_MAX_TETS = 1_000_000
 COPY_ELEMENTS = 1 << 23  # 8M vec3 (96 MB in float32) per buffer: far beyond any cache
 
 
@@ -189,6 +194,32 @@ def timed(action, device) -> tuple[float, float]:
     return 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
 
 
+def timed_tuning(model, iterations: int) -> dict:
+    """Automatic ρ/γ of a Chebyshev solver of ``iterations`` iterations on ``model``, timed cold
+    (an empty disk cache: spectrum, rule, probes where they pay) and again by a second solver
+    (read from the disk cache), in a temporary cache folder that is removed afterwards."""
+    import os
+    import tempfile
+
+    def tuned():
+        t0 = time.perf_counter()
+        tuning = PDSolver(model, "chebyshev", iterations=iterations).tuning(DT)
+        return tuning, 1e3 * (time.perf_counter() - t0)
+
+    saved = os.environ.get("FREPD_CACHE_DIR")
+    with tempfile.TemporaryDirectory(prefix="frepd-bench-cache-") as folder:
+        os.environ["FREPD_CACHE_DIR"] = folder
+        try:
+            (cold, cold_ms), (warm, warm_ms) = tuned(), tuned()
+        finally:
+            if saved is None:
+                del os.environ["FREPD_CACHE_DIR"]
+            else:
+                os.environ["FREPD_CACHE_DIR"] = saved
+    return {"tuning_ms": cold_ms, "tuning_cached_ms": warm_ms, "tuning_cache_hit": warm.cached,
+            "tuning_rule": cold.rule, "tuning_rho": cold.rho, "tuning_gamma": cold.gamma, "spectrum": cold.spectrum}
+
+
 class Variant:
     """One (mesh order, material) case of a mesh: its model, solver, start state and timings."""
 
@@ -199,12 +230,8 @@ class Variant:
         builder.add_solid(rest, tets, MATERIALS[material])
         self.model = builder.finalize(device=device, precision=precision)
         self.build_ms = 1e3 * (time.perf_counter() - t0)
-        self.material, self.iterations, self.tuning_ms = material, iterations, None
-        if tune:
-            tuner = PDSolver(self.model, "chebyshev", iterations=iterations)
-            t0 = time.perf_counter()
-            tuner.parameters(DT)
-            self.tuning_ms = 1e3 * (time.perf_counter() - t0)
+        self.material, self.iterations = material, iterations
+        self.tuning = timed_tuning(self.model, iterations) if tune else None
         self.solver = PDSolver(self.model, "chebyshev", iterations=iterations, rho=RHO, gamma=GAMMA)
         self.start, self.out = self.model.state(stretch_and_twist(rest)), self.model.state()
         self.local = LocalKernels(self.model, self.start.q) if self.model.group("volume") is not None else None
@@ -246,7 +273,8 @@ class Variant:
             "local_ms_per_iteration": None if median.local_ms is None else median.local_ms / k,
             "global_ms_per_iteration": None if median.global_ms is None else median.global_ms / k,
             "local_fraction": local,
-            "build_ms": self.build_ms, "warmup_ms": self.warmup_ms, "tuning_ms": self.tuning_ms,
+            "build_ms": self.build_ms, "warmup_ms": self.warmup_ms,
+            **(self.tuning or {"tuning_ms": None}),
             "bytes_per_iteration": nbytes, "check_every": check_every, "GB_per_s": nbytes / ms * 1e-6,
             "roofline_fraction": nbytes / ms * 1e-6 / copy_bandwidth_gbps,
         }

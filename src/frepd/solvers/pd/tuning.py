@@ -5,13 +5,15 @@ Budget: every probe run costs (constraints × probe iterations) constraint-itera
 150–400 ns each on one CPU core (issue 9). The candidates ρ_j are first capped by the step's
 iteration budget and merged; one candidate left needs no probe. Otherwise all of them are
 probed when their runs together fit in PROBE_WORK constraint-iterations (≈ 1 s on this CPU:
-models up to a few thousand tets); larger models take the purely spectral rule
-1 − ρ = SPECTRAL_SCALE · (1 − ρ_lin)^SPECTRAL_POWER (capped), a fit of the best hand-picked ρ
-for a 1e-3 energy gap on spot at s = 1e4 … 1e6. The solver caches the result (in memory and on
-disk, solvers/pd/tuning_cache.py)."""
+models up to about a thousand tets at 400 iterations); larger models take the purely
+spectral rule 1 − ρ = SPECTRAL_SCALE · (1 − ρ_lin)^SPECTRAL_POWER, at least √2 (1 − ρ_lin),
+capped (:func:`spectral_rho`), a fit of the best hand-picked ρ for a 1e-3 energy gap on spot
+at s = 1e4 … 1e6. The solver caches the result (in memory, and on disk:
+solvers/pd/tuning_cache.py)."""
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -67,8 +69,11 @@ def horizon_cap(iterations: int) -> float:
 
 
 def spectral_rho(rho_lin: float) -> float:
-    """ρ of the purely spectral rule (module docstring) for the linear optimum ρ_lin."""
-    return 1.0 - SPECTRAL_SCALE * max(1.0 - rho_lin, 0.0) ** SPECTRAL_POWER
+    """ρ of the purely spectral rule (module docstring) for the linear optimum ρ_lin: the fit, at
+    most 1 − √2 (1 − ρ_lin), the second candidate (the nonlinear iteration needs more damping
+    than the linear one; measured best on soft boxes: 1 − ρ = 1.4–1.7 (1 − ρ_lin))."""
+    gap = max(1.0 - rho_lin, 0.0)
+    return min(1.0 - SPECTRAL_SCALE * gap**SPECTRAL_POWER, 1.0 - math.sqrt(2.0) * gap)
 
 
 def tune(kind: str, probe: Probe, spectrum: Callable[[], tuple[float, float]], rho, gamma,
