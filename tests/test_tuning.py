@@ -152,12 +152,12 @@ def test_unwritable_cache_is_skipped(tmp_path, monkeypatch):
 
 
 def test_probe_runs_only_within_the_work_budget(cache, monkeypatch):
-    """A small model probes its candidates; past PROBE_WORK (here: every model) the spectral
-    rule decides without a single probe run."""
+    """A 162-tet box probes its eight candidates for a 64-iteration step; for 400 iterations
+    (400-iteration probes) the runs exceed PROBE_WORK and the spectral rule decides without a
+    single probe run."""
     model, _ = box_model()
-    small = frepd.PDSolver(model, "chebyshev", iterations=400).tuning(DT)
+    small = frepd.PDSolver(model, "chebyshev", iterations=64).tuning(DT)
     assert small.rule == "probes" and len(small.scores) == len(small.candidates) > 1
-    monkeypatch.setattr(tuning_rules, "PROBE_WORK", 0.0)
     monkeypatch.setenv("FREPD_CACHE_DIR", "")
     solver = frepd.PDSolver(model, "chebyshev", iterations=400)
     monkeypatch.setattr(solver, "_probe", lambda *args: pytest.fail("a probe ran past the budget"))
@@ -185,8 +185,7 @@ def test_tuned_rho_is_within_1_3x_of_the_best_hand_picked(cache, monkeypatch, yo
     deformed = stretch_and_twist(rest)
     e_star = frepd.PDSolver(model, "direct", iterations=200).step(model.state(deformed), model.state(), None,
                                                                      DT).objective
-    if rule == "spectral":
-        monkeypatch.setattr(tuning_rules, "PROBE_WORK", 0.0)
+    monkeypatch.setattr(tuning_rules, "PROBE_WORK", np.inf if rule == "probes" else 0.0)
     auto = tuned(model, iterations=400)
     assert auto.rule == rule
     rho_lin = params.linear_optimum(*auto.spectrum)[0]

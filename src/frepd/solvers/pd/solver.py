@@ -21,7 +21,7 @@ from frepd.solvers.pd.launches import GraphCache, RecordedLaunches
 from frepd.solvers.pd.local_step import LocalStep
 from frepd.solvers.pd.stats import StepStats
 from frepd.solvers.pd.steps import GLOBAL_STEPS, GlobalStep
-from frepd.solvers.pd.tuning import Tuning, tune
+from frepd.solvers.pd.tuning import Tuning, probe_cost, tune
 
 METHODS = tuple(GLOBAL_STEPS)
 CONVERGED_RATIO = 1e-2  # relative gradient norm that counts as converged when no tolerance is set
@@ -439,7 +439,7 @@ class PDSolver:
                         "guard_window": self.guard_window, "check_every": self.check_every,
                         "tune_iterations": self.tune_iterations, "cg_iterations": self.cg_iterations,
                         "rho": self.rho, "gamma": self.gamma, "coarse": self._coarse_for(self.global_step)}
-            probe_work = float(self.model.constraint_count) * self.tune_iterations
+            probe_work = probe_cost(self.model.constraint_count, self.tune_iterations)
             tuning = tuning_cache.cached(self.model, settings, lambda: tune(
                 self.global_step.tuning, lambda r, g, name: self._probe(dt, r, g, name), lambda: self.spectrum(dt),
                 self.rho, self.gamma, budget, probe_work))

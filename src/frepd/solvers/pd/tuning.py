@@ -1,11 +1,13 @@
 """Automatic ρ and γ of a global step (DESIGN §5): γ from the spectrum of D⁻¹A, ρ from the
 spectrum too, refined by short probe runs on a generic deformation where they pay.
 
-Budget: every probe run costs (constraints × probe iterations) constraint-iterations, about
-150–400 ns each on one CPU core (issue 9). The candidates ρ_j are first capped by the step's
-iteration budget and merged; one candidate left needs no probe. Otherwise all of them are
-probed when their runs together fit in PROBE_WORK constraint-iterations (≈ 1 s on this CPU:
-models up to about a thousand tets at 400 iterations); larger models take the purely
+Budget: a probe run costs :func:`probe_cost` constraint-iterations (constraints plus the
+launches of one iteration, PROBE_ITERATION_OVERHEAD, per probe iteration), about 150–400 ns
+each on one CPU core (issue 9). The candidates ρ_j are first capped by the step's iteration
+budget and merged; one candidate left needs no probe. Otherwise all of them are probed when
+their runs together fit in PROBE_WORK constraint-iterations (≈ 1 s on this CPU: eight 200-
+iteration probes of models up to ~500 constraints, fewer candidates of larger ones); larger
+models take the purely
 spectral rule 1 − ρ = SPECTRAL_SCALE · (1 − ρ_lin)^SPECTRAL_POWER, at least √2 (1 − ρ_lin),
 capped (:func:`spectral_rho`), a fit of the best hand-picked ρ for a 1e-3 energy gap on spot
 at s = 1e4 … 1e6. The solver caches the result (in memory, and on disk:
@@ -25,6 +27,9 @@ from frepd.solvers import parameters as params
 # probe(rho, gamma, method) -> (energy history, gradient-norm history) of one probe step
 Probe = Callable[[float, float, str], tuple[np.ndarray, np.ndarray]]
 PROBE_WORK = 4e6  # constraint-iterations all probe runs of one tuning may take
+# the launches of one probe iteration (local step, residual, combine, check with its reductions)
+# cost about as much as this many constraints on the CPU (measured 0.3 ms at 1.3K tets)
+PROBE_ITERATION_OVERHEAD = 2000
 # best ρ for a 1e-3 energy gap in 400 iterations on spot (strain s = 1e4, 1e5, 1e6, float32,
 # DESIGN §5 case): 1 − ρ = 3.6e-3, 1.11e-3, 2.7e-4 at 1 − ρ_lin = 2.6e-3, 3.9e-4, 4.1e-5
 SPECTRAL_SCALE, SPECTRAL_POWER = 0.15, 0.62
@@ -66,6 +71,12 @@ def horizon_cap(iterations: int) -> float:
     iterations to pay off; tuned for a longer horizon than the step has (measured: ρ = 0.99997
     at K = 64 on a 1 GPa box), it turns a contact into a launch."""
     return 1.0 - 1.0 / iterations
+
+
+def probe_cost(constraints: int, iterations: int) -> float:
+    """Constraint-iterations one probe run of ``iterations`` iterations costs on a model with
+    ``constraints`` constraints (the unit of PROBE_WORK)."""
+    return float(constraints + PROBE_ITERATION_OVERHEAD) * iterations
 
 
 def spectral_rho(rho_lin: float) -> float:
