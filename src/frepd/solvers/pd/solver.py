@@ -90,9 +90,13 @@ class PDSolver:
     ``tolerance`` (gradient norm relative to the larger of ‖∇ε₀‖ and the weight ‖(m_i g)‖,
     checked every ``check_every`` iterations) the step stops there, after at most
     ``max_iterations`` (default ``iterations``, rounded up to a multiple of ``check_every``).
-    ``rho``/``gamma``: "auto" (eigenvalue bounds of D⁻¹A refined by pre-simulation over
-    ``tune_iterations``, cached per model version, dt and everything the score depends on) or
-    numbers. ``guard`` restarts the Chebyshev sequence from
+    ``rho``/``gamma``: "auto" or numbers. "auto": γ and a first ρ from Lanczos bounds of D⁻¹A
+    on the model's device; ρ refined by probe runs of ``tune_iterations`` where their work fits
+    the budget of solvers/pd/tuning.py, else a purely spectral rule (large models); cached in
+    memory per model version, dt and every setting the tuning depends on, and on disk per model
+    and settings hash (``$FREPD_CACHE_DIR``, else the XDG user cache ``~/.cache/frepd``;
+    ``FREPD_CACHE_DIR=""`` turns it off), so a second solver or process starts at once.
+    ``guard`` restarts the Chebyshev sequence from
     the best iterate with a smaller ρ (then γ) when the objective rises at the checks covering
     ``guard_window`` iterations or becomes non-finite. ``check_every``: iterations between
     convergence checks (1 evaluates every iterate, as ``bench convergence`` needs). ``history``:
