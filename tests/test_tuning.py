@@ -97,9 +97,11 @@ def test_a_second_process_reads_the_cache(cache):
     assert out.stdout.splitlines()[-1].split() == ["True", repr(first.rho), repr(first.gamma)]
 
 
-@pytest.mark.parametrize("change", ["mesh", "weight", "pins", "dt", "method", "iterations"])
-def test_cache_is_not_reused_after_a_change_the_tuning_depends_on(cache, change):
+@pytest.mark.parametrize("change", ["mesh", "weight", "pins", "dt", "method", "iterations", "code"])
+def test_cache_is_not_reused_after_a_change_the_tuning_depends_on(cache, monkeypatch, change):
     tuned(box_model()[0])
+    if change == "code":  # an edited kernel or tuning rule
+        monkeypatch.setattr(tuning_cache, "code_digest", lambda: "edited")
     model, rest = box_model(shift=1e-3 if change == "mesh" else 0.0)
     if change == "weight":
         model.set_weights("strain", 1.5 * model.group("strain").weights)

@@ -6,13 +6,16 @@ everything the tuned values depend on: the model (rest positions, tets, masses, 
 constraint group's vertices, coefficients, weights and projection data, attachment targets at
 t = 0, gravity, damping, the colliders' kinds, poses, frictions and mesh geometry), its
 precision and device, the solver settings the caller passes (dt, method, budget, delay, guard,
-...), this file's FORMAT and the frepd version. The cache dir is ``$FREPD_CACHE_DIR``, else
-``$XDG_CACHE_HOME/frepd``, else ``~/.cache/frepd``; ``FREPD_CACHE_DIR=""`` turns the cache
-off. Unreadable or malformed files are ignored (and replaced by the next store); files are
-written atomically; a cache that cannot be written is skipped silently."""
+...), this file's FORMAT, the frepd version and the source of the code that computes a tuning
+(frepd/solvers, frepd/kernels, frepd/physics: an edited kernel or rule never reads old
+values). The cache dir is ``$FREPD_CACHE_DIR``, else ``$XDG_CACHE_HOME/frepd``, else
+``~/.cache/frepd``; ``FREPD_CACHE_DIR=""`` turns the cache off. Unreadable or malformed files
+are ignored (and replaced by the next store); files are written atomically; a cache that
+cannot be written is skipped silently."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -28,7 +31,7 @@ from frepd.io.atomic import write_json_atomic
 from frepd.physics.model import Model
 from frepd.solvers.pd.tuning import Tuning
 
-FORMAT = 1  # bump when the tuning rules change what a key's values would be
+FORMAT = 1  # of the cache files
 
 
 def cache_dir() -> Path | None:
@@ -69,9 +72,21 @@ def model_digest(model: Model) -> str:
     return digest.hexdigest()
 
 
+@functools.cache
+def code_digest() -> str:
+    """SHA-256 (hex) of the Python sources the tuned values depend on (module docstring)."""
+    digest = hashlib.sha256()
+    root = Path(frepd.__file__).parent
+    for path in sorted(p for folder in ("solvers", "kernels", "physics") for p in (root / folder).rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
 def cache_key(model: Model, settings: dict) -> str:
     """Key of a tuning of ``model`` with solver ``settings`` (JSON-serialisable values)."""
-    text = json.dumps({"format": FORMAT, "frepd": frepd.__version__, "settings": settings}, sort_keys=True)
+    text = json.dumps({"format": FORMAT, "frepd": frepd.__version__, "code": code_digest(), "settings": settings},
+                      sort_keys=True)
     return hashlib.sha256(f"{text}|{model_digest(model)}".encode()).hexdigest()
 
 
