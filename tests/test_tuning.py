@@ -67,6 +67,17 @@ def test_dense_and_lanczos_paths_agree():
     assert low == pytest.approx(dense[0], rel=1e-5) and high == pytest.approx(dense[-1], rel=1e-6)
 
 
+def test_a_fully_pinned_model_tunes_and_steps(monkeypatch):
+    monkeypatch.setenv("FREPD_CACHE_DIR", "")
+    model, rest = box_model(n=2)
+    model.set_pinned(np.arange(len(rest)))
+    solver = frepd.PDSolver(model, "chebyshev", iterations=8)
+    assert solver.parameters(DT) == (0.0, 1.0)
+    out = model.state()
+    assert not solver.step(model.state(), out, None, DT).failed
+    assert np.allclose(out.positions(), model.rest_positions, atol=1e-7)  # float32 state
+
+
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
     """An empty disk cache for this test; yields the folder its tuning files go to."""

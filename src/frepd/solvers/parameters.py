@@ -27,7 +27,8 @@ def jacobi_spectrum(A: sp.spmatrix, device: str = "cpu", tolerance: float = LANC
     values, the extreme ones still converge), stopped every LANCZOS_CHECK_EVERY steps once
     both extreme Ritz values θ have a residual bound β|s_last| ≤ ``tolerance`` · θ (each is
     then within that of an eigenvalue, in practice far closer), or after ``max_steps`` (default
-    min(n, 3000)); the Ritz values always lie inside [μmin, μmax]."""
+    min(n, 3000)); the Ritz values always lie inside [μmin, μmax]. With no rows (every vertex
+    pinned) there is nothing to iterate: (1, 1), so that γ = 1 and ρ = 0."""
     import warp as wp
     import warp.sparse as wsp
     import warp.utils as wutils
@@ -35,6 +36,8 @@ def jacobi_spectrum(A: sp.spmatrix, device: str = "cpu", tolerance: float = LANC
     from frepd.precision import kernel_module
 
     n = A.shape[0]
+    if n == 0:
+        return 1.0, 1.0
     scale = 1.0 / np.sqrt(A.diagonal())
     C = sp.coo_matrix(A)
     values = C.data * scale[C.row] * scale[C.col]
