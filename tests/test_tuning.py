@@ -177,7 +177,8 @@ def test_probe_runs_only_within_the_work_budget(cache, monkeypatch):
     large = solver.tuning(DT)
     assert large.rule == "spectral" and large.scores == [] and large.gamma == small.gamma
     rho_lin = params.linear_optimum(*large.spectrum)[0]
-    assert rho_lin >= large.rho == pytest.approx(min(tuning_rules.spectral_rho(rho_lin), 1 - 1 / 400))
+    assert rho_lin >= large.rho == pytest.approx(min(tuning_rules.spectral_rho(rho_lin),
+                                                     tuning_rules.horizon_cap(400, contact=False)))
 
 
 def iterations_to(model, deformed, rho, gamma, e_star, tol=1e-3, iterations=400):

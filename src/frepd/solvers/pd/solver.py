@@ -446,7 +446,7 @@ class PDSolver:
             probe_work = probe_cost(self.model.constraint_count, self.tune_iterations)
             tuning = tuning_cache.cached(self.model, settings, lambda: tune(
                 self.global_step.tuning, lambda r, g, name: self._probe(dt, r, g, name), lambda: self.spectrum(dt),
-                self.rho, self.gamma, budget, probe_work))
+                self.rho, self.gamma, budget, probe_work, self.model.collider_count > 0))
             if tuning.spectrum is not None:  # a cached tuning spares the Lanczos run too
                 self._spectra.setdefault((self.model.version, dt), tuple(tuning.spectrum))
             self._tunings[key] = tuning

@@ -4,14 +4,13 @@ spectrum too, refined by short probe runs on a generic deformation where they pa
 Budget: a probe run costs :func:`probe_cost` constraint-iterations (constraints plus the
 launches of one iteration, PROBE_ITERATION_OVERHEAD, per probe iteration), about 150–400 ns
 each on one CPU core (issue 9). The candidates ρ_j are first capped by the step's iteration
-budget and merged; one candidate left needs no probe. Otherwise all of them are probed when
-their runs together fit in PROBE_WORK constraint-iterations (≈ 1 s on this CPU: eight 200-
-iteration probes of models up to ~500 constraints, fewer candidates of larger ones); larger
-models take the purely
-spectral rule 1 − ρ = SPECTRAL_SCALE · (1 − ρ_lin)^SPECTRAL_POWER, at least √2 (1 − ρ_lin),
-capped (:func:`spectral_rho`), a fit of the best hand-picked ρ for a 1e-3 energy gap on spot
-at s = 1e4 … 1e6. The solver caches the result (in memory, and on disk:
-solvers/pd/tuning_cache.py)."""
+budget (:func:`horizon_cap`) and merged; one candidate left needs no probe. Otherwise all of
+them are probed when their runs together fit in PROBE_WORK constraint-iterations (≈ 1 s on
+this CPU: eight 200-iteration probes of models up to ~500 constraints, fewer candidates of
+larger ones); larger models take the purely spectral rule of :func:`spectral_rho`
+(1 − ρ = SPECTRAL_SCALE · (1 − ρ_lin)^SPECTRAL_POWER, at least √2 (1 − ρ_lin), capped), from
+the best hand-picked ρ for a 1e-3 energy gap on spot at s = 1e4 … 1e6 and on boxes. The
+solver caches the result (in memory, and on disk: solvers/pd/tuning_cache.py)."""
 
 from __future__ import annotations
 
@@ -30,9 +29,12 @@ PROBE_WORK = 4e6  # constraint-iterations all probe runs of one tuning may take
 # the launches of one probe iteration (local step, residual, combine, check with its reductions)
 # cost about as much as this many constraints on the CPU (measured 0.3 ms at 1.3K tets)
 PROBE_ITERATION_OVERHEAD = 2000
+HORIZON = 10.0  # (1 − ρ) · iterations² of a Chebyshev sequence that pays off (see horizon_cap)
 # best ρ for a 1e-3 energy gap in 400 iterations on spot (strain s = 1e4, 1e5, 1e6, float32,
-# DESIGN §5 case): 1 − ρ = 3.6e-3, 1.11e-3, 2.7e-4 at 1 − ρ_lin = 2.6e-3, 3.9e-4, 4.1e-5
-SPECTRAL_SCALE, SPECTRAL_POWER = 0.15, 0.62
+# DESIGN §5 case): 1 − ρ = 3.6e-3, 1.11e-3, 2.7e-4 at 1 − ρ_lin = 2.6e-3, 3.9e-4, 4.1e-5, fit by
+# 0.15 (1 − ρ_lin)^0.62; the scale is √2 × 0.15: an E/ν box (s = 1e6) wants more damping, and the
+# iteration count rises more slowly on that side of the optimum
+SPECTRAL_SCALE, SPECTRAL_POWER = 0.21, 0.62
 
 
 @dataclass
@@ -66,11 +68,15 @@ class Tuning:
         return tuning
 
 
-def horizon_cap(iterations: int) -> float:
-    """Largest ρ for a step of ``iterations`` iterations: a sequence with ρ needs ~1/(1-ρ)
-    iterations to pay off; tuned for a longer horizon than the step has (measured: ρ = 0.99997
-    at K = 64 on a 1 GPa box), it turns a contact into a launch."""
-    return 1.0 - 1.0 / iterations
+def horizon_cap(iterations: int, contact: bool) -> float:
+    """Largest ρ for a step of ``iterations`` iterations. A Chebyshev sequence with ρ reaches a
+    1e-3 energy gap in n ≈ √(HORIZON / (1 − ρ)) iterations (best hand-picked ρ on spot at
+    s = 1e4 … 1e6 and on two boxes: (1 − ρ) n² = 9 … 13), so a longer horizon than the step has
+    only wastes it: ρ ≤ 1 − HORIZON / K². With colliders (``contact``) the cap is 1 − 1/K: a
+    sequence tuned for a longer horizon than the step (measured: ρ = 0.99997 at K = 64 on a
+    1 GPa box) turns a contact into a launch, and 1 − 10/K² still gained 22–32 J on the dropped
+    extreme-grid boxes at dt = 0.1 s."""
+    return 1.0 - 1.0 / iterations if contact else max(1.0 - HORIZON / iterations**2, 0.0)
 
 
 def probe_cost(constraints: int, iterations: int) -> float:
@@ -88,15 +94,16 @@ def spectral_rho(rho_lin: float) -> float:
 
 
 def tune(kind: str, probe: Probe, spectrum: Callable[[], tuple[float, float]], rho, gamma,
-         iterations: int, probe_work: float) -> Tuning:
+         iterations: int, probe_work: float, contact: bool) -> Tuning:
     """(ρ, γ) for a global step whose ``tuning`` kind is ``kind`` (see GlobalStep), scored for a
     solver that runs ``iterations`` iterations per step. ``rho`` / ``gamma`` are numbers to keep
     or "auto"; ``spectrum()`` gives (μmin, μmax) of D⁻¹A; ``probe_work`` is the cost of one
-    probe run in constraint-iterations (see the module docstring for the budget)."""
+    probe run in constraint-iterations (see the module docstring for the budget); ``contact``:
+    the model has colliders (see :func:`horizon_cap`)."""
     t0 = time.perf_counter()
     if kind == "none":
         return Tuning(0.0, 1.0, rule="fixed")
-    cap = horizon_cap(iterations)
+    cap = horizon_cap(iterations, contact)
     bounds = None
     if kind == "direct":
         gamma = 1.0
