@@ -11,9 +11,9 @@ from hypothesis import settings
 settings.register_profile("repeatable", derandomize=True)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
-# No test reads or writes the user's tuning cache (~/.cache/frepd); tests/test_tuning.py points it
-# at temporary folders itself.
-os.environ["FREPD_CACHE_DIR"] = ""
+# Tests keep off the user's tuning cache (~/.cache/frepd) unless FREPD_CACHE_DIR names one;
+# tests/test_tuning.py points it at temporary folders itself.
+os.environ.setdefault("FREPD_CACHE_DIR", "")
 
 wp.config.quiet = True
 wp.init()
