@@ -89,6 +89,22 @@ def box_file(tmp_path):
     return path
 
 
+def test_bench_iteration_json(tmp_path, box_file):
+    out = tmp_path / "iteration.json"
+    result, output = _invoke(["bench", "iteration", "--mesh", str(box_file), "--iterations", "16", "--repeats", "2",
+                              "--json", str(out)])
+    assert result.exit_code == 0, output
+    doc = json.loads(out.read_text())
+    assert doc["tets"] == 48 and doc["clock"] == "process CPU" and {"machine", "frepd", "warp"} <= doc.keys()
+    rows = {(r["check_every"], r["coarse"]): r for r in doc["rows"]}
+    assert set(rows) == {(8, True), (8, False), (1, True), (1, False)}
+    for r in rows.values():
+        assert r["iterations_used"] == [16, 16]  # each timed step ran its iterations
+        assert 0 < r["ms_per_iteration"] <= r["median_ms_per_iteration"]
+        assert r["us_per_tet_iteration"] == pytest.approx(1e3 * r["ms_per_iteration"] / 48)
+    assert "µs per tet-iteration" in output
+
+
 def test_bench_peers_json(tmp_path, box_file):
     pytest.importorskip("newton")
     out, plot = tmp_path / "peers.json", tmp_path / "peers.png"
