@@ -6,7 +6,7 @@ energy bounded. The models and starts are those of frepd.bench.extremes (the rep
 import numpy as np
 import pytest
 
-from frepd.bench.extremes import SIZE, box, shell, simulate, spot, volume_ratios
+from frepd.bench.extremes import SIZE, box, energy_bounded, shell, simulate, spot, volume_ratios
 
 
 def checked_run(case, method, dt, steps):
@@ -20,11 +20,12 @@ def checked_run(case, method, dt, steps):
 
 @pytest.mark.parametrize("start", ["drop", "inverted", "crushed", "pulled"])
 @pytest.mark.parametrize("youngs_modulus", [1e3, 1e6, 1e9])
-def test_default_solver_never_writes_non_finite_values(youngs_modulus, start):
+def test_default_solver_stays_finite_above_ground_with_bounded_energy(youngs_modulus, start):
     case = box(youngs_modulus, start)
     for dt in (1 / 600, 1 / 60, 1 / 10):
-        end = checked_run(case, "chebyshev", dt, steps=6).state
-        assert end.positions()[:, 1].min() > -1e-4  # and nothing ends inside the ground
+        run = checked_run(case, "chebyshev", dt, steps=6)
+        assert run.state.positions()[:, 1].min() > -1e-4  # and nothing ends inside the ground
+        assert energy_bounded(case, run.energies)  # no more than the start stores (pins at their targets)
 
 
 @pytest.mark.parametrize("dt", [1 / 60, 1 / 10])
