@@ -23,7 +23,7 @@ from frepd.errors import FrepdInputError
 PRECISIONS = ("float32", "float64")
 KERNEL_DIR = Path(__file__).parent / "kernels"
 # Modules with kernels (polar.py holds Warp functions only, compiled into constraints).
-KERNEL_MODULES = ("constraints", "global_step", "contact", "patches", "render", "coarse")
+KERNEL_MODULES = ("constraints", "global_step", "contact", "patches", "render", "coarse", "anderson")
 
 _TYPES = {
     "float32": SimpleNamespace(

@@ -16,6 +16,7 @@ from frepd.physics.model import Control, Model, State
 from frepd.precision import kernel_module
 from frepd.solvers import parameters as params
 from frepd.solvers.pd import options
+from frepd.solvers.pd.anderson import Anderson
 from frepd.solvers.pd.coarse import CoarseCorrection
 from frepd.solvers.pd.launches import GraphCache, RecordedLaunches
 from frepd.solvers.pd.local_step import LocalStep
@@ -34,6 +35,7 @@ RESTING_GAP = 0.1
 # a held vertex the prediction pushed deeper than this many median rest edges into its collider
 # is lifted with its body in the shifted first iterate (see kernels/global_step.shifted_start)
 SQUASH_LAYERS = 0.5
+ANDERSON_OVER_CHEBYSHEV = False
 
 
 @dataclass(frozen=True)
@@ -116,13 +118,19 @@ class PDSolver:
     ``coarse``: the Jacobi-type steps move each object by the Galerkin solution of the global step
     over its 12 affine modes before every global step (solvers/pd/coarse.py), which Jacobi
     iterations alone converge only over many element rings (a stiff object on the ground sags).
-    Solids only for now: models with shells run without it (a sheet draped on a sphere diverged)."""
+    Solids only for now: models with shells run without it (a sheet draped on a sphere diverged).
+    ``anderson``: window m of Anderson acceleration AA(m) of the local/global map (0: off; m ≈ 5;
+    Peng et al. 2018, solvers/pd/anderson.py), on the device with Peng's energy-decrease safeguard
+    (an accelerated iterate whose objective is not below the last accepted one is replaced by the
+    plain one), for every global step; with ``chebyshev`` the accelerated map is the relaxed
+    Jacobi step (ω = 1, no Chebyshev momentum), which needed fewer iterations than accelerating
+    the Chebyshev-combined map (measured on the stretched-and-twisted solid of ``bench peers``)."""
 
     def __init__(self, model: Model, method: str = "chebyshev", iterations: int = 64, *,
                  rho="auto", gamma="auto", delay: int = 10, guard: bool = True, guard_window: int = 12,
                  cg_iterations: int = 10, tune_iterations: int | None = None, use_graph: bool = True,
                  check_every: int = 8, tolerance: float | None = None, max_iterations: int | None = None,
-                 history: bool = False, coarse: bool = True):
+                 history: bool = False, coarse: bool = True, anderson: int = 0):
         if method not in GLOBAL_STEPS:
             raise FrepdInputError(f"unknown global step '{method}'; choose one of {', '.join(METHODS)}")
         self.model = model
@@ -156,6 +164,8 @@ class PDSolver:
         self._squash_depth = SQUASH_LAYERS * _median_edge_length(model)
         self._weight = float(np.linalg.norm(model.masses) * np.linalg.norm(model.gravity))  # ‖(m_i g)‖, N
         self._allocate(self._checks_needed(self.iterations, 1))
+        window = options.positive_int("anderson", anderson, minimum=0)
+        self.anderson = Anderson(model, self.launches, window) if window else None
 
     # -- settings -------------------------------------------------------------------------
     @property
@@ -270,21 +280,29 @@ class PDSolver:
         step = run.step
         cur, prev = b.iterates
         clock = time.perf_counter
+        # the solver's own steps are accelerated, not the tuning's probe runs
+        anderson = self.anderson if step is self.global_step else None
+        chebyshev = step.chebyshev and (anderson is None or ANDERSON_OVER_CHEBYSHEV)
 
         def iteration() -> None:
             nonlocal cur, prev
             t0 = clock()
             if run.coarse:
                 self.coarse_correction.apply(cur, b.jacobi_point, b.contact_state, dt)
-            self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(step.chebyshev)],
+            self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(chebyshev)],
                                  outputs=[b.sched])
             step.solve(cur, b.rhs, b.jacobi_point, b.contact_state)
             self.launches.launch("combine", g.combine, m.particle_count,
                                  inputs=[prev, cur, b.jacobi_point, b.best, b.sched, int(step.relaxed)], outputs=[])
             cur, prev = prev, cur
             self._contact(cur, prev, state_in.q, dt)
+            if anderson is not None:
+                anderson.mix(prev, cur, b.contact_state, b.sched)
             t1 = clock()
             self._evaluate(cur, state_in.q, control, dt, step)
+            if anderson is not None:
+                anderson.safeguard(cur, lambda q: self._evaluate(q, state_in.q, control, dt, step),
+                                   b.constraint_energy, b.vertex_energy)
             if timers is not None:
                 timers["global"] += t1 - t0
                 timers["local"] += clock() - t1
@@ -297,6 +315,8 @@ class PDSolver:
         wp.launch(g.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
         self._first_iterate(state_in, control, dt, step)
         self._check(cur)
+        if anderson is not None:
+            anderson.start(b.constraint_energy, b.vertex_energy)
         if run.tolerance is None:
             for k in range(1, run.iterations + 1):
                 iteration()

@@ -1,0 +1,294 @@
+"""Anderson acceleration AA(m) of the local/global fixed-point map (Peng et al. 2018).
+
+With G the plain iteration and F(x) = G(x) - x, the accelerated iterate is x⁺ = G(x_k) - ΔG θ,
+θ = argmin ‖F_k - ΔF θ‖, ΔF / ΔG the differences of the last m residuals / map values (a ring of
+m columns). Everything runs on the device with no host round trip: one thread per vertex forms
+the new difference column and its products with the others, deterministic tile reductions in a
+fixed order give the new row of the Gram matrix ΔFᵀΔF and the right side ΔFᵀF_k, and one thread
+solves the m×m normal equations (Jacobi-scaled, regularised, Cholesky; θ = 0 when they are not
+positive definite or θ is not finite). Held vertices (pinned, or held by contact) are not mixed:
+they stay where the plain map put them, and their residual does not enter the least squares.
+
+The per-step status lives in the small ``state`` array (layout below); the energy-decrease
+safeguard (``accept``) sets ``redo`` when the accelerated iterate's objective is not below the
+last accepted one, and the solver then takes the plain iterate instead (``wp.capture_if``). The
+comparison sums the per-element changes of the objective's terms against a copy of the accepted
+iterate's terms, not the two totals: near convergence a Jacobi-type iteration lowers the
+objective by less than the rounding of a float32 total (measured on spot: about half of all
+accelerated iterates rejected at a 1e-2 position error), the sum of small changes keeps it.
+"""
+
+import warp as wp
+
+from frepd.precision import scalar_types
+
+T = scalar_types(__name__)
+Real, Vec3 = T.Real, T.Vec3
+
+# Layout of the per-step status array ``state``.
+STATE_COLUMNS = wp.constant(0)  # difference columns in the ring (0..m)
+STATE_NEXT = wp.constant(1)  # ring slot the next column goes to
+STATE_HAVE_PREVIOUS = wp.constant(2)  # F and G of the previous iterate are stored
+STATE_ENERGY_CHANGE = wp.constant(3)  # objective of this iteration's iterate - the accepted one's
+STATE_MIXED = wp.constant(4)  # this iteration's iterate is accelerated (θ may be nonzero)
+STATE_REJECTIONS = wp.constant(5)  # accelerated iterates the safeguard replaced, this step
+STATE_ACCEPTANCES = wp.constant(6)  # accelerated iterates accepted, this step
+STATE_SIZE = 7
+
+REDUCTION_BLOCK = 256  # entries per block of the tile reductions
+
+
+@wp.kernel
+def start(state: wp.array(dtype=Real)):
+    """Start a step: empty history, nothing counted (the solver then keeps the first iterate's terms)."""
+    for k in range(STATE_SIZE):
+        state[k] = Real(0.0)
+
+
+@wp.kernel
+def energy_change(
+    constraint_energy: wp.array(dtype=Real),
+    vertex_energy: wp.array(dtype=Real),
+    accepted_constraint: wp.array(dtype=Real),
+    accepted_vertex: wp.array(dtype=Real),
+    constraint_stride: int,
+    change: wp.array(dtype=Real),
+):
+    """change[i] = term i of the objective at the latest evaluation minus its value at the
+    accepted iterate: the constraint terms at 0 … constraint_stride (padded), the vertex
+    (inertia) terms after them; zero in the padding."""
+    i = wp.tid()
+    d = Real(0.0)
+    if i < constraint_stride:
+        if i < constraint_energy.shape[0]:
+            d = constraint_energy[i] - accepted_constraint[i]
+    else:
+        j = i - constraint_stride
+        if j < vertex_energy.shape[0]:
+            d = vertex_energy[j] - accepted_vertex[j]
+    change[i] = d
+
+
+@wp.kernel
+def keep_energies(
+    constraint_energy: wp.array(dtype=Real),
+    vertex_energy: wp.array(dtype=Real),
+    redo: wp.array(dtype=wp.int32),
+    always: int,
+    constraint_stride: int,
+    accepted_constraint: wp.array(dtype=Real),
+    accepted_vertex: wp.array(dtype=Real),
+):
+    """The latest evaluation's objective terms become the accepted iterate's (``always``, or
+    when the safeguard kept the accelerated iterate: redo[0] = 0). Same layout as energy_change."""
+    i = wp.tid()
+    if always == 0 and redo[0] != 0:
+        return
+    if i < constraint_stride:
+        if i < constraint_energy.shape[0]:
+            accepted_constraint[i] = constraint_energy[i]
+    else:
+        j = i - constraint_stride
+        if j < vertex_energy.shape[0]:
+            accepted_vertex[j] = vertex_energy[j]
+
+
+@wp.kernel
+def differences(
+    x: wp.array(dtype=Vec3),
+    g_x: wp.array(dtype=Vec3),
+    pinned: wp.array(dtype=wp.int32),
+    contact_state: wp.array(dtype=wp.int32),
+    sched: wp.array(dtype=Real),
+    hold_slot: int,
+    state: wp.array(dtype=Real),
+    window: int,
+    stride: int,
+    f_previous: wp.array(dtype=Vec3),
+    g_previous: wp.array(dtype=Vec3),
+    df: wp.array2d(dtype=Vec3),
+    dg: wp.array2d(dtype=Vec3),
+    products: wp.array(dtype=Real),
+):
+    """Vertex i of the new difference column ΔF = F_k - F_{k-1}, ΔG = G_k - G_{k-1} (F = G(x) - x,
+    zero at held vertices) and its contributions products[j·stride + i] = ΔF_new·ΔF_j and
+    products[(m + j)·stride + i] = ΔF_j·F_k for the columns j in use (zero elsewhere and for the
+    padding i >= n). F_k and G_k become the stored previous ones, except in an iteration the
+    divergence guard sent back to the best iterate (sched[hold_slot] != 0): that one is no map
+    value, and the history starts over after it."""
+    i = wp.tid()
+    n = x.shape[0]
+    hold = sched[hold_slot] != Real(0.0)
+    have = state[STATE_HAVE_PREVIOUS] != Real(0.0) and not hold
+    col = int(state[STATE_NEXT])
+    columns = 0
+    if have:
+        columns = wp.min(int(state[STATE_COLUMNS]) + 1, window)
+    f = Vec3()
+    if i < n:
+        if pinned[i] == 0 and contact_state[i] <= 0:
+            f = g_x[i] - x[i]
+        if have:
+            df[col, i] = f - f_previous[i]
+            dg[col, i] = g_x[i] - g_previous[i]
+        if not hold:
+            f_previous[i] = f
+            g_previous[i] = g_x[i]
+    for j in range(window):
+        gram = Real(0.0)
+        right = Real(0.0)
+        if i < n and j < columns:
+            gram = wp.dot(df[col, i], df[j, i])
+            right = wp.dot(df[j, i], f)
+        products[j * stride + i] = gram
+        products[(window + j) * stride + i] = right
+
+
+@wp.kernel
+def column_sums(values: wp.array(dtype=Real), blocks_per_column: int, column_stride: int,
+                out: wp.array(dtype=Real)):
+    """Block partials of each product column: column c of ``values`` (blocks_per_column blocks of
+    REDUCTION_BLOCK entries) sums block by block into out[c·column_stride + b], by tile
+    reductions in a fixed order (deterministic). Entries past blocks_per_column stay zero."""
+    b, lane = wp.tid()
+    c = b // blocks_per_column
+    tile = wp.tile_load(values, shape=REDUCTION_BLOCK, offset=b * REDUCTION_BLOCK)
+    wp.tile_store(out, wp.tile_sum(tile), offset=c * column_stride + b - c * blocks_per_column)
+
+
+@wp.kernel
+def solve(
+    partials: wp.array(dtype=Real),
+    column_stride: int,
+    window: int,
+    sched: wp.array(dtype=Real),
+    hold_slot: int,
+    regularization: Real,
+    state: wp.array(dtype=Real),
+    sums: wp.array(dtype=Real),
+    gram: wp.array(dtype=Real),
+    factor: wp.array(dtype=Real),
+    theta: wp.array(dtype=Real),
+):
+    """Sum the block partials of the 2m products (fixed order), update the Gram matrix ΔFᵀΔF
+    (m×m, row-major) with the new column, and solve for θ: with s_j = 1/‖ΔF_j‖ the scaled normal
+    equations (S ΔFᵀΔF S + regularization·I) S⁻¹θ = S ΔFᵀF_k by Cholesky (one thread). θ = 0 and
+    the iterate stays plain when a pivot is not positive or θ is not finite. Advances the ring."""
+    block, lane = wp.tid()
+    for c in range(2 * window):
+        acc = wp.tile_zeros(shape=1, dtype=Real)
+        for k in range(column_stride // REDUCTION_BLOCK):
+            acc += wp.tile_sum(wp.tile_load(partials, shape=REDUCTION_BLOCK,
+                                            offset=c * column_stride + k * REDUCTION_BLOCK))
+        if lane == 0:
+            sums[c] = acc[0]
+    if lane != 0:
+        return
+    hold = sched[hold_slot] != Real(0.0)
+    have = state[STATE_HAVE_PREVIOUS] != Real(0.0) and not hold
+    columns = 0
+    if have:
+        col = int(state[STATE_NEXT])
+        columns = wp.min(int(state[STATE_COLUMNS]) + 1, window)
+        for j in range(columns):
+            gram[col * window + j] = sums[j]
+            gram[j * window + col] = sums[j]
+        state[STATE_NEXT] = Real((col + 1) % window)
+    else:
+        state[STATE_NEXT] = Real(0.0)
+    state[STATE_COLUMNS] = Real(columns)
+    state[STATE_HAVE_PREVIOUS] = Real(0.0)
+    if not hold:
+        state[STATE_HAVE_PREVIOUS] = Real(1.0)
+    ok = columns > 0
+    # the scales 1/‖ΔF_j‖ overwrite the consumed Gram row in sums[0:m]
+    for j in range(columns):
+        d = gram[j * window + j]
+        if d > Real(0.0):
+            sums[j] = Real(1.0) / wp.sqrt(d)
+        else:
+            ok = False
+    # Cholesky factor L (lower, row-major) of the scaled, regularised Gram matrix
+    for j in range(columns):
+        if ok:
+            s = Real(1.0) + regularization
+            for k in range(j):
+                s -= factor[j * window + k] * factor[j * window + k]
+            if s > Real(0.0) and wp.isfinite(s):
+                pivot = wp.sqrt(s)
+                factor[j * window + j] = pivot
+                for i in range(j + 1, columns):
+                    t = gram[i * window + j] * sums[i] * sums[j]
+                    for k in range(j):
+                        t -= factor[i * window + k] * factor[j * window + k]
+                    factor[i * window + j] = t / pivot
+            else:
+                ok = False
+    # forward (L y = S ΔFᵀF) and back (Lᵀ z = y) substitution; θ = S z
+    for j in range(columns):
+        t = sums[window + j] * sums[j]
+        for k in range(j):
+            t -= factor[j * window + k] * theta[k]
+        theta[j] = t / factor[j * window + j]
+    for jj in range(columns):
+        j = columns - 1 - jj
+        t = theta[j]
+        for k in range(j + 1, columns):
+            t -= factor[k * window + j] * theta[k]
+        theta[j] = t / factor[j * window + j]
+    for j in range(columns):
+        theta[j] = theta[j] * sums[j]
+        if not wp.isfinite(theta[j]):
+            ok = False
+    state[STATE_MIXED] = Real(0.0)
+    if ok:
+        state[STATE_MIXED] = Real(1.0)
+    else:
+        for j in range(window):
+            theta[j] = Real(0.0)
+
+
+@wp.kernel
+def mix(
+    g_x: wp.array(dtype=Vec3),
+    pinned: wp.array(dtype=wp.int32),
+    contact_state: wp.array(dtype=wp.int32),
+    state: wp.array(dtype=Real),
+    dg: wp.array2d(dtype=Vec3),
+    theta: wp.array(dtype=Real),
+    q: wp.array(dtype=Vec3),
+):
+    """The accelerated iterate q = G_k - ΔG θ at the free vertices (held ones keep G_k)."""
+    i = wp.tid()
+    if state[STATE_MIXED] == Real(0.0) or pinned[i] != 0 or contact_state[i] > 0:
+        return
+    x = g_x[i]
+    for j in range(int(state[STATE_COLUMNS])):
+        x = x - dg[j, i] * theta[j]
+    q[i] = x
+
+
+@wp.kernel
+def accept(partials: wp.array(dtype=Real), state: wp.array(dtype=Real), redo: wp.array(dtype=wp.int32)):
+    """Peng's energy-decrease safeguard: the objective change of an accelerated iterate against
+    the accepted one, summed from the block partials of ``energy_change`` (fixed order); if it is
+    not negative (or not finite) the iterate is replaced by the plain one (redo = 1; the solver
+    evaluates it and keeps its terms) and the history restarts from it."""
+    block, lane = wp.tid()
+    acc = wp.tile_zeros(shape=1, dtype=Real)
+    for k in range(partials.shape[0] // REDUCTION_BLOCK):
+        acc += wp.tile_sum(wp.tile_load(partials, shape=REDUCTION_BLOCK, offset=k * REDUCTION_BLOCK))
+    if lane != 0:
+        return
+    change = acc[0]
+    state[STATE_ENERGY_CHANGE] = change
+    again = 0
+    if state[STATE_MIXED] != Real(0.0):
+        if change < Real(0.0):
+            state[STATE_ACCEPTANCES] = state[STATE_ACCEPTANCES] + Real(1.0)
+        else:
+            again = 1
+            state[STATE_REJECTIONS] = state[STATE_REJECTIONS] + Real(1.0)
+            state[STATE_COLUMNS] = Real(0.0)
+            state[STATE_NEXT] = Real(0.0)
+    redo[0] = again
