@@ -1,5 +1,7 @@
-"""``frepd bench peers``: one stretched-and-twisted step (DESIGN §5) solved by frepd and by
-NVIDIA Newton's VBD and XPBD solvers (the ``frepd[peers]`` extra installs ``newton``).
+"""``frepd bench peers``: one stretched-and-twisted step (DESIGN §5) solved by frepd's solvers
+with and without Anderson acceleration (``frepd:<method>+anderson``: ``PDSolver(anderson=m)``,
+the same ρ/γ as the plain solver) and by NVIDIA Newton's VBD and XPBD solvers (the
+``frepd[peers]`` extra installs ``newton``).
 
 The mesh is normalised (longest side 1 m) and deformed exactly as in ``bench convergence``;
 zero velocity, no gravity, no contact (Newton's particle self-contact and particle-particle
@@ -38,7 +40,9 @@ from frepd.physics.materials import Material
 DT = 1.0 / 30.0
 DENSITY = 1000.0
 TOLERANCES = ("1e-2", "1e-3")
-SOLVERS = ("frepd:direct", "frepd:chebyshev", "newton:vbd", "newton:xpbd")
+SOLVERS = ("frepd:direct", "frepd:chebyshev", "frepd:direct+anderson", "frepd:chebyshev+anderson", "newton:vbd",
+           "newton:xpbd")
+ANDERSON_WINDOW = 5  # Peng et al.'s m
 # Newton's default soft_body_relaxation (0.9) diverges on this case (issue 9); 0.5 is stable.
 XPBD_RELAXATION = 0.5
 GRID_POINTS = 12
@@ -55,16 +59,17 @@ def require_newton():
 
 
 class FrepdRunner:
-    """One step of a frepd global step with k iterations from the deformed start."""
+    """One step of a frepd global step with k iterations from the deformed start (Anderson
+    acceleration with window ``anderson``, 0: off; ρ/γ tuned for the plain solver)."""
 
     def __init__(self, rest, tets, deformed, material: Material, method: str, iterations: int,
-                 device: str, precision: str):
+                 device: str, precision: str, anderson: int = 0):
         from frepd.solvers.pd import PDSolver
 
         builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
         builder.add_solid(rest, tets, material)
         self.model = builder.finalize(device=device, precision=precision)
-        self.method, self.deformed = method, deformed
+        self.method, self.deformed, self.anderson = method, deformed, anderson
         t0 = time.perf_counter()
         tuner = PDSolver(self.model, method, iterations=iterations)
         self.rho, self.gamma = tuner.parameters(DT)
@@ -76,7 +81,8 @@ class FrepdRunner:
         from frepd.solvers.pd import PDSolver
 
         if k not in self._solvers:
-            self._solvers = {k: PDSolver(self.model, self.method, iterations=k, rho=self.rho, gamma=self.gamma)}
+            self._solvers = {k: PDSolver(self.model, self.method, iterations=k, rho=self.rho, gamma=self.gamma,
+                                         anderson=self.anderson)}
         start, out = self.model.state(self.deformed), self.model.state()
         wall, cpu = timed(lambda: self._solvers[k].step(start, out, None, DT), self.model.device)
         return out.positions(), wall, cpu
@@ -151,9 +157,10 @@ def convergence(runner, iterations: int, x_star: np.ndarray, x0: np.ndarray) -> 
 
 def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_modulus: float = 1e5,
               poisson_ratio: float = 0.3, device: str = "cpu", precision: str = "float32",
-              reference_factor: int = 4, progress=None) -> dict:
+              reference_factor: int = 4, progress=None, anderson: int = ANDERSON_WINDOW) -> dict:
     """The peers table: per solver ms per iteration, iterations and ms to position errors
-    1e-2 / 1e-3 against its own converged result. Returns the JSON document."""
+    1e-2 / 1e-3 against its own converged result; ``anderson``: the window m of the
+    ``+anderson`` solvers. Returns the JSON document."""
     import warp as wp
 
     from frepd.io.meshes import load_solid
@@ -163,6 +170,8 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
         raise FrepdInputError(f"unknown solver '{unknown[0]}' in --solvers; choose from {', '.join(SOLVERS)}")
     if iterations < 2 or reference_factor < 2:
         raise FrepdInputError("--iterations must be at least 2 and --reference-factor at least 2")
+    if anderson < 1:
+        raise FrepdInputError(f"--anderson must be an integer >= 1 (the window m), got {anderson}")
     if any(s.startswith("newton:") for s in solvers):
         newton = require_newton()
     material = Material(youngs_modulus=youngs_modulus, poisson_ratio=poisson_ratio, density=DENSITY)
@@ -176,6 +185,7 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
               else None, "dt": DT, "youngs_modulus": youngs_modulus, "poisson_ratio": poisson_ratio,
               "lame_mu": mu, "lame_lambda": lam, "density": DENSITY, "iterations": iterations,
               "reference_iterations": reference_factor * iterations, "xpbd_relaxation": XPBD_RELAXATION,
+              "anderson_window": anderson,
               "solvers": {}}
     references: dict = {}
     for name in solvers:
@@ -183,7 +193,9 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
         if progress:
             progress(f"{name}: setup")
         if family == "frepd":
-            runner = FrepdRunner(rest, tets, deformed, material, method, iterations, device, precision)
+            method, accelerated = method.removesuffix("+anderson"), method.endswith("+anderson")
+            runner = FrepdRunner(rest, tets, deformed, material, method, iterations, device, precision,
+                                 anderson if accelerated else 0)
             reference_key = "frepd"
             if reference_key not in references:
                 if progress:
@@ -213,7 +225,7 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
                  "cpu_ms_to": {t: None if k is None or cpu_ms_per_iteration is None else k * cpu_ms_per_iteration
                                for t, k in curve["iterations_to"].items()}}
         if family == "frepd":
-            entry.update(rho=runner.rho, gamma=runner.gamma)
+            entry.update(rho=runner.rho, gamma=runner.gamma, anderson=runner.anderson)
         result["solvers"][name] = entry
     return result
 

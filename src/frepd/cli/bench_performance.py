@@ -126,8 +126,11 @@ def bench_scale(
 @bench_app.command("peers")
 def bench_peers(
     mesh: Path = typer.Option(..., help="Tet mesh or closed surface of the stretched-and-twisted case."),
-    solvers: str = typer.Option("frepd:direct,frepd:chebyshev,newton:vbd,newton:xpbd",
-                                help="Comma-separated: frepd:direct, frepd:chebyshev, newton:vbd, newton:xpbd."),
+    solvers: str = typer.Option("frepd:direct,frepd:chebyshev,frepd:direct+anderson,frepd:chebyshev+anderson,"
+                                "newton:vbd,newton:xpbd",
+                                help="Comma-separated: frepd:direct, frepd:chebyshev, newton:vbd, newton:xpbd; "
+                                     "frepd:<method>+anderson with Anderson acceleration."),
+    anderson: int = typer.Option(5, help="Window m of the frepd:<method>+anderson solvers."),
     iterations: int = typer.Option(256, help="Largest iteration count of the convergence curves."),
     reference_factor: int = typer.Option(4, help="Each converged result runs this many times --iterations."),
     youngs_modulus: float = typer.Option(1e5, help="Young's modulus E (Pa)."),
@@ -137,7 +140,8 @@ def bench_peers(
     json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
     plot: Path | None = typer.Option(None, help="Where to write a PNG of the position errors."),
 ) -> None:
-    """One stretched-and-twisted step (DESIGN §5, E/ν) by frepd and by NVIDIA Newton's VBD and XPBD."""
+    """One stretched-and-twisted step (DESIGN §5, E/ν) by frepd (with and without Anderson acceleration) and
+    by NVIDIA Newton's VBD and XPBD."""
     from frepd.bench.peers import plot_peers, run_peers
 
     def action():
@@ -147,7 +151,7 @@ def bench_peers(
         dev = resolve_device(device)
         with console.status("benchmarking") as status:
             result = run_peers(mesh, _names(solvers, "--solvers"), iterations, youngs_modulus, poisson_ratio, dev,
-                               precision, reference_factor, progress=status.update)
+                               precision, reference_factor, progress=status.update, anderson=anderson)
         _write(result, json_path)
         if plot is not None:
             plot_peers(result, plot)

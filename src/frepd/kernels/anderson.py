@@ -8,6 +8,9 @@ fixed order give the new row of the Gram matrix ΔFᵀΔF and the right side ΔF
 solves the m×m normal equations (Jacobi-scaled, regularised, Cholesky; θ = 0 when they are not
 positive definite or θ is not finite). Held vertices (pinned, or held by contact) are not mixed:
 they stay where the plain map put them, and their residual does not enter the least squares.
+A Chebyshev step's map x_{k+1} = G(x_k, x_{k-1}) is accelerated as the map of the pair
+(x_k, x_{k-1}) -> (x_{k+1}, x_k), so an accelerated iterate comes with a matching previous one
+and the momentum x_k - x_{k-1} is not kicked by the correction (see ``differences``).
 
 The per-step status lives in the small ``state`` array (layout below); the energy-decrease
 safeguard (``accept``) sets ``redo`` when the accelerated iterate's objective is not below the
@@ -33,7 +36,8 @@ STATE_ENERGY_CHANGE = wp.constant(3)  # objective of this iteration's iterate - 
 STATE_MIXED = wp.constant(4)  # this iteration's iterate is accelerated (θ may be nonzero)
 STATE_REJECTIONS = wp.constant(5)  # accelerated iterates the safeguard replaced, this step
 STATE_ACCEPTANCES = wp.constant(6)  # accelerated iterates accepted, this step
-STATE_SIZE = 7
+STATE_PAIR = wp.constant(7)  # the history holds pair-map columns (see ``differences``)
+STATE_SIZE = 8
 
 REDUCTION_BLOCK = 256  # entries per block of the tile reductions
 
@@ -93,6 +97,21 @@ def keep_energies(
             accepted_vertex[j] = vertex_energy[j]
 
 
+@wp.func
+def pair_map(momentum: int, sched: wp.array(dtype=Real), omega_slot: int):
+    """Whether this iteration's map acts on the pair (iterate, previous iterate): a Chebyshev
+    step past its delay (ω != 1)."""
+    return momentum != 0 and sched[omega_slot] != Real(1.0)
+
+
+@wp.func
+def history_continues(state: wp.array(dtype=Real), hold: bool, pair: bool):
+    """Whether the new values extend the stored history: a previous value is stored, this is no
+    return to the best iterate, and the map's kind (pair or plain) is the history's."""
+    return (state[STATE_HAVE_PREVIOUS] != Real(0.0) and not hold
+            and (state[STATE_PAIR] != Real(0.0)) == pair)
+
+
 @wp.kernel
 def differences(
     x: wp.array(dtype=Vec3),
@@ -101,45 +120,73 @@ def differences(
     contact_state: wp.array(dtype=wp.int32),
     sched: wp.array(dtype=Real),
     hold_slot: int,
+    omega_slot: int,
     state: wp.array(dtype=Real),
     window: int,
     stride: int,
+    momentum: int,
     f_previous: wp.array(dtype=Vec3),
     g_previous: wp.array(dtype=Vec3),
+    fm_previous: wp.array(dtype=Vec3),
+    x_previous: wp.array(dtype=Vec3),
+    x_kept: wp.array(dtype=Vec3),
     df: wp.array2d(dtype=Vec3),
     dg: wp.array2d(dtype=Vec3),
+    dfm: wp.array2d(dtype=Vec3),
+    dx: wp.array2d(dtype=Vec3),
     products: wp.array(dtype=Real),
 ):
     """Vertex i of the new difference column ΔF = F_k - F_{k-1}, ΔG = G_k - G_{k-1} (F = G(x) - x,
     zero at held vertices) and its contributions products[j·stride + i] = ΔF_new·ΔF_j and
     products[(m + j)·stride + i] = ΔF_j·F_k for the columns j in use (zero elsewhere and for the
-    padding i >= n). F_k and G_k become the stored previous ones, except in an iteration the
+    padding i >= n). The new values become the stored previous ones, except in an iteration the
     divergence guard sent back to the best iterate (sched[hold_slot] != 0): that one is no map
-    value, and the history starts over after it."""
+    value, and the history starts over after it. x_kept becomes x (the previous iterate the
+    safeguard restores).
+
+    With ``momentum`` (a Chebyshev step) and ω != 1 the map acts on the pair z = (x, y) of the
+    iterate and the one before it (x_kept on entry): z -> (G(x, y), x). F then has the second
+    part x - y (differences in dfm), and the map's second part x has its differences in dx. While
+    ω = 1 (the Chebyshev delay) G does not depend on y and the plain columns are used; the
+    history starts over where that changes."""
     i = wp.tid()
     n = x.shape[0]
     hold = sched[hold_slot] != Real(0.0)
-    have = state[STATE_HAVE_PREVIOUS] != Real(0.0) and not hold
+    pair = pair_map(momentum, sched, omega_slot)
+    have = history_continues(state, hold, pair)
     col = int(state[STATE_NEXT])
     columns = 0
     if have:
         columns = wp.min(int(state[STATE_COLUMNS]) + 1, window)
     f = Vec3()
+    fm = Vec3()
     if i < n:
         if pinned[i] == 0 and contact_state[i] <= 0:
             f = g_x[i] - x[i]
+            if pair:
+                fm = x[i] - x_kept[i]
         if have:
             df[col, i] = f - f_previous[i]
             dg[col, i] = g_x[i] - g_previous[i]
+            if pair:
+                dfm[col, i] = fm - fm_previous[i]
+                dx[col, i] = x[i] - x_previous[i]
         if not hold:
             f_previous[i] = f
             g_previous[i] = g_x[i]
+            if pair:
+                fm_previous[i] = fm
+                x_previous[i] = x[i]
+        x_kept[i] = x[i]
     for j in range(window):
         gram = Real(0.0)
         right = Real(0.0)
         if i < n and j < columns:
             gram = wp.dot(df[col, i], df[j, i])
             right = wp.dot(df[j, i], f)
+            if pair:
+                gram += wp.dot(dfm[col, i], dfm[j, i])
+                right += wp.dot(dfm[j, i], fm)
         products[j * stride + i] = gram
         products[(window + j) * stride + i] = right
 
@@ -163,6 +210,8 @@ def solve(
     window: int,
     sched: wp.array(dtype=Real),
     hold_slot: int,
+    omega_slot: int,
+    momentum: int,
     regularization: Real,
     state: wp.array(dtype=Real),
     sums: wp.array(dtype=Real),
@@ -185,7 +234,11 @@ def solve(
     if lane != 0:
         return
     hold = sched[hold_slot] != Real(0.0)
-    have = state[STATE_HAVE_PREVIOUS] != Real(0.0) and not hold
+    pair = pair_map(momentum, sched, omega_slot)
+    have = history_continues(state, hold, pair)
+    state[STATE_PAIR] = Real(0.0)
+    if pair:
+        state[STATE_PAIR] = Real(1.0)
     columns = 0
     if have:
         col = int(state[STATE_NEXT])
@@ -251,21 +304,31 @@ def solve(
 @wp.kernel
 def mix(
     g_x: wp.array(dtype=Vec3),
+    x: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
     contact_state: wp.array(dtype=wp.int32),
     state: wp.array(dtype=Real),
     dg: wp.array2d(dtype=Vec3),
+    dx: wp.array2d(dtype=Vec3),
     theta: wp.array(dtype=Real),
     q: wp.array(dtype=Vec3),
+    q_previous: wp.array(dtype=Vec3),
 ):
-    """The accelerated iterate q = G_k - ΔG θ at the free vertices (held ones keep G_k)."""
+    """The accelerated iterate q = G_k - ΔG θ at the free vertices (held ones keep G_k); for the
+    pair map also the one before it, q_previous = x_k - Δx θ."""
     i = wp.tid()
     if state[STATE_MIXED] == Real(0.0) or pinned[i] != 0 or contact_state[i] > 0:
         return
-    x = g_x[i]
+    pair = state[STATE_PAIR] != Real(0.0)
+    a = g_x[i]
+    b = x[i]
     for j in range(int(state[STATE_COLUMNS])):
-        x = x - dg[j, i] * theta[j]
-    q[i] = x
+        a = a - dg[j, i] * theta[j]
+        if pair:
+            b = b - dx[j, i] * theta[j]
+    q[i] = a
+    if pair:
+        q_previous[i] = b
 
 
 @wp.kernel

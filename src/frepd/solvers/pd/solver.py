@@ -35,7 +35,6 @@ RESTING_GAP = 0.1
 # a held vertex the prediction pushed deeper than this many median rest edges into its collider
 # is lifted with its body in the shifted first iterate (see kernels/global_step.shifted_start)
 SQUASH_LAYERS = 0.5
-ANDERSON_OVER_CHEBYSHEV = False
 
 
 @dataclass(frozen=True)
@@ -122,9 +121,12 @@ class PDSolver:
     ``anderson``: window m of Anderson acceleration AA(m) of the local/global map (0: off; m ≈ 5;
     Peng et al. 2018, solvers/pd/anderson.py), on the device with Peng's energy-decrease safeguard
     (an accelerated iterate whose objective is not below the last accepted one is replaced by the
-    plain one), for every global step; with ``chebyshev`` the accelerated map is the relaxed
-    Jacobi step (ω = 1, no Chebyshev momentum), which needed fewer iterations than accelerating
-    the Chebyshev-combined map (measured on the stretched-and-twisted solid of ``bench peers``)."""
+    plain one), for every global step. With the Chebyshev steps AA accelerates the
+    Chebyshev-combined map, momentum kept, as a map of the pair (iterate, previous iterate) once
+    ω != 1: on the stretched-and-twisted spot of ``bench peers`` (float32, ρ = 0.9995) the
+    position error after 1024 iterations was 1.5e-3 with AA(5) against 2.3e-3 plain, while AA(5)
+    of the relaxed Jacobi step (ω = 1) stalled at 1.1e-2 after 2048 and AA(5) of the Chebyshev
+    map as a map of the iterate alone (its momentum kicked by every correction) ended at 9.4e-2."""
 
     def __init__(self, model: Model, method: str = "chebyshev", iterations: int = 64, *,
                  rho="auto", gamma="auto", delay: int = 10, guard: bool = True, guard_window: int = 12,
@@ -165,7 +167,7 @@ class PDSolver:
         self._weight = float(np.linalg.norm(model.masses) * np.linalg.norm(model.gravity))  # ‖(m_i g)‖, N
         self._allocate(self._checks_needed(self.iterations, 1))
         window = options.positive_int("anderson", anderson, minimum=0)
-        self.anderson = Anderson(model, self.launches, window) if window else None
+        self.anderson = Anderson(model, self.launches, window, self.global_step.chebyshev) if window else None
 
     # -- settings -------------------------------------------------------------------------
     @property
@@ -282,14 +284,13 @@ class PDSolver:
         clock = time.perf_counter
         # the solver's own steps are accelerated, not the tuning's probe runs
         anderson = self.anderson if step is self.global_step else None
-        chebyshev = step.chebyshev and (anderson is None or ANDERSON_OVER_CHEBYSHEV)
 
         def iteration() -> None:
             nonlocal cur, prev
             t0 = clock()
             if run.coarse:
                 self.coarse_correction.apply(cur, b.jacobi_point, b.contact_state, dt)
-            self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(chebyshev)],
+            self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(step.chebyshev)],
                                  outputs=[b.sched])
             step.solve(cur, b.rhs, b.jacobi_point, b.contact_state)
             self.launches.launch("combine", g.combine, m.particle_count,
@@ -301,7 +302,7 @@ class PDSolver:
             t1 = clock()
             self._evaluate(cur, state_in.q, control, dt, step)
             if anderson is not None:
-                anderson.safeguard(cur, lambda q: self._evaluate(q, state_in.q, control, dt, step),
+                anderson.safeguard(cur, prev, lambda q: self._evaluate(q, state_in.q, control, dt, step),
                                    b.constraint_energy, b.vertex_energy)
             if timers is not None:
                 timers["global"] += t1 - t0
@@ -316,7 +317,7 @@ class PDSolver:
         self._first_iterate(state_in, control, dt, step)
         self._check(cur)
         if anderson is not None:
-            anderson.start(b.constraint_energy, b.vertex_energy)
+            anderson.start(cur, b.constraint_energy, b.vertex_energy)
         if run.tolerance is None:
             for k in range(1, run.iterations + 1):
                 iteration()
