@@ -108,3 +108,45 @@ def test_bad_window_is_refused(case):
     model = case[0]
     with pytest.raises(FrepdInputError, match="anderson"):
         PDSolver(model, "direct", anderson=-1)
+
+
+@pytest.mark.parametrize("method", ("direct", "chebyshev"))
+def test_resting_on_the_ground(method):
+    """A box settling on the ground (held vertices, friction): AA keeps the contact path as it is
+    (no vertex below the ground, no failed step) and ends where a plain solver with ten times the
+    iterations ends, at an objective no higher than the plain one with the same iterations."""
+    rest, tets = box_tets(3, (0.4, 0.4, 0.4))
+    builder = ModelBuilder(gravity=(0.0, -9.81, 0.0))
+    builder.add_solid(rest + np.array([0.0, 0.21, 0.0]), tets,
+                      Material(youngs_modulus=1e5, poisson_ratio=0.3, density=1000.0))
+    builder.add_ground(height=0.0)
+    model = builder.finalize(device="cpu", precision="float64")
+
+    def settle(iterations, anderson):
+        solver = PDSolver(model, method, iterations=iterations, anderson=anderson)
+        state, other = model.state(), model.state()
+        for _ in range(20):
+            stats = solver.step(state, other, None, 1.0 / 60.0)
+            assert not stats.failed, stats.reason
+            state, other = other, state
+        return state.positions(), stats.objective
+
+    x, objective = settle(30, 5)
+    x_plain, objective_plain = settle(30, 0)
+    x_converged = settle(300, 0)[0]
+    assert x[:, 1].min() >= 0.0
+    assert objective <= objective_plain * (1 + 1e-9)
+    assert np.abs(x - x_converged).max() < 1e-5
+
+
+@pytest.mark.parametrize("method", ("direct", "chebyshev", "jacobi"))
+def test_tolerance_stop_comes_sooner(case, method):
+    """With a tolerance the loop runs check_every = 3 iterations per round (an odd count: the
+    iterate buffers swap back after each round): AA stops sooner, as close to the fixed point."""
+    model, start, x_star = case
+    options = {"tolerance": 1e-6, "max_iterations": 3000, "check_every": 3}
+    _, plain, x_plain = _step(model, start, method, 16, 0, **options)
+    _, fast, x = _step(model, start, method, 16, 5, **options)
+    assert plain.converged and fast.converged
+    assert fast.iterations < 0.7 * plain.iterations
+    assert _error(x, x_star, start) < 2 * _error(x_plain, x_star, start)
