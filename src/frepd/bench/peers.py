@@ -76,6 +76,11 @@ class FrepdRunner:
         self.setup_ms = 1e3 * (time.perf_counter() - t0)
         self._solvers: dict = {}
 
+    def safeguard_counts(self) -> dict[str, int] | None:
+        """Accelerated iterates the last step accepted / replaced by the plain ones (None without AA)."""
+        solver = next(iter(self._solvers.values()))
+        return None if solver.anderson is None else solver.anderson.counts()
+
     def run(self, k: int) -> tuple[np.ndarray, float, float]:
         """Positions (N×3, m) after a step of k iterations, and the step's wall-clock and CPU ms."""
         from frepd.solvers.pd import PDSolver
@@ -213,6 +218,7 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
         if progress:
             progress(f"{name}: timing")
         times = np.array([runner.run(iterations)[1:] for _ in range(3)])
+        safeguard = runner.safeguard_counts() if family == "frepd" else None
         ms_per_iteration, cpu_ms_per_iteration = np.median(times, axis=0) / iterations
         cpu_ms_per_iteration = None if wp.get_device(device).is_cuda else float(cpu_ms_per_iteration)
         if progress:
@@ -225,7 +231,7 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
                  "cpu_ms_to": {t: None if k is None or cpu_ms_per_iteration is None else k * cpu_ms_per_iteration
                                for t, k in curve["iterations_to"].items()}}
         if family == "frepd":
-            entry.update(rho=runner.rho, gamma=runner.gamma, anderson=runner.anderson)
+            entry.update(rho=runner.rho, gamma=runner.gamma, anderson=runner.anderson, anderson_iterates=safeguard)
         result["solvers"][name] = entry
     return result
 
