@@ -87,7 +87,8 @@ class Anderson:
 
     def mix(self, x: wp.array, g_x: wp.array, contact_state: wp.array, sched: wp.array) -> None:
         """Overwrite g_x = G(x) (x: the previous iterate) with the accelerated iterate
-        G(x) - ΔG θ; G(x) is kept for the safeguard. ``sched``: the step's schedule (an
+        G(x) - ΔG θ, and for the pair map of a Chebyshev step x with the matching previous
+        iterate; G(x) and x are kept for the safeguard. ``sched``: the step's schedule (ω; an
         iteration the divergence guard sent back to the best iterate restarts the history)."""
         a, m, lanes = self.kernels, self.model, self._lanes()
         hold, omega = int(self.step_kernels.SCHED_HOLD), int(self.step_kernels.SCHED_OMEGA)
@@ -113,7 +114,7 @@ class Anderson:
         """Peng's energy-decrease safeguard for the iterate q just evaluated (its objective's terms
         in ``constraint_energy`` / ``vertex_energy``, J): if its objective is not below the last
         accepted one, q becomes the plain iterate G(x_k) again, is re-evaluated (``evaluate(q)``
-        refills both arrays) and the history restarts."""
+        refills both arrays; q_previous returns to x_k too) and the history restarts."""
         a, lanes = self.kernels, self._lanes()
         self.launches.launch("anderson change", a.energy_change, self.change.shape[0],
                              inputs=[constraint_energy, vertex_energy, self.accepted_constraint,
@@ -126,10 +127,12 @@ class Anderson:
         self._keep_energies(constraint_energy, vertex_energy, False)
 
         def plain() -> None:
-            self.launches.launch("anderson plain", self.step_kernels.copy_vec3, self.model.particle_count,
-                                 inputs=[self.g_previous], outputs=[q])
-            self.launches.launch("anderson plain previous", self.step_kernels.copy_vec3, self.model.particle_count,
-                                 inputs=[self.x_kept], outputs=[q_previous])
+            n = self.model.particle_count
+            self.launches.launch("anderson plain", self.step_kernels.copy_vec3, n, inputs=[self.g_previous],
+                                 outputs=[q])
+            if self.momentum:
+                self.launches.launch("anderson plain previous", self.step_kernels.copy_vec3, n,
+                                     inputs=[self.x_kept], outputs=[q_previous])
             evaluate(q)
             self._keep_energies(constraint_energy, vertex_energy, True)
 
