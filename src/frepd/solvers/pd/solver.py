@@ -118,15 +118,17 @@ class PDSolver:
     over its 12 affine modes before every global step (solvers/pd/coarse.py), which Jacobi
     iterations alone converge only over many element rings (a stiff object on the ground sags).
     Solids only for now: models with shells run without it (a sheet draped on a sphere diverged).
-    ``anderson``: window m of Anderson acceleration AA(m) of the local/global map (0: off; m ≈ 5;
+    ``anderson``: window m of Anderson acceleration AA(m) of the local/global map (0: off;
     Peng et al. 2018, solvers/pd/anderson.py), on the device with Peng's energy-decrease safeguard
     (an accelerated iterate whose objective is not below the last accepted one is replaced by the
     plain one), for every global step. With the Chebyshev steps AA accelerates the
     Chebyshev-combined map, momentum kept, as a map of the pair (iterate, previous iterate) once
-    ω != 1: on the stretched-and-twisted spot of ``bench peers`` (float32, ρ = 0.9995) the
-    position error after 1024 iterations was 1.5e-3 with AA(5) against 2.3e-3 plain, while AA(5)
-    of the relaxed Jacobi step (ω = 1) stalled at 1.1e-2 after 2048 and AA(5) of the Chebyshev
-    map as a map of the iterate alone (its momentum kicked by every correction) ended at 9.4e-2."""
+    ω != 1. Measured on the stretched-and-twisted spot of ``bench peers`` (float32): AA(5) of the
+    relaxed Jacobi step (ω = 1) stalled at a position error of 1.1e-2 after 2048 iterations, AA(5)
+    of the Chebyshev map as a map of the iterate alone (its momentum kicked by every correction)
+    was at 9.4e-2 after 1024 where plain Chebyshev (ρ = 0.9995) was at 2.3e-3; the pair map at
+    ρ = 0.999 after 1024: 4.4e-3 (m = 5), 1.7e-3 (m = 20), 3.0e-4 (m = 50), plain 9.5e-3. So m ≈ 5
+    for the direct steps (5× fewer iterations to 1e-3 there), 20–50 for the Chebyshev ones."""
 
     def __init__(self, model: Model, method: str = "chebyshev", iterations: int = 64, *,
                  rho="auto", gamma="auto", delay: int = 10, guard: bool = True, guard_window: int = 12,
