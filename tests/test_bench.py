@@ -114,7 +114,8 @@ def test_bench_peers_json(tmp_path, box_file):
     doc = json.loads(out.read_text())
     assert {"mesh", "tets", "device", "frepd", "warp", "newton", "lame_mu", "lame_lambda", "solvers"} <= doc.keys()
     assert doc["tets"] == 48 and doc["vertices"] == 27
-    assert set(doc["solvers"]) == {"frepd:direct", "frepd:chebyshev", "newton:vbd", "newton:xpbd"}
+    assert set(doc["solvers"]) == {"frepd:direct", "frepd:chebyshev", "frepd:direct+anderson",
+                                   "frepd:chebyshev+anderson", "newton:vbd", "newton:xpbd"}
     for name, run in doc["solvers"].items():
         assert run["ms_per_iteration"] > 0 and run["cpu_ms_per_iteration"] > 0, name
         assert set(run["iterations_to"]) == {"1e-2", "1e-3"}

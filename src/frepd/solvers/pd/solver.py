@@ -16,6 +16,7 @@ from frepd.physics.model import Control, Model, State
 from frepd.precision import kernel_module
 from frepd.solvers import parameters as params
 from frepd.solvers.pd import options, tuning_cache
+from frepd.solvers.pd.anderson import Anderson
 from frepd.solvers.pd.coarse import CoarseCorrection
 from frepd.solvers.pd.launches import GraphCache, RecordedLaunches
 from frepd.solvers.pd.local_step import LocalStep
@@ -120,13 +121,24 @@ class PDSolver:
     ``coarse``: the Jacobi-type steps move each object by the Galerkin solution of the global step
     over its 12 affine modes before every global step (solvers/pd/coarse.py), which Jacobi
     iterations alone converge only over many element rings (a stiff object on the ground sags).
-    Solids only for now: models with shells run without it (a sheet draped on a sphere diverged)."""
+    Solids only for now: models with shells run without it (a sheet draped on a sphere diverged).
+    ``anderson``: window m of Anderson acceleration AA(m) of the local/global map (0: off;
+    Peng et al. 2018, solvers/pd/anderson.py), on the device with Peng's energy-decrease safeguard
+    (an accelerated iterate whose objective is not below the last accepted one is replaced by the
+    plain one), for every global step. With the Chebyshev steps AA accelerates the
+    Chebyshev-combined map, momentum kept, as a map of the pair (iterate, previous iterate) once
+    ω != 1. Measured on the stretched-and-twisted spot of ``bench peers`` (float32): AA(5) of the
+    relaxed Jacobi step (ω = 1) stalled at a position error of 1.1e-2 after 2048 iterations, AA(5)
+    of the Chebyshev map as a map of the iterate alone (its momentum kicked by every correction)
+    was at 9.4e-2 after 1024 where plain Chebyshev (ρ = 0.9995) was at 2.3e-3; the pair map at
+    ρ = 0.999 after 1024: 4.4e-3 (m = 5), 1.7e-3 (m = 20), 3.0e-4 (m = 50), plain 9.5e-3. So m ≈ 5
+    for the direct steps (5× fewer iterations to 1e-3 there), 20–50 for the Chebyshev ones."""
 
     def __init__(self, model: Model, method: str = "chebyshev", iterations: int = 64, *,
                  rho="auto", gamma="auto", delay: int = 10, guard: bool = True, guard_window: int = 12,
                  cg_iterations: int = 10, tune_iterations: int | None = None, use_graph: bool = True,
                  check_every: int = 8, tolerance: float | None = None, max_iterations: int | None = None,
-                 history: bool = False, coarse: bool = True):
+                 history: bool = False, coarse: bool = True, anderson: int = 0):
         if method not in GLOBAL_STEPS:
             raise FrepdInputError(f"unknown global step '{method}'; choose one of {', '.join(METHODS)}")
         self.model = model
@@ -160,6 +172,8 @@ class PDSolver:
         self._squash_depth = SQUASH_LAYERS * _median_edge_length(model)
         self._weight = float(np.linalg.norm(model.masses) * np.linalg.norm(model.gravity))  # ‖(m_i g)‖, N
         self._allocate(self._checks_needed(self.iterations, 1))
+        window = options.positive_int("anderson", anderson, minimum=0)
+        self.anderson = Anderson(model, self.launches, window, self.global_step.chebyshev) if window else None
 
     # -- settings -------------------------------------------------------------------------
     @property
@@ -274,6 +288,8 @@ class PDSolver:
         step = run.step
         cur, prev = b.iterates
         clock = time.perf_counter
+        # the solver's own steps are accelerated, not the tuning's probe runs
+        anderson = self.anderson if step is self.global_step else None
 
         def iteration() -> None:
             nonlocal cur, prev
@@ -287,8 +303,13 @@ class PDSolver:
                                  inputs=[prev, cur, b.jacobi_point, b.best, b.sched, int(step.relaxed)], outputs=[])
             cur, prev = prev, cur
             self._contact(cur, prev, state_in.q, dt)
+            if anderson is not None:
+                anderson.mix(prev, cur, b.contact_state, b.sched)
             t1 = clock()
             self._evaluate(cur, state_in.q, control, dt, step)
+            if anderson is not None:
+                anderson.safeguard(cur, prev, lambda q: self._evaluate(q, state_in.q, control, dt, step),
+                                   b.constraint_energy, b.vertex_energy)
             if timers is not None:
                 timers["global"] += t1 - t0
                 timers["local"] += clock() - t1
@@ -301,6 +322,8 @@ class PDSolver:
         wp.launch(g.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
         self._first_iterate(state_in, control, dt, step)
         self._check(cur)
+        if anderson is not None:
+            anderson.start(cur, b.constraint_energy, b.vertex_energy)
         if run.tolerance is None:
             for k in range(1, run.iterations + 1):
                 iteration()
