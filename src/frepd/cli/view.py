@@ -9,7 +9,7 @@ import typer
 
 from frepd.cli.app import app, console, guard, resolve_device
 
-GRAB_SLOTS = 8  # grabs held at once (gizmo grabs plus one pointer drag per browser)
+GRAB_SLOTS = 24  # attachment slots: a grab holds three, so eight grabs at once (gizmos plus pointer drags)
 
 
 @app.command()
