@@ -83,7 +83,7 @@ def bench_scale(
     mesh: Path | None = typer.Option(None, help="Also measure this tet mesh or closed surface."),
     iterations: int = typer.Option(32, help="Iterations of each timed step."),
     repeats: int = typer.Option(5, help="Timed rounds, one step of every row each (median and minimum reported)."),
-    tune_max_tets: int = typer.Option(12_000, help="Time the automatic ρ/γ up to this many tets."),
+    tune_max_tets: int = typer.Option(1_000_000, help="Time the automatic ρ/γ up to this many tets."),
     time_limit: float = typer.Option(600.0, help="Seconds after which larger boxes are skipped."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
     precision: str = typer.Option("float32", help="float32 or float64."),
