@@ -38,6 +38,11 @@ CHUNK = 64
 # matrix, by Hadamard) below which an object's coarse system counts as singular (every vertex
 # held, or the free ones nearly coplanar): it then gets no correction.
 SINGULAR = 1e-10
+# Held vertices an object needs for a correction: held at one or two, its rotations about them are
+# resisted mostly by inertia in the coarse problem, and the coarse moves fed a rocking instead of
+# damping it (measured: spot at 1 GPa, h = 1/600 s, balanced on one vertex after landing, reached
+# 5 m/s within 0.2 s; with three or more, or none, it rests).
+MIN_HELD = 3
 
 
 @wp.func
@@ -87,8 +92,9 @@ def coarse_solve(
     ``stiffness_weights`` is K W (per vertex); the object's vertices are object_vertices[
     object_offsets[o] .. object_offsets[o + 1]], lane l of its block takes every block_dim-th from
     the l-th. Marks the free neighbours of held vertices in ``near_held`` (for coarse_move, which
-    clears them). C is zero and ``corrected[o]`` 0 when the coarse system is singular, and for an
-    object with no held vertex: its rigid modes are then resisted by inertia alone, so the coarse
+    clears them). C is zero and ``corrected[o]`` 0 when the coarse system is singular, for an
+    object held at fewer than MIN_HELD vertices, and for one with no held vertex: its rigid modes
+    are then resisted by inertia alone, so the coarse
     solve would turn the rounding noise of r (K q ≫ M q / h² for a stiff object: in float32 at
     E = 1e9 many times its weight) into a drift; its prediction already is the inertial solution
     of those modes."""
@@ -132,7 +138,7 @@ def coarse_solve(
             system[k, col] = total[upper(k, col)]
             system[col, k] = total[upper(k, col)]
     product = system[0, 0] * system[1, 1] * system[2, 2] * system[3, 3]
-    ok = total[HELD] > Real(0.0) and product > Real(0.0) and wp.determinant(system) > Real(SINGULAR) * product
+    ok = total[HELD] >= Real(MIN_HELD) and product > Real(0.0) and wp.determinant(system) > Real(SINGULAR) * product
     inverse = Mat44()
     if ok:
         inverse = wp.inverse(system)
