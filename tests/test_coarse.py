@@ -74,8 +74,8 @@ def test_coarse_move_is_the_galerkin_solution_and_lowers_the_objective():
 
 def reference_correction(model, q, q_hat, held, dt):
     """δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r per object (dense, float64; r = D (q̂ - q), the residual behind the
-    Jacobi point), zero for an object without a held vertex, and the moved Jacobi point
-    q̂ + δ - D⁻¹ A δ at the free vertices."""
+    Jacobi point), zero for an object held at fewer than three vertices (none included), and the
+    moved Jacobi point q̂ + δ - D⁻¹ A δ at the free vertices."""
     A = model.system_matrix(dt).toarray()
     D = np.diag(A)
     r = (q_hat - q) * D[:, None]
@@ -84,7 +84,7 @@ def reference_correction(model, q, q_hat, held, dt):
     for o in range(objects):
         vertices = np.flatnonzero(object_of == o)
         free = vertices[held[vertices] == 0]
-        if len(free) < len(vertices):
+        if len(vertices) - len(free) >= 3:
             W = affine_basis(model, vertices)[held[vertices] == 0]
             delta[free] = W @ np.linalg.solve(W.T @ A[np.ix_(free, free)] @ W, W.T @ r[free])
     moved_hat = np.where(held[:, None] == 0, q_hat + delta - (A @ delta) / D[:, None], q_hat)
