@@ -3,6 +3,8 @@ choice and the one way a command fails (one red sentence, exit code 2)."""
 
 from __future__ import annotations
 
+import warnings
+
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -32,8 +34,16 @@ def fail(message: str) -> None:
 
 
 def guard(action):
-    """Run ``action``; a FrepdInputError becomes one red line and exit code 2."""
-    try:
-        return action()
-    except FrepdInputError as exc:
-        fail(str(exc))
+    """Run ``action`` and return what it returns: a FrepdInputError becomes one red line and
+    exit code 2, and library warnings (re-wound tetrahedra ...) yellow lines instead of Python's
+    ``file:line: UserWarning`` output."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        try:
+            return action()
+        except FrepdInputError as exc:
+            fail(str(exc))
+        finally:
+            for warning in caught:
+                err_console.print(f"[yellow]warning:[/] {escape(str(warning.message))}", soft_wrap=True,
+                                  highlight=False)

@@ -5,29 +5,12 @@ atomically, so a refused or failed command leaves nothing behind."""
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import typer
-from rich.markup import escape
 
-from frepd.cli.app import app, console, err_console, fail, resolve_device
+from frepd.cli.app import app, console, guard, resolve_device
 from frepd.errors import FrepdInputError
-
-
-def _guard_with_warnings(action) -> None:
-    """Run ``action``: a FrepdInputError becomes one red line and exit code 2 (its text printed
-    as is, brackets included), library warnings (re-wound tetrahedra ...) yellow lines."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", UserWarning)
-        try:
-            action()
-        except FrepdInputError as exc:
-            fail(str(exc))
-        finally:
-            for warning in caught:
-                err_console.print(f"[yellow]warning:[/] {escape(str(warning.message))}", soft_wrap=True,
-                                  highlight=False)
 
 
 @app.command()
@@ -75,7 +58,7 @@ def make(
         save_frep(obj, output, mesh_file)
         console.print(f"wrote {output}: {obj.kind}, {obj.patch_count} patches, {obj.perturbation_count} perturbations")
 
-    _guard_with_warnings(action)
+    guard(action)
 
 
 def _states_for(source: Path | None, vertex_count: int):
@@ -129,7 +112,7 @@ def export_cmd(
             write_mesh(output, V, F, N)
         console.print(f"wrote {output}: {len(tess.faces)} triangles × {len(positions) if usd else 1} frame(s)")
 
-    _guard_with_warnings(action)
+    guard(action)
 
 
 @app.command()
@@ -197,4 +180,4 @@ def render(
         console.print(f"wrote {output} ({len(positions) if video else 1} frame(s), {renderer.last_ms:.1f} ms "
                       "for the last)")
 
-    _guard_with_warnings(action)
+    guard(action)
