@@ -75,3 +75,12 @@ def test_shell_with_corners_pulled_apart_stays_finite(youngs_modulus):
     case = shell(youngs_modulus, "pulled")
     for dt in (1 / 600, 1 / 10):
         checked_run(case, "chebyshev", dt, steps=6)
+
+
+def test_stiff_thin_shell_in_float64_keeps_its_energy():
+    """A 2 mm shell at 1 GPa is below float32's resolution (its membrane forces' rounding exceeds
+    its weight); in float64 its free fall under the default step never gains energy."""
+    case = shell(1e9, "drop", precision="float64")
+    run = checked_run(case, "chebyshev", 1 / 600, steps=60)
+    assert energy_bounded(case, run.energies)
+    assert np.all(np.diff(run.energies) <= 1e-9 * abs(run.energies[0]))

@@ -154,8 +154,9 @@ def test_reliability_report_puts_given_grid_rows_on_the_page(tmp_path):
     assert result.exit_code == 0, result.output
     assert json.loads(out.read_text())["grid_summary"]["cases"] == 1
     unconverged = row["unconverged_steps"]
-    assert (f"| 1e+06 | 1/60 | box | drop | direct | yes | 0 of 6 | {unconverged} | yes | 0 | "
+    assert (f"| 1e+06 | 1/60 | box | drop | direct | float32 | yes | 0 of 6 | {unconverged} | yes | 0 | "
             f"{row['height_ratio']:.4g} |") in page.read_text()
+    assert "*Not bounded*: none." in page.read_text()
     again = runner.invoke(app, ["bench", "reliability", "--no-resume", "--grid", str(out), "--corpus", str(HOSTILE),
                                 "--json", str(tmp_path / "again.json")])  # an earlier report's rows
     assert again.exit_code == 0 and json.loads((tmp_path / "again.json").read_text())["grid"] == [row], again.output

@@ -27,7 +27,8 @@ ENERGY_TOLERANCE = 1e-3  # of M·|g|·SIZE, on top of what the start stores
 # time step (s) of the one evaluation that measures the elastic energy a start holds: short enough
 # that gravity moves nothing (h²g ~ 1e-11 m)
 PROBE_DT = 1e-6
-ROW_KEYS = ("E_pa", "dt_s", "body", "start", "method", "steps", "finite", "first_non_finite_step", "failed_steps",
+ROW_KEYS = ("E_pa", "dt_s", "body", "start", "method", "precision", "steps", "finite", "first_non_finite_step",
+            "failed_steps",
             "unconverged_steps",
             "energy_bounded", "energy_rise_j", "inverted_tets", "height_ratio")  # what :func:`measure` returns
 
@@ -216,6 +217,7 @@ def measure(case: Case, method: str, dt: float, duration_s: float = DURATION_S, 
         inverted = int(np.sum(volume_ratios(case.rest, case.elements, q) <= 0))
         height = float(np.ptp(q[:, 1]) / np.ptp(case.rest[:, 1]))
     return {"E_pa": case.youngs_modulus, "dt_s": dt, "body": case.body, "start": case.start, "method": method,
+            "precision": case.model.precision,
             "steps": steps, "finite": finite, "first_non_finite_step": run.first_non_finite,
             "failed_steps": sum(bool(s.failed) for s in run.stats),
             "unconverged_steps": sum(not s.converged for s in run.stats),
@@ -227,17 +229,26 @@ def measure(case: Case, method: str, dt: float, duration_s: float = DURATION_S, 
 def grid(full: bool = False, device: str = "cpu", progress: Callable[[int, int], None] | None = None) -> list[dict]:
     """Every case of the grid (bodies × starts × E × dt × methods) measured with :func:`measure`;
     ``full`` takes E every decade and five time steps instead of the coarse 3 × 3; all four starts
-    run on the box and the shell, the dropped spot on top. ``progress(done, total)`` is called after each case."""
+    run on the box and the shell, the dropped spot on top, and the stiffest dropped shell again in
+    float64 (:func:`float64_rows`). ``progress(done, total)`` is called after each case."""
     moduli, steps = (FULL_YOUNGS_MODULI, FULL_TIME_STEPS) if full else (YOUNGS_MODULI, TIME_STEPS)
     cases = list(itertools.product(BODIES, STARTS, moduli)) + [("spot", "drop", e) for e in moduli]
-    rows, total = [], len(cases) * len(steps) * len(METHODS)
+    rows, total = [], len(cases) * len(steps) * len(METHODS) + len(METHODS)
     for body, start, youngs_modulus in cases:
         case = BUILDERS[body](youngs_modulus, start, device)
         for dt, method in itertools.product(steps, METHODS):
             rows.append(measure(case, method, dt))
             if progress is not None:
                 progress(len(rows), total)
+    rows += float64_rows(moduli, steps)
     return rows
+
+
+def float64_rows(moduli=YOUNGS_MODULI, steps=TIME_STEPS) -> list[dict]:
+    """The stiffest dropped shell at the smallest dt again in float64: in float32 the rounding
+    of its membrane forces exceeds its weight (a 2 mm sheet at 1 GPa), which float64 resolves."""
+    case = shell(max(moduli), "drop", precision="float64")
+    return [measure(case, method, min(steps)) for method in METHODS]
 
 
 def summary(rows: list[dict]) -> dict:

@@ -300,7 +300,8 @@ def markdown(report: dict) -> str:
                 "0.3 m above it; starts: dropped at rest, inverted (mirrored), crushed to 1 % (the box's height, the "
                 "shell's width) and pins pulled to three times their distance (the box's two x faces, two corners "
                 "of the shell); and the bundled spot (9621 tets) scaled to 1 m, dropped from 5 cm; 64 iterations, "
-                f"float32, on the CPU, {_number(g.get('duration_s'))} s of simulated time per case (whole steps of "
+                "float32 (and the stiffest shell in float64 too), on the CPU, "
+                f"{_number(g.get('duration_s'))} s of simulated time per case (whole steps of "
                 "dt).", "",
                 f"{g.get('finite')} of {g.get('cases')} cases finite, {g.get('energy_bounded')} with the energy "
                 f"bounded, {g.get('with_failed_steps')} with failed steps (the iteration broke down: a non-finite "
@@ -322,9 +323,17 @@ def markdown(report: dict) -> str:
                 "at the end over its rest height (an inverted or crushed stiff box, launched by the energy it stored, "
                 "may still tumble at 0.6 s, and a turned cube spans up to √3 ≈ 1.73 of its edge; a dropped stiff "
                 "box is at rest). Shells report neither (—).", "",
-                _table(["E (Pa)", "dt (s)", "body", "start", "method", "finite", "failed steps", "unconverged steps",
-                        "energy bounded", "inverted tets", "height ratio"],
+                "*Not bounded*: "
+                + ("; ".join(f"{_number(r['E_pa'])} Pa {r['body']} ({r['start']}, dt = 1/{round(1 / r['dt_s'])}, "
+                             f"{r['method']}, {r.get('precision', 'float32')}): +{_number(r['energy_rise_j'])} J"
+                             for r in grid if r["finite"] and not r["energy_bounded"]) or "none")
+                + ". A 2 mm shell at 1 GPa is below float32's resolution: the rounding of its membrane forces "
+                "(about eps·K·|x|) exceeds its weight, so the iterations have only rounding to work on; the same "
+                "case in float64 (its rows below) stays bounded.", "",
+                _table(["E (Pa)", "dt (s)", "body", "start", "method", "precision", "finite", "failed steps",
+                        "unconverged steps", "energy bounded", "inverted tets", "height ratio"],
                        [[_number(r["E_pa"]), f"1/{round(1 / r['dt_s'])}", r["body"], r["start"], r["method"],
+                         r.get("precision", "float32"),
                          "yes" if r["finite"] else f"no (step {r.get('first_non_finite_step')})",
                          f"{r['failed_steps']} of {r['steps']}", r.get("unconverged_steps", "—"),
                          "yes" if r["energy_bounded"] else "**no**",
