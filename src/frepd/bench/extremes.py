@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from importlib import resources
 
 import numpy as np
@@ -48,7 +49,7 @@ class Case:
     q: np.ndarray
     control: object
 
-    @property
+    @cached_property
     def stored_energy_j(self) -> float:
         """The elastic energy (J) the start holds with its pins at their targets, which the motion
         may release: PD's potential ½ Σ w ‖A q - P(A q)‖² over every constraint group (strain,
