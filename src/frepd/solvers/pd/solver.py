@@ -29,8 +29,9 @@ CONVERGED_RATIO = 1e-2  # relative gradient norm that counts as converged when n
 MAX_RESTARTS = 32
 # "ended above its start" (and a rise the guard counts) must exceed this fraction of the objective
 SLACK = 1e-2
-# a held vertex rests on its collider (and lifts its body in the shifted first iterate) when it
-# started within this fraction of one step's fall h²|g| of its contact target, along the normal
+# a held vertex rests on its collider (and lifts its body in the shifted first iterate) when its
+# contact target and its normal motion over the step apart from the fall (h v) are both within
+# this fraction of one step's fall h²|g| (kernels/global_step.resting); otherwise it is arriving
 RESTING_GAP = 0.1
 # a held vertex the prediction pushed deeper than this many median rest edges into its collider
 # is lifted with its body in the shifted first iterate (see kernels/global_step.shifted_start)
@@ -245,9 +246,10 @@ class PDSolver:
                              inputs=[b.energy_partials, slot], outputs=[b.sched])
 
     def _first_iterate(self, state_in: State, control: Control, dt: float, step: GlobalStep) -> None:
-        """Of the prediction (in iterates[0], contact resolved) and the shifted start (free
-        vertices moved with their component's resting held ones), keep the one with the lower objective as
-        the first iterate, evaluated (only the prediction without colliders or gravity)."""
+        """Of the prediction (in iterates[0], contact resolved) and the shifted start (each
+        component moved by the correction of its resting held vertices, or lifted rigidly out of
+        the collider at an impact: kernels/global_step.shifted_start), keep the one with the lower
+        objective as the first iterate, evaluated (only the prediction without colliders or gravity)."""
         m, g, b = self.model, self.kernels, self.buffers
         cur, prev = b.iterates
         if m.collider_count and any(m.gravity):
