@@ -1,10 +1,13 @@
 """The fused strain + volume kernel writes what the two separate projections write (float64, to
-rounding), and the eigenvalue-free rotation of the strain projection equals the polar rotation."""
+rounding), the eigenvalue-free rotation of the strain projection equals the polar rotation and an
+SVD's, and the volume projection's Newton steps on the stretch matrix equal the same steps on
+SVD singular values."""
 
 import numpy as np
 import pytest
 import warp as wp
 from conftest import box_tets
+from reference import svd_polar
 
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
@@ -133,4 +136,44 @@ def test_rotation_without_eigenvalues_equals_the_polar_rotation(precision, toler
     wp.launch(rotations, n, inputs=[a], outputs=[fast, reference])
     R = fast.numpy().astype(np.float64)
     np.testing.assert_allclose(R, reference.numpy(), rtol=0, atol=tolerance)
+    # inverted elements' rotations are ill-conditioned: the reference factors the rounded input
+    np.testing.assert_allclose(R, svd_polar(a.numpy().astype(np.float64)), rtol=0, atol=tolerance)
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=10 * tolerance)
+
+
+def _svd_volume_steps(G: np.ndarray, target: float, steps: int = 20, tolerance: float = 1e-11) -> np.ndarray:
+    """polar.volume_newton's iteration on SVD singular values: σ ← σ + c/σ with
+    c = -(Πσ - target) Πσ / ‖∇Πσ‖², until Πσ is within tolerance of the target."""
+    U, s, Vt = np.linalg.svd(G)
+    for _ in range(steps):
+        product = s.prod()
+        if abs(product - target) <= tolerance * target:
+            break
+        grad = product / s
+        s = s - (product - target) * product / (grad @ grad) / s
+    return U @ np.diag(s) @ Vt
+
+
+def test_volume_newton_equals_the_steps_on_svd_singular_values():
+    """Well-conditioned stretches 0.6 … 1.6 (det G / target inside the Newton range)."""
+    polar = kernel_module("polar", "float64")
+    t = polar.T
+
+    @wp.kernel(module="unique")
+    def project(G: wp.array(dtype=t.Mat33), target: t.Real, out: wp.array(dtype=t.Mat33)):
+        i = wp.tid()
+        out[i] = polar.volume_newton(G[i], polar.polar_rotation(G[i]), target)
+
+    rng = np.random.default_rng(11)
+    n = 300
+    Q = np.linalg.qr(rng.standard_normal((n, 3, 3)))[0] * np.sign(rng.uniform(-1, 1, (n, 1, 1)))
+    Q[np.linalg.det(Q) < 0] *= -1
+    W = np.linalg.qr(rng.standard_normal((n, 3, 3)))[0]
+    s = rng.uniform(0.6, 1.6, (n, 3))
+    G = Q @ (s[:, :, None] * np.transpose(W, (0, 2, 1)))
+    out = wp.zeros(n, dtype=t.Mat33)
+    wp.launch(project, n, inputs=[wp.array(G, dtype=t.Mat33), 1.0], outputs=[out])
+    P = out.numpy()
+    expected = np.stack([_svd_volume_steps(g, 1.0) for g in G])
+    np.testing.assert_allclose(P, expected, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.det(P), 1.0, atol=1e-10)

@@ -136,7 +136,8 @@ def test_forced_divergence_keeps_the_best_iterate():
 
 def test_step_statistics_are_complete(box_case):
     model, deformed, _, _ = box_case
-    stats = frepd.PDSolver(model, "chebyshev", iterations=32, history=True).step(
+    # the local/global split is timed in eager launches (a captured graph runs them in one go)
+    stats = frepd.PDSolver(model, "chebyshev", iterations=32, history=True, use_graph=False).step(
         model.state(deformed), model.state(), None, DT)
     d = stats.to_dict()
     for key in ("iterations", "objective", "gradient_ratio", "rho", "gamma", "restarts", "local_ms", "global_ms",

@@ -237,6 +237,10 @@ class Variant:
         self.local = LocalKernels(self.model, self.start.q) if self.model.group("volume") is not None else None
         t0 = time.perf_counter()
         self.step()
+        # the local/global split is timed in eager launches; the timed steps replay a graph
+        self.solver.use_graph = False
+        self.split = self.step()
+        self.solver.use_graph = True
         if self.local is not None:
             self.local.separate()
             self.local.fused()
@@ -263,15 +267,16 @@ class Variant:
         fastest = min(r.total_ms for r in self.runs) / k
         check_every = getattr(self.solver, "check_every", 1)  # the solver's check interval, where it has one
         nbytes = bytes_per_iteration(m, check_every=check_every)
-        local = None if median.local_ms is None else median.local_ms / (median.local_ms + median.global_ms)
+        split = self.split
+        local = None if split.local_ms is None else split.local_ms / (split.local_ms + split.global_ms)
         cpu = None if m.device.is_cuda else float(np.median(self.cpu_ms)) / k  # host CPU time means nothing on a GPU
         row = {
             "material": self.material, "vertices": int(m.particle_count), "tets": int(len(m.tets)),
             "constraints": int(m.constraint_count), "ms_per_iteration": ms, "min_ms_per_iteration": fastest,
             "ns_per_tet_iteration": 1e6 * ms / len(m.tets), "min_ns_per_tet_iteration": 1e6 * fastest / len(m.tets),
             "cpu_ms_per_iteration": cpu, "cpu_ns_per_tet_iteration": None if cpu is None else 1e6 * cpu / len(m.tets),
-            "local_ms_per_iteration": None if median.local_ms is None else median.local_ms / k,
-            "global_ms_per_iteration": None if median.global_ms is None else median.global_ms / k,
+            "local_ms_per_iteration": None if split.local_ms is None else split.local_ms / k,
+            "global_ms_per_iteration": None if split.global_ms is None else split.global_ms / k,
             "local_fraction": local,
             "build_ms": self.build_ms, "warmup_ms": self.warmup_ms,
             **(self.tuning or {"tuning_ms": None}),

@@ -2,10 +2,14 @@
 onto its constraint set, independently, and writes the result to its own slots.
 
 A constraint c reads ``A_c S_c q = Σ_j x_j c_jᵀ`` (a 3xk matrix, k <= 3) and projects it to
-``p_c``. Its slots ``slot_offset + n·c + j`` (n vertices) receive its right-hand-side
-contribution ``w_c p_c c_j`` to each of its vertices j, and ``energy[offset + c]`` receives
-``w_c/2 ‖A_c S_c q - p_c‖²``. No atomics: the global step gathers the slots of each vertex,
-so results are deterministic.
+``p_c``. Its slots ``slot_offset + n·c + j`` (n vertices) receive its force on each of its
+vertices j, ``w_c (p_c - A_c S_c q) c_j`` (minus the gradient of its energy; the right-hand-side
+contribution ``w_c p_c c_j`` minus its row of ``K q``), and ``energy[offset + c]`` receives
+``w_c/2 ‖A_c S_c q - p_c‖²``. Forces rather than right-hand sides: the global step's residual
+``b - A q`` is then the inertia term plus the gathered slots, with no product with K, and the
+difference ``p_c - A_c S_c q`` is formed where it is small (no cancellation of large terms in
+float32). No atomics: the global step gathers the slots of each vertex, so results are
+deterministic.
 """
 
 import numpy as np
@@ -24,9 +28,9 @@ STRAIN = wp.constant(0)
 VOLUME = wp.constant(1)
 INVARIANTS_MIN_RATIO = polar.INVARIANTS_MIN_RATIO
 NEWTON_LOW, NEWTON_HIGH = polar.VOLUME_NEWTON_LOW, polar.VOLUME_NEWTON_HIGH
-# tr U by Newton's method on its quartic: converged to rounding within 8 steps from sqrt(3 tr C)
+# tr U by Newton's method on its quartic: converged to rounding within 8 steps from its upper bound
 TRACE_NEWTON_STEPS = 8
-TRACE_TOLERANCE = 1.0e-7 if precision_of(__name__) == "float32" else 1.0e-15
+TRACE_TOLERANCE = 1.0e-7 if precision_of(__name__) == "float32" else 1.0e-15  # relative error of tr U
 
 
 @wp.func
@@ -38,11 +42,11 @@ def tet_gradient(q: wp.array(dtype=Vec3), tet: wp.vec4i, dm_inv: Mat33) -> Mat33
 
 
 @wp.func
-def write_tet_slots(B: Mat33, P: Mat33, w: Real, base: int, slots: wp.array(dtype=Vec3)):
-    """Right-hand-side contributions w P c_j of one tetrahedron's projection P to its 4 slots."""
-    # c_{k+1} = row k of Dm⁻¹ and c_0 = -Σ rows: row k of w Dm⁻¹ Pᵀ is the contribution
-    # w P c_{k+1} to vertex k+1, and vertex 0 gets minus their sum.
-    F = B * wp.transpose(P) * w
+def write_tet_slots(B: Mat33, G: Mat33, P: Mat33, w: Real, base: int, slots: wp.array(dtype=Vec3)):
+    """Forces w (P - G) c_j of one tetrahedron (gradient G, projection P) to its 4 slots."""
+    # c_{k+1} = row k of Dm⁻¹ and c_0 = -Σ rows: row k of w Dm⁻¹ (P - G)ᵀ is the force
+    # w (P - G) c_{k+1} on vertex k+1, and vertex 0 gets minus their sum.
+    F = B * wp.transpose(P - G) * w
     f1 = F[0]
     f2 = F[1]
     f3 = F[2]
@@ -59,21 +63,39 @@ def half_squared_distance(G: Mat33, P: Mat33, w: Real) -> Real:
 
 
 @wp.func
+def well_conditioned(volume: Real, trace: Real) -> wp.bool:
+    """det G > 0 and λmin/λmax of GᵀG certainly above INVARIANTS_MIN_RATIO, from det G and
+    tr GᵀG = ‖G‖² (the bound λmin/λmax ≥ 4 det(GᵀG) / tr(GᵀG)³)."""
+    return volume > Real(0.0) and Real(4.0) * volume * volume > Real(INVARIANTS_MIN_RATIO) * trace * trace * trace
+
+
+@wp.func
 def rotation_without_eigenvalues(G: Mat33) -> Mat33:
     """polar.polar_rotation(G) without the trigonometric eigenvalues of C = GᵀG.
 
     The invariants of U = sqrt(C) follow from those of C: i3 = det G, i1 = tr U is the largest
-    root of x⁴ - 2 I x² - 8 i3 x + (I² - 4 II) (I, II the invariants of C), found by Newton's
-    method from sqrt(3 I) ≥ i1, where the quartic is convex (monotone, quadratic convergence),
-    and i2 = (i1² - I)/2; then R = G U⁻¹ as in polar.rotation_from_invariants. The eigenvalue
+    root of f(x) = x⁴ - 2 I x² - 8 i3 x + (I² - 4 II) (I, II the invariants of C), found by
+    Newton's method from sqrt(3 I) ≥ i1 ≥ sqrt(I), where f is convex (monotone,
+    quadratic convergence; it stops once the next error, f''/(2 f') times the step squared, is
+    below the tolerance), and i2 = (i1² - I)/2; then R = G U⁻¹ with U⁻¹ = (i1 C + i3)⁻¹ (C + i2)
+    by Cayley–Hamilton, both factors symmetric and commuting (six entries each). The eigenvalue
     ratio test becomes the bound λmin/λmax ≥ 4 det C / I³; below it (and for inverted elements)
     the SVD path of polar.polar_rotation takes over."""
-    C = wp.transpose(G) * G
-    trace = C[0, 0] + C[1, 1] + C[2, 2]
-    volume = wp.determinant(G)
-    if volume <= Real(0.0) or Real(4.0) * volume * volume <= Real(INVARIANTS_MIN_RATIO) * trace * trace * trace:
+    g0 = Vec3(G[0, 0], G[1, 0], G[2, 0])
+    g1 = Vec3(G[0, 1], G[1, 1], G[2, 1])
+    g2 = Vec3(G[0, 2], G[1, 2], G[2, 2])
+    c00 = wp.dot(g0, g0)
+    c11 = wp.dot(g1, g1)
+    c22 = wp.dot(g2, g2)
+    c01 = wp.dot(g0, g1)
+    c02 = wp.dot(g0, g2)
+    c12 = wp.dot(g1, g2)
+    trace = c00 + c11 + c22
+    volume = wp.dot(g0, wp.cross(g1, g2))
+    if not well_conditioned(volume, trace):
         return polar.polar_rotation(G)
-    constant = Real(2.0) * wp.ddot(C, C) - trace * trace  # I² - 4 II, without cancellation
+    squares = c00 * c00 + c11 * c11 + c22 * c22 + Real(2.0) * (c01 * c01 + c02 * c02 + c12 * c12)
+    constant = Real(2.0) * squares - trace * trace  # I² - 4 II, without cancellation
     x = wp.sqrt(Real(3.0) * trace)
     for _ in range(TRACE_NEWTON_STEPS):
         x2 = x * x
@@ -81,11 +103,43 @@ def rotation_without_eigenvalues(G: Mat33) -> Mat33:
         df = Real(4.0) * ((x2 - trace) * x - Real(2.0) * volume)
         step = f / df
         x = x - step
-        if step <= Real(TRACE_TOLERANCE) * x:
+        if step * step * (Real(6.0) * x * x - Real(2.0) * trace) <= Real(TRACE_TOLERANCE) * x * df:
             break
     i2 = Real(0.5) * (x * x - trace)
-    eye = wp.identity(n=3, dtype=Real)
-    return G * (wp.inverse(C * x + eye * volume) * (C + eye * i2))
+    # M = i1 C + i3 I and its adjugate (symmetric)
+    m00 = x * c00 + volume
+    m11 = x * c11 + volume
+    m22 = x * c22 + volume
+    m01 = x * c01
+    m02 = x * c02
+    m12 = x * c12
+    a00 = m11 * m22 - m12 * m12
+    a01 = m02 * m12 - m01 * m22
+    a02 = m01 * m12 - m02 * m11
+    a11 = m00 * m22 - m02 * m02
+    a12 = m01 * m02 - m00 * m12
+    a22 = m00 * m11 - m01 * m01
+    scale = Real(1.0) / (m00 * a00 + m01 * a01 + m02 * a02)
+    n00 = c00 + i2
+    n11 = c11 + i2
+    n22 = c22 + i2
+    u00 = (a00 * n00 + a01 * c01 + a02 * c02) * scale
+    u01 = (a00 * c01 + a01 * n11 + a02 * c12) * scale
+    u02 = (a00 * c02 + a01 * c12 + a02 * n22) * scale
+    u11 = (a01 * c01 + a11 * n11 + a12 * c12) * scale
+    u12 = (a01 * c02 + a11 * c12 + a12 * n22) * scale
+    u22 = (a02 * c02 + a12 * c12 + a22 * n22) * scale
+    return Mat33(
+        G[0, 0] * u00 + G[0, 1] * u01 + G[0, 2] * u02,
+        G[0, 0] * u01 + G[0, 1] * u11 + G[0, 2] * u12,
+        G[0, 0] * u02 + G[0, 1] * u12 + G[0, 2] * u22,
+        G[1, 0] * u00 + G[1, 1] * u01 + G[1, 2] * u02,
+        G[1, 0] * u01 + G[1, 1] * u11 + G[1, 2] * u12,
+        G[1, 0] * u02 + G[1, 1] * u12 + G[1, 2] * u22,
+        G[2, 0] * u00 + G[2, 1] * u01 + G[2, 2] * u02,
+        G[2, 0] * u01 + G[2, 1] * u11 + G[2, 2] * u12,
+        G[2, 0] * u02 + G[2, 1] * u12 + G[2, 2] * u22,
+    )
 
 
 @wp.kernel
@@ -114,22 +168,13 @@ def project_tets(
     else:
         P = polar.project_volume(G, lim[0], lim[1])
     w = weights[c]
-    write_tet_slots(B, P, w, slot_offset + 4 * c, slots)
+    write_tet_slots(B, G, P, w, slot_offset + 4 * c, slots)
     energy[offset + c] = half_squared_distance(G, P, w)
 
 
 @wp.func
-def rotation_of(G: Mat33, C: Mat33, lam: Vec3, volume: Real) -> Mat33:
-    """polar.polar_rotation(G) from C = GᵀG, its eigenvalues lam and det G computed once."""
-    if volume > Real(0.0) and lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
-        return polar.rotation_from_invariants(G, C, lam)
-    U, s, V = polar.svd_proper(G)
-    return U * wp.transpose(V)
-
-
-@wp.func
-def volume_projection_from(G: Mat33, C: Mat33, lam: Vec3, volume: Real, R: Mat33, vmin: Real, vmax: Real) -> Mat33:
-    """polar.project_volume(G, vmin, vmax), re-using C, lam, det G and the rotation R of G.
+def volume_projection_from(G: Mat33, volume: Real, R: Mat33, vmin: Real, vmax: Real) -> Mat33:
+    """polar.project_volume(G, vmin, vmax), re-using det G and the rotation R of G.
 
     Where the volume projection uses the rotation (far from the set, or near it and well
     conditioned) det G > 0 or the far branch holds, so R is the rotation it would compute."""
@@ -138,8 +183,8 @@ def volume_projection_from(G: Mat33, C: Mat33, lam: Vec3, volume: Real, R: Mat33
         return G
     if volume < Real(NEWTON_LOW) * target or volume > Real(NEWTON_HIGH) * target:
         return R * wp.pow(target, Real(1.0 / 3.0))
-    if lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
-        return polar.volume_newton(G, R, lam, target)
+    if well_conditioned(volume, wp.ddot(G, G)):
+        return polar.volume_newton(G, R, target)
     return polar.project_volume(G, vmin, vmax)  # badly conditioned: the SVD path
 
 
@@ -162,34 +207,26 @@ def project_strain_volume(
 ):
     """Strain constraint c and, where volume_index[c] = v >= 0, volume constraint v of the
     same tetrahedron, from one G and one rotation: writes what ``project_tets`` with STRAIN
-    (over the strain group) and with VOLUME (over the volume group) write, the volume part
-    exactly and the strain part to rounding (its rotation comes from the eigenvalues of GᵀG
-    that the volume projection needs, rather than from rotation_without_eigenvalues)."""
+    (over the strain group) and with VOLUME (over the volume group) write, the strain part
+    exactly and the volume part to rounding (its rotation comes from rotation_without_eigenvalues
+    and its Newton steps from the stretch matrix, rather than from the eigenvalues of GᵀG)."""
     c = wp.tid()
     B = dm_inv[c]
     G = tet_gradient(q, tets[c], B)
     v = volume_index[c]
-    C = wp.transpose(G) * G
-    lam = Vec3()
-    volume = wp.determinant(G)
-    R = G
-    if v >= 0:
-        lam = polar.sym_eigenvalues(C)
-        R = rotation_of(G, C, lam, volume)
-    else:
-        R = rotation_without_eigenvalues(G)
+    R = rotation_without_eigenvalues(G)
     lim = strain_limits[c]
     P = R
     if lim[0] < Real(1.0) or lim[1] > Real(1.0):
         P = polar.project_strain(G, lim[0], lim[1])
     w = strain_weights[c]
-    write_tet_slots(B, P, w, strain_slot_offset + 4 * c, slots)
+    write_tet_slots(B, G, P, w, strain_slot_offset + 4 * c, slots)
     energy[strain_offset + c] = half_squared_distance(G, P, w)
     if v >= 0:
         vlim = volume_limits[v]
-        Pv = volume_projection_from(G, C, lam, volume, R, vlim[0], vlim[1])
+        Pv = volume_projection_from(G, wp.determinant(G), R, vlim[0], vlim[1])
         wv = volume_weights[v]
-        write_tet_slots(B, Pv, wv, volume_slot_offset + 4 * v, slots)
+        write_tet_slots(B, G, Pv, wv, volume_slot_offset + 4 * v, slots)
         energy[volume_offset + v] = half_squared_distance(G, Pv, wv)
 
 
@@ -237,14 +274,14 @@ def project_triangles(
     lim = limits[c]
     t0, t1 = polar.project_membrane(g0, g1, lim[0], lim[1])
     w = weights[c]
-    f1 = (t0 * B[0, 0] + t1 * B[0, 1]) * w
-    f2 = (t0 * B[1, 0] + t1 * B[1, 1]) * w
+    d0 = g0 - t0
+    d1 = g1 - t1
+    f1 = (d0 * B[0, 0] + d1 * B[0, 1]) * (-w)
+    f2 = (d0 * B[1, 0] + d1 * B[1, 1]) * (-w)
     base = slot_offset + 3 * c
     slots[base + 0] = -(f1 + f2)
     slots[base + 1] = f1
     slots[base + 2] = f2
-    d0 = g0 - t0
-    d1 = g1 - t1
     energy[offset + c] = Real(0.5) * w * (wp.dot(d0, d0) + wp.dot(d1, d1))
 
 
@@ -270,10 +307,10 @@ def project_hinges(
     if length > Real(0.0):
         target = e * (rest_curvature[c] / length)
     w = weights[c]
+    d = e - target
     base = slot_offset + 4 * c
     for j in range(4):
-        slots[base + j] = target * (k[j] * w)
-    d = e - target
+        slots[base + j] = d * (-k[j] * w)
     energy[offset + c] = Real(0.5) * w * wp.dot(d, d)
 
 
@@ -290,6 +327,6 @@ def project_attachments(
 ):
     c = wp.tid()
     target = targets[c]
-    slots[slot_offset + c] = target * weights[c]
     d = q[vertices[c]] - target
+    slots[slot_offset + c] = d * (-weights[c])
     energy[offset + c] = Real(0.5) * weights[c] * wp.dot(d, d)

@@ -1,8 +1,9 @@
 """Global step of Projective Dynamics and the per-step bookkeeping around it.
 
-One thread per vertex gathers the right-hand-side contributions its adjacent constraints
-wrote to their slots (vertex -> slot incidence lists) and its CSR row of the constant matrix; no
-atomics, so every result is deterministic. The Chebyshev schedule, the convergence checks (block
+One thread per vertex gathers the forces its adjacent constraints wrote to their slots (vertex
+-> slot incidence lists): with the inertia term they are the residual b - A q, so the Jacobi-type
+steps never multiply by K (the direct and CG steps' right-hand side also walks the vertex's CSR
+row of K); no atomics, so every result is deterministic. The Chebyshev schedule, the convergence checks (block
 reductions in a fixed order), the divergence guard, the best-iterate bookkeeping and the stop
 test all run on the device and keep their state in one small ``sched`` array: the iteration loop
 needs no host round trip (CUDA graphs, ``wp.capture_while``) and a step ends with one small read.
@@ -243,9 +244,10 @@ def residual(
     residual_sq: wp.array(dtype=Real),
     contact_force: wp.array(dtype=Vec3),
 ):
-    """r = b - A q for vertex i (r = -∇ε, N), the Jacobi point q + D⁻¹ r, and (if ``reduced``,
-    for the direct and CG steps) the right-hand side b_f - A_fh q_h of the system with the held
-    vertices (pinned, or held by contact) eliminated. Pinned vertices stay at their targets.
+    """r = b - A q for vertex i (r = -∇ε, N: the inertia term plus the gathered forces), the
+    Jacobi point q + D⁻¹ r, and (if ``reduced``, for the direct and CG steps) the right-hand
+    side b_f - A_fh q_h of the system with the held vertices (pinned, or held by contact)
+    eliminated. Pinned vertices stay at their targets.
 
     At a vertex held by contact, r is the force the collider must supply (``contact_force``); its
     Jacobi point (and its row of the reduced right-hand side, which the direct and CG steps keep)
@@ -262,21 +264,12 @@ def residual(
         residual_sq[i] = Real(0.0)
         return
     m = mass[i] * inv_dt2
-    b = s[i] * m
-    for e in range(inc_offsets[i], inc_offsets[i + 1]):
-        b = b + slots[inc_slot[e]]
     qi = q[i]
-    aq = qi * m
-    coupling = Vec3()
-    for e in range(row_offsets[i], row_offsets[i + 1]):
-        j = columns[e]
-        kq = q[j] * values[e]
-        aq = aq + kq
-        if reduced != 0:
-            if pinned[j] != 0 or contact_state[j] > 0:
-                coupling = coupling + kq
-    r = b - aq
     d = qi - s[i]
+    force = Vec3()
+    for e in range(inc_offsets[i], inc_offsets[i + 1]):
+        force = force + slots[inc_slot[e]]
+    r = force - d * m
     vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)
     rr = wp.dot(r, r)
     if contact_state[i] > 0:
@@ -291,8 +284,15 @@ def residual(
             excess = wp.max(wp.length(r - n * rn) + contact_friction[i] * rn, Real(0.0))
             rr = excess * excess
     else:
-        rhs_reduced[i] = b - coupling
         jacobi[i] = qi + r / (m + diagonal[i])
+        if reduced != 0:
+            # b_f - A_fh q_h = m s + force + (K q) over the vertices that are not held
+            b = s[i] * m + force
+            for e in range(row_offsets[i], row_offsets[i + 1]):
+                j = columns[e]
+                if pinned[j] == 0 and contact_state[j] <= 0:
+                    b = b + q[j] * values[e]
+            rhs_reduced[i] = b
     residual_sq[i] = rr
 
 

@@ -108,23 +108,39 @@ def project_strain(G: Mat33, lo: Real, hi: Real) -> Mat33:
 
 
 @wp.func
-def volume_newton(G: Mat33, R: Mat33, lam: Vec3, target: Real) -> Mat33:
-    """R·U′ for a well-conditioned G = R U (lam: eigenvalues of GᵀG): Newton steps on the
-    singular values √lam until their product is ``target``, each applied to the stretch as
-    U ← U + c U⁻¹ (see :func:`project_volume`)."""
-    U = wp.transpose(R) * G
-    U = (U + wp.transpose(U)) * Real(0.5)
-    s = Vec3(wp.sqrt(lam[0]), wp.sqrt(lam[1]), wp.sqrt(lam[2]))
+def volume_newton(G: Mat33, R: Mat33, target: Real) -> Mat33:
+    """R·U′ for a well-conditioned G = R U: Newton steps on the product of the singular values σ
+    of U until it is ``target``, each moving every σ_k by c/σ_k, i.e. U ← U + c U⁻¹ (see
+    :func:`project_volume`). The product is det U and the squared norm of its gradient
+    (σ2σ3, σ1σ3, σ1σ2) is ‖adj U‖², so with U⁻¹ = adj U / det U the step is
+    U ← U - (det U - target) adj U / ‖adj U‖²: no eigenvalues, no division but one per step,
+    and U stays symmetric (six entries)."""
+    S = wp.transpose(R) * G
+    u00 = S[0, 0]
+    u11 = S[1, 1]
+    u22 = S[2, 2]
+    u01 = Real(0.5) * (S[0, 1] + S[1, 0])
+    u02 = Real(0.5) * (S[0, 2] + S[2, 0])
+    u12 = Real(0.5) * (S[1, 2] + S[2, 1])
     for _ in range(VOLUME_PROJECTION_NEWTON_STEPS):
-        product = s[0] * s[1] * s[2]
-        excess = product - target
+        a00 = u11 * u22 - u12 * u12
+        a01 = u02 * u12 - u01 * u22
+        a02 = u01 * u12 - u02 * u11
+        a11 = u00 * u22 - u02 * u02
+        a12 = u01 * u02 - u00 * u12
+        a22 = u00 * u11 - u01 * u01
+        excess = u00 * a00 + u01 * a01 + u02 * a02 - target
         if wp.abs(excess) <= Real(VOLUME_TOLERANCE) * target:
             break
-        grad = Vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])
-        c = -excess * product / wp.dot(grad, grad)
-        s = s + Vec3(c / s[0], c / s[1], c / s[2])
-        U = U + wp.inverse(U) * c
-    return R * U
+        norm = a00 * a00 + a11 * a11 + a22 * a22 + Real(2.0) * (a01 * a01 + a02 * a02 + a12 * a12)
+        k = -excess / norm
+        u00 = u00 + k * a00
+        u11 = u11 + k * a11
+        u22 = u22 + k * a22
+        u01 = u01 + k * a01
+        u02 = u02 + k * a02
+        u12 = u12 + k * a12
+    return R * Mat33(u00, u01, u02, u01, u11, u12, u02, u12, u22)
 
 
 @wp.func
@@ -147,7 +163,7 @@ def project_volume(G: Mat33, vmin: Real, vmax: Real) -> Mat33:
         # point of the set and recovers the element.
         return polar_rotation(G) * wp.pow(target, Real(1.0 / 3.0))
     if lam[2] > Real(INVARIANTS_MIN_RATIO) * lam[0]:
-        return volume_newton(G, rotation_from_invariants(G, C, lam), lam, target)
+        return volume_newton(G, rotation_from_invariants(G, C, lam), target)
     U, s, V = svd_proper(G)
     for _ in range(VOLUME_PROJECTION_NEWTON_STEPS):
         grad = Vec3(s[1] * s[2], s[0] * s[2], s[0] * s[1])
