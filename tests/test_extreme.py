@@ -77,10 +77,14 @@ def test_shell_with_corners_pulled_apart_stays_finite(youngs_modulus):
         checked_run(case, "chebyshev", dt, steps=6)
 
 
-def test_stiff_thin_shell_in_float64_keeps_its_energy():
-    """A 2 mm shell at 1 GPa is below float32's resolution (its membrane forces' rounding exceeds
-    its weight); in float64 its free fall under the default step never gains energy."""
-    case = shell(1e9, "drop", precision="float64")
+@pytest.mark.parametrize("precision, rise", [("float32", 1e-6), ("float64", 1e-9)])
+def test_stiff_thin_shell_keeps_its_energy(precision, rise):
+    """A 2 mm shell at 1 GPa: its membrane forces are ~1e4 times its weight. Right-hand sides
+    (w p c_j, gathered and then reduced by K q) left rounding of about its weight in float32 and it
+    gained energy at every step, unconverged; forces formed per constraint (w (p - A S q) c_j) do
+    not. Its free fall under the default step never gains energy and every step converges."""
+    case = shell(1e9, "drop", precision=precision)
     run = checked_run(case, "chebyshev", 1 / 600, steps=60)
     assert energy_bounded(case, run.energies)
-    assert np.all(np.diff(run.energies) <= 1e-9 * abs(run.energies[0]))
+    assert np.all(np.diff(run.energies) <= rise * abs(run.energies[0]))
+    assert all(s.converged for s in run.stats)

@@ -6,9 +6,10 @@ on it while the collider pushes it, sliding when the tangential force leaves the
 
 import warp as wp
 
-from frepd.precision import scalar_types
+from frepd.precision import kernel_module, precision_of, scalar_types
 
 T = scalar_types(__name__)
+global_step = kernel_module("global_step", precision_of(__name__))
 Real, Vec3, Mat33 = T.Real, T.Vec3, T.Mat33
 
 PLANE = wp.constant(0)
@@ -93,8 +94,9 @@ def deepest(kinds: wp.array(dtype=wp.int32), positions: wp.array(dtype=Vec3), ro
     return best, best_dist, best_n
 
 
-@wp.kernel
-def resolve_contacts(
+@wp.func
+def resolve_contact(
+    i: int,
     q: wp.array(dtype=Vec3),
     q_previous: wp.array(dtype=Vec3),
     q_start: wp.array(dtype=Vec3),
@@ -131,7 +133,6 @@ def resolve_contacts(
     friction so far came from the force rule, and a second velocity-level impulse would count it
     twice.
     ``contact_state`` holds the collider index + 1 (0: free, -1: free again after a contact)."""
-    i = wp.tid()
     if pinned[i] != 0:
         return
     if contact_state[i] > 0:
@@ -169,3 +170,61 @@ def resolve_contacts(
     contact_target[i] = x
     contact_normal[i] = n
     contact_friction[i] = frictions[c]
+
+
+@wp.kernel
+def resolve_contacts(
+    q: wp.array(dtype=Vec3),
+    q_previous: wp.array(dtype=Vec3),
+    q_start: wp.array(dtype=Vec3),
+    pinned: wp.array(dtype=wp.int32),
+    dt: Real,
+    kinds: wp.array(dtype=wp.int32),
+    positions: wp.array(dtype=Vec3),
+    rotations: wp.array(dtype=Mat33),
+    sizes: wp.array(dtype=Vec3),
+    velocities: wp.array(dtype=Vec3),
+    frictions: wp.array(dtype=Real),
+    meshes: wp.array(dtype=wp.uint64),
+    contact_force: wp.array(dtype=Vec3),
+    contact_state: wp.array(dtype=wp.int32),
+    contact_target: wp.array(dtype=Vec3),
+    contact_normal: wp.array(dtype=Vec3),
+    contact_friction: wp.array(dtype=Real),
+):
+    """Contact of every vertex after a global step: :func:`resolve_contact`."""
+    resolve_contact(wp.tid(), q, q_previous, q_start, pinned, dt, kinds, positions, rotations, sizes, velocities,
+                    frictions, meshes, contact_force, contact_state, contact_target, contact_normal, contact_friction)
+
+
+@wp.kernel
+def combine_and_resolve(
+    q_previous: wp.array(dtype=Vec3),
+    q: wp.array(dtype=Vec3),
+    q_hat: wp.array(dtype=Vec3),
+    best: wp.array(dtype=Vec3),
+    sched: wp.array(dtype=Real),
+    relax: int,
+    q_start: wp.array(dtype=Vec3),
+    pinned: wp.array(dtype=wp.int32),
+    dt: Real,
+    kinds: wp.array(dtype=wp.int32),
+    positions: wp.array(dtype=Vec3),
+    rotations: wp.array(dtype=Mat33),
+    sizes: wp.array(dtype=Vec3),
+    velocities: wp.array(dtype=Vec3),
+    frictions: wp.array(dtype=Real),
+    meshes: wp.array(dtype=wp.uint64),
+    contact_force: wp.array(dtype=Vec3),
+    contact_state: wp.array(dtype=wp.int32),
+    contact_target: wp.array(dtype=Vec3),
+    contact_normal: wp.array(dtype=Vec3),
+    contact_friction: wp.array(dtype=Real),
+):
+    """global_step.combine and then resolve_contact of the new iterate, in one pass over the
+    vertices: both touch vertex i only. The combine writes q⁺ over q⁻; the contact acts on
+    q⁺ with q as its previous iterate (the solver then swaps the two buffers' roles)."""
+    i = wp.tid()
+    global_step.combine_vertex(i, q_previous, q, q_hat, best, sched, relax)
+    resolve_contact(i, q_previous, q, q_start, pinned, dt, kinds, positions, rotations, sizes, velocities, frictions,
+                    meshes, contact_force, contact_state, contact_target, contact_normal, contact_friction)

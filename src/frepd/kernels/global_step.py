@@ -296,8 +296,9 @@ def residual(
     residual_sq[i] = rr
 
 
-@wp.kernel
-def combine(
+@wp.func
+def combine_vertex(
+    i: int,
     q_previous: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
     q_hat: wp.array(dtype=Vec3),
@@ -305,10 +306,7 @@ def combine(
     sched: wp.array(dtype=Real),
     relax: int,
 ):
-    """Chebyshev step q⁺ = ω(γ(q̂ - q) + q - q⁻) + q⁻ (ω = 1: relaxed step; relax = 0: γ = 1),
-    written over q⁻ (each thread reads its own entries first). After a guard restart both q and
-    q⁺ return to the best iterate of the step instead."""
-    i = wp.tid()
+    """:func:`combine` for vertex i (also fused with the contact: contact.combine_and_resolve)."""
     if sched[SCHED_HOLD] != Real(0.0):
         x = best[i]
         q[i] = x
@@ -321,6 +319,21 @@ def combine(
     qp = q_previous[i]
     qi = q[i]
     q_previous[i] = (gamma * (q_hat[i] - qi) + qi - qp) * omega + qp
+
+
+@wp.kernel
+def combine(
+    q_previous: wp.array(dtype=Vec3),
+    q: wp.array(dtype=Vec3),
+    q_hat: wp.array(dtype=Vec3),
+    best: wp.array(dtype=Vec3),
+    sched: wp.array(dtype=Real),
+    relax: int,
+):
+    """Chebyshev step q⁺ = ω(γ(q̂ - q) + q - q⁻) + q⁻ (ω = 1: relaxed step; relax = 0: γ = 1),
+    written over q⁻ (each thread reads its own entries first). After a guard restart both q and
+    q⁺ return to the best iterate of the step instead."""
+    combine_vertex(wp.tid(), q_previous, q, q_hat, best, sched, relax)
 
 
 @wp.kernel

@@ -205,15 +205,30 @@ class PDSolver:
         self.graphs.clear()  # captured against the old buffers
 
     # -- kernels of one iteration ---------------------------------------------------------
-    def _contact(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float) -> None:
+    def _contact_arguments(self, q_start: wp.array, dt: float) -> tuple[list, list]:
+        """Inputs after the iterates and the outputs of the contact kernels."""
         m, b = self.model, self.buffers
+        return ([q_start, m.pinned, m.types.Real(dt), m.collider_kinds, m.collider_positions, m.collider_rotations,
+                 m.collider_sizes, m.collider_velocities, m.collider_frictions, m.collider_meshes, b.contact_force],
+                [b.contact_state, b.contact_target, b.contact_normal, b.contact_friction])
+
+    def _contact(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float) -> None:
+        if self.model.collider_count:
+            inputs, outputs = self._contact_arguments(q_start, dt)
+            self.launches.launch("contact", self.contact_kernels.resolve_contacts, self.model.particle_count,
+                                 inputs=[q, q_previous, *inputs], outputs=outputs)
+
+    def _combine(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float, step: GlobalStep) -> None:
+        """The Chebyshev combine into q_previous, with the contact of that new iterate in the same
+        pass when the model has colliders."""
+        m, b = self.model, self.buffers
+        combine = [q_previous, q, b.jacobi_point, b.best, b.sched, int(step.relaxed)]
         if m.collider_count:
-            self.launches.launch("contact", self.contact_kernels.resolve_contacts, m.particle_count,
-                                 inputs=[q, q_previous, q_start, m.pinned, m.types.Real(dt), m.collider_kinds,
-                                         m.collider_positions, m.collider_rotations, m.collider_sizes,
-                                         m.collider_velocities, m.collider_frictions, m.collider_meshes,
-                                         b.contact_force],
-                                 outputs=[b.contact_state, b.contact_target, b.contact_normal, b.contact_friction])
+            inputs, outputs = self._contact_arguments(q_start, dt)
+            self.launches.launch("combine and contact", self.contact_kernels.combine_and_resolve, m.particle_count,
+                                 inputs=[*combine, *inputs], outputs=outputs)
+        else:
+            self.launches.launch("combine", self.kernels.combine, m.particle_count, inputs=combine, outputs=[])
 
     def _evaluate(self, q: wp.array, q_start: wp.array, control: Control, dt: float, step: GlobalStep) -> None:
         """Local step and residual at iterate q: right-hand sides, Jacobi point, energy terms."""
@@ -304,10 +319,8 @@ class PDSolver:
             self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(step.chebyshev)],
                                  outputs=[b.sched])
             step.solve(cur, b.rhs, b.jacobi_point, b.contact_state)
-            self.launches.launch("combine", g.combine, m.particle_count,
-                                 inputs=[prev, cur, b.jacobi_point, b.best, b.sched, int(step.relaxed)], outputs=[])
+            self._combine(cur, prev, state_in.q, dt, step)
             cur, prev = prev, cur
-            self._contact(cur, prev, state_in.q, dt)
             if anderson is not None:
                 anderson.mix(prev, cur, b.contact_state, b.sched)
             t1 = clock()
