@@ -4,10 +4,13 @@ Boxes of n³ cubes (6 tets each, Kuhn subdivision, side 1 m) stretched and twist
 convergence test (DESIGN §5), no gravity, no contact, h = 1/30 s, float32, Chebyshev with
 fixed ρ = 0.99, γ = 0.9 (the step's parameters do not change its cost). Each row is one
 material (raw strain stiffness, or E/ν with a strain and a volume constraint per tet) and one
-vertex order; its time per iteration is the median (and the minimum) of ``repeats`` steps
-after a warm-up step, in wall-clock time and (CPU device) in process CPU time. All rows of
-one mesh are measured in interleaved rounds, so that their ratios hold on a shared machine
-whose load changes (absolute wall-clock times do not).
+vertex order (ORDERS: the mesh as built, shuffled, or shuffled then reordered by
+:func:`frepd.reorder.reorder_mesh` — the model then keeps that order — or by
+``ModelBuilder.finalize``'s default Morton order, "finalize", what a user's model gets); its
+time per iteration is the median (and the minimum) of ``repeats`` steps after a warm-up step,
+in wall-clock time and (CPU device) in process CPU time. All rows of one mesh are measured in
+interleaved rounds, so that their ratios hold on a shared machine whose load changes (absolute
+wall-clock times do not).
 
 Bytes per iteration are read from the data layout: every array each kernel of one iteration
 reads or writes, counted once per launch (an ideal cache), over the copy bandwidth of a Warp
@@ -38,7 +41,7 @@ from frepd.solvers.pd import PDSolver
 DT = 1.0 / 30.0
 RHO, GAMMA = 0.99, 0.9
 MATERIALS = {"strain": Material(stiffness=1e5), "E/nu": Material(youngs_modulus=1e5, poisson_ratio=0.3)}
-ORDERS = ("as-built", "shuffled", "morton", "rcm")
+ORDERS = ("as-built", "shuffled", "morton", "rcm", "finalize")
 DEFAULT_MAX_TETS = 110_000
 DEFAULT_TUNE_MAX_TETS = 1_000_000
 COPY_ELEMENTS = 1 << 23  # 8M vec3 (96 MB in float32) per buffer: far beyond any cache
@@ -93,7 +96,7 @@ def ordered(vertices: np.ndarray, tets: np.ndarray, order: str, seed: int = 0):
     rank = np.empty_like(perm)
     rank[perm] = np.arange(len(perm))
     X, T = vertices[perm], rank[tets][rng.permutation(len(tets))]
-    if order == "shuffled":
+    if order in ("shuffled", "finalize"):  # "finalize": the builder reorders the shuffled mesh
         return X, T
     X, T, _, _ = reorder_mesh(X, T, order)
     return X, T
@@ -137,7 +140,7 @@ def bytes_per_iteration(model, fused: bool = False, check_every: int = 1) -> int
         per += s + (2 * s if g.kind in ("strain", "volume", "membrane") else 0) + nv * vec3 + s
         total += g.count * per + (0 if shared else n * vec3)
     slots = model.slot_count
-    nnz = int(model.stiffness_matrix.nnz)
+    nnz = int(model.internal_stiffness_matrix.nnz)
     # residual: q, s, mass, pinned, contact state, incidence offsets + slots, CSR, diagonal;
     # writes Jacobi point, vertex energy, squared residual
     total += n * (2 * vec3 + s + 4 + 4 + 4 + 4 + s + vec3 + 2 * s) + slots * (4 + vec3) + nnz * (4 + s)
@@ -223,12 +226,13 @@ def timed_tuning(model, iterations: int) -> dict:
 class Variant:
     """One (mesh order, material) case of a mesh: its model, solver, start state and timings."""
 
-    def __init__(self, vertices, tets, material: str, device: str, precision: str, iterations: int, tune: bool):
+    def __init__(self, vertices, tets, material: str, device: str, precision: str, iterations: int, tune: bool,
+                 vertex_order: str = "none"):
         t0 = time.perf_counter()
         rest = normalize(vertices)
         builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
         builder.add_solid(rest, tets, MATERIALS[material])
-        self.model = builder.finalize(device=device, precision=precision)
+        self.model = builder.finalize(device=device, precision=precision, vertex_order=vertex_order)
         self.build_ms = 1e3 * (time.perf_counter() - t0)
         self.material, self.iterations = material, iterations
         self.tuning = timed_tuning(self.model, iterations) if tune else None
@@ -330,7 +334,8 @@ def run_scale(device: str = "cpu", precision: str = "float32", max_tets: int = D
                 if progress:
                     progress(f"{name}, {order}, {material}: build and warm up")
                 variants[order, material] = Variant(X, T, material, device, precision, iterations,
-                                                    len(T) <= tune_max_tets)
+                                                    len(T) <= tune_max_tets,
+                                                    "morton" if order == "finalize" else "none")
         for r in range(repeats):  # rounds over all variants: each sees the same machine load
             if progress:
                 progress(f"{name}: round {r + 1} of {repeats}")

@@ -79,7 +79,8 @@ def bench_frames(
 def bench_scale(
     max_tets: int = typer.Option(110_000, help="Largest box (tets); 1000000 for the 1M-tet box."),
     materials: str = typer.Option("strain,E/nu", help="strain (raw stiffness) and/or E/nu (strain + volume)."),
-    orders: str = typer.Option("as-built", help="Vertex orders: as-built, shuffled, morton, rcm (comma-separated)."),
+    orders: str = typer.Option("as-built", help="Vertex orders: as-built, shuffled, morton, rcm, finalize "
+                                                "(comma-separated)."),
     mesh: Path | None = typer.Option(None, help="Also measure this tet mesh or closed surface."),
     iterations: int = typer.Option(32, help="Iterations of each timed step."),
     repeats: int = typer.Option(5, help="Timed rounds, one step of every row each (median and minimum reported)."),

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from frepd import reorder
 from frepd.errors import FrepdInputError
 from frepd.physics.materials import Material
 from frepd.physics.model import AttachmentTrack, ConstraintGroup, Model
@@ -14,6 +15,7 @@ from frepd.precision import check_device, check_precision, init_warp
 from frepd.topology import boundary_faces, degenerate_triangles, tet_rest_frames
 
 COLLIDER_KINDS = {"plane": 0, "sphere": 1, "box": 2, "capsule": 3, "mesh": 4}
+VERTEX_ORDERS = (*reorder.METHODS, "none")  # ModelBuilder.finalize's vertex_order choices
 
 
 def _finite(name: str, array: np.ndarray) -> np.ndarray:
@@ -293,10 +295,17 @@ class ModelBuilder:
                            mesh_index=len(self.colliders["meshes"]) - 1)
 
     # -- finalize -------------------------------------------------------------------------
-    def finalize(self, device: str = "cpu", precision: str = "float32") -> Model:
-        """Build the Model on ``device`` ("cpu", "cuda", "cuda:0", ...) in ``precision``."""
+    def finalize(self, device: str = "cpu", precision: str = "float32", vertex_order: str = "morton") -> Model:
+        """Build the Model on ``device`` ("cpu", "cuda", "cuda:0", ...) in ``precision``.
+
+        ``vertex_order`` ("morton", "rcm" or "none"; see :mod:`frepd.reorder`) renumbers all
+        particles once, for memory locality of the iteration's gathers; the model maps every
+        per-vertex input and output back, so users keep the vertex indices they built with (see
+        :class:`~frepd.physics.model.Model` for which arrays are in which order)."""
         check_precision(precision)
         check_device(device)
+        if vertex_order not in VERTEX_ORDERS:
+            raise FrepdInputError(f"unknown vertex_order '{vertex_order}'; choose one of {', '.join(VERTEX_ORDERS)}")
         if not self.positions:
             raise FrepdInputError("the model is empty: add a solid or a shell first")
         init_warp()
@@ -324,6 +333,7 @@ class ModelBuilder:
                 np.concatenate([p["weights"] for p in parts]),
                 data,
             ))
+        order = np.arange(len(X)) if vertex_order == "none" else self._reorder(X, groups, vertex_order)
         tracks = [AttachmentTrack(s, c, t, f) for s, c, t, f in self._tracks]
         return Model(
             device=device, precision=precision, rest_positions=X, masses=masses, pinned=pinned,
@@ -331,7 +341,28 @@ class ModelBuilder:
             colliders=self.colliders,
             surface_triangles=np.concatenate(self._surface) if self._surface else np.zeros((0, 3), np.int64),
             tets=np.concatenate(self._tets) if self._tets else np.zeros((0, 4), np.int64),
+            vertex_order=order,
         )
+
+    @staticmethod
+    def _reorder(X: np.ndarray, groups: list[ConstraintGroup], method: str) -> np.ndarray:
+        """The vertex order ``method`` of the whole model (all bodies together); renames the
+        vertices of every group in place to it and sorts the elements of the element groups to
+        follow it (each group's arrays permuted together; strain and volume groups on the same
+        tets get the same order, so the fused strain+volume projection still applies). The
+        attachments keep their order: an attachment's index is the user's. Returns the order
+        (internal vertex i is the user's vertex ``order[i]``)."""
+        elements = [g.vertices for g in groups if g.kind != "attachment"]
+        order = reorder.vertex_order(X, elements, method)
+        rank = reorder.inverse_permutation(order)
+        for g in groups:
+            g.vertices = rank[g.vertices]
+            if g.kind == "attachment":
+                continue
+            e = reorder.element_order(X[order], g.vertices, method)
+            g.vertices, g.coefficients, g.weights = g.vertices[e], g.coefficients[e], g.weights[e]
+            g.data = {name: values[e] for name, values in g.data.items()}
+        return order
 
 
 def _require_positive(name: str, value: float) -> None:

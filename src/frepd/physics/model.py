@@ -13,6 +13,7 @@ import warp as wp
 
 from frepd.errors import FrepdInputError
 from frepd.precision import kernel_module, types_of
+from frepd.reorder import inverse_permutation
 
 PLANE_KIND = 0  # frepd.kernels.contact.PLANE (the builder's COLLIDER_KINDS["plane"])
 
@@ -113,29 +114,38 @@ CONSTRAINT_KINDS: dict[str, ConstraintKind] = {
 
 
 class State:
-    """Positions ``q`` (N×3, m) and velocities ``v`` (N×3, m/s) on the model's device."""
+    """Positions ``q`` (N×3, m) and velocities ``v`` (N×3, m/s) on the model's device, in the
+    model's internal vertex order; ``vertex_rank`` (N,) maps them back: the user's vertex u is
+    internal vertex ``vertex_rank[u]``."""
 
-    def __init__(self, q: wp.array, v: wp.array):
+    def __init__(self, q: wp.array, v: wp.array, vertex_rank: np.ndarray):
         self.q = q
         self.v = v
+        self.vertex_rank = vertex_rank
 
     def positions(self) -> np.ndarray:
-        return self.q.numpy().astype(np.float64)
+        """Positions (N×3, m, float64) in the user's vertex order."""
+        return self.q.numpy()[self.vertex_rank].astype(np.float64)
 
     def velocities(self) -> np.ndarray:
-        return self.v.numpy().astype(np.float64)
+        """Velocities (N×3, m/s, float64) in the user's vertex order."""
+        return self.v.numpy()[self.vertex_rank].astype(np.float64)
 
 
 class Control:
     """Time-varying inputs: targets of hard pins (N×3, only pinned rows matter) and of soft
-    attachments (A×3), both in m. Set them each step or fill them from keyframes."""
+    attachments (A×3), both in m. Set them each step or fill them from keyframes. The device
+    arrays are in the model's internal order (``vertex_order``: internal vertex i is the user's
+    vertex ``vertex_order[i]``); the setters take the user's order."""
 
-    def __init__(self, pin_targets: wp.array, attachment_targets: wp.array):
+    def __init__(self, pin_targets: wp.array, attachment_targets: wp.array, vertex_order: np.ndarray):
         self.pin_targets = pin_targets
         self.attachment_targets = attachment_targets
+        self.vertex_order = vertex_order
 
     def set_pin_targets(self, targets: np.ndarray) -> None:
-        self.pin_targets.assign(np.asarray(targets, dtype=np.float64))
+        """Targets (N×3, m) of the pinned vertices, one row per vertex in the user's order."""
+        self.pin_targets.assign(np.asarray(targets, dtype=np.float64)[self.vertex_order])
 
     def set_attachment_targets(self, targets: np.ndarray) -> None:
         self.attachment_targets.assign(np.asarray(targets, dtype=np.float64).reshape(-1, 3))
@@ -144,7 +154,20 @@ class Control:
 class Model:
     """Static simulation data on one device: rest shape, masses, constraints, the constant
     matrix ``K = Σ w_c S_cᵀ A_cᵀ A_c S_c`` (CSR; the solver adds M/h²), vertex→slot
-    incidences, pins and colliders. Built by :class:`frepd.physics.builder.ModelBuilder`."""
+    incidences, pins and colliders. Built by :class:`frepd.physics.builder.ModelBuilder`.
+
+    Two vertex orders. The builder may renumber the particles for memory locality: internal
+    vertex i is the user's vertex ``vertex_order[i]``, and the user's vertex u is internal vertex
+    ``vertex_rank[u]``. In the USER's order (the indices the model was built with): the host
+    arrays ``rest_positions``, ``masses``, ``pinned_mask``, ``free_indices``, ``tets`` and
+    ``surface_triangles`` (in the builder's element order), ``attachment_vertices``, the host
+    matrices ``stiffness_matrix`` and ``system_matrix(dt)``, and everything passed to or read
+    from :meth:`state`, :class:`State`'s ``positions()`` / ``velocities()``,
+    :meth:`Control.set_pin_targets`, :meth:`set_pinned` and :meth:`set_attachments`. In the
+    INTERNAL order: every device array (``State.q`` / ``State.v``, ``Control.pin_targets``,
+    ``mass``, ``pinned``, ``free``, the CSR, incidences and components, ``device_groups``), the
+    vertex indices of ``groups`` (whose elements are sorted to follow the vertices; attachments
+    keep the order they were added in), and the ``internal_*`` host arrays."""
 
     def __init__(
         self,
@@ -161,12 +184,19 @@ class Model:
         colliders: dict,
         surface_triangles: np.ndarray,
         tets: np.ndarray,
+        vertex_order: np.ndarray,
     ):
+        """``rest_positions``, ``masses``, ``pinned``, ``surface_triangles`` and ``tets`` in the
+        user's order; ``groups`` in the internal order ``vertex_order`` (see the class)."""
         self.device = wp.get_device(device)
         self.precision = precision
         self.types = types_of(precision)
+        self.vertex_order = np.asarray(vertex_order, dtype=np.int64)
+        self.vertex_rank = inverse_permutation(self.vertex_order)
         self.rest_positions = rest_positions
         self.masses = masses
+        self.internal_rest_positions = rest_positions[self.vertex_order]
+        self.internal_masses = masses[self.vertex_order]
         self.groups = groups
         self.attachment_tracks = attachment_tracks
         self.gravity = gravity
@@ -177,7 +207,7 @@ class Model:
         self.version = 0
         self._colliders_host = colliders
         self._collider_meshes = []
-        self.mass = self._array(masses, self.types.Real)
+        self.mass = self._array(self.internal_masses, self.types.Real)
         self._upload_groups()
         self._upload_colliders()
         self._pinned_host = np.zeros(self.particle_count, dtype=np.int32)
@@ -284,19 +314,25 @@ class Model:
     # -- pins and weights -----------------------------------------------------------------
     @property
     def pinned_mask(self) -> np.ndarray:
+        """Which vertices are hard pins (N,) bool, in the user's order."""
+        return self._pinned_host[self.vertex_rank].astype(bool)
+
+    @property
+    def internal_pinned_mask(self) -> np.ndarray:
+        """Which vertices are hard pins (N,) bool, in the internal order."""
         return self._pinned_host.astype(bool)
 
     def set_pinned(self, indices) -> None:
-        """Make exactly the vertices ``indices`` hard pins (the solver refactorises)."""
+        """Make exactly the vertices ``indices`` (user's order) hard pins (the solver refactorises)."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         if idx.size and (idx.min() < 0 or idx.max() >= self.particle_count):
             raise FrepdInputError(f"pin index out of range [0, {self.particle_count})")
         mask = np.zeros(self.particle_count, dtype=np.int32)
-        mask[idx] = 1
+        mask[self.vertex_rank[idx]] = 1
         self._pinned_host = mask
         self.pinned = self._array(mask, wp.int32)
-        self.free_indices = np.flatnonzero(mask == 0)
-        self.free = self._array(self.free_indices.astype(np.int32), wp.int32)
+        self.free_indices = np.flatnonzero(mask[self.vertex_rank] == 0)
+        self.free = self._array(np.flatnonzero(mask == 0).astype(np.int32), wp.int32)
         self.version += 1
 
     def set_weights(self, kind: str, weights) -> None:
@@ -310,8 +346,14 @@ class Model:
         self.assemble()
         self.version += 1
 
+    @property
+    def attachment_vertices(self) -> np.ndarray:
+        """The vertex (user's order) of every soft attachment (A,), in the order they were added."""
+        g = self.group("attachment")
+        return np.zeros(0, np.int64) if g is None else self.vertex_order[g.vertices[:, 0]]
+
     def set_attachments(self, vertices, weights) -> None:
-        """Re-target every soft attachment: ``vertices`` (A,) global particle indices and
+        """Re-target every soft attachment: ``vertices`` (A,) global particle indices (user's order) and
         ``weights`` (A,) in N/m (>= 0; 0 switches one off), in the order they were added; A is
         the count built. Rebuilds the matrix and bumps ``version``."""
         g = self.group("attachment")
@@ -326,7 +368,7 @@ class Model:
             raise FrepdInputError("attachment weights must be finite values >= 0 (N/m)")
         if count == 0:
             return
-        g.vertices = idx.astype(np.int64)[:, None]
+        g.vertices = self.vertex_rank[idx.astype(np.int64)][:, None]
         g.weights = w
         self.device_groups["attachment"] = self._upload_group(g)
         self.assemble()
@@ -361,7 +403,7 @@ class Model:
         K = K.tocsr()
         K.sum_duplicates()
         K.sort_indices()
-        self.stiffness_matrix = K
+        self.internal_stiffness_matrix = K
         vertex_of_slot = cat(slot_vertex, np.int64)
         order = np.argsort(vertex_of_slot, kind="stable")
         inc_offsets = np.zeros(n + 1, dtype=np.int32)
@@ -383,20 +425,35 @@ class Model:
         self.component_offsets = self._array(component_offsets, wp.int32)
         self.component_vertices = self._array(np.argsort(labels, kind="stable").astype(np.int32), wp.int32)
 
+    @property
+    def stiffness_matrix(self) -> sp.csr_matrix:
+        """K (float64, host) in the user's order: a permuted copy of ``internal_stiffness_matrix``
+        (made on each access, unless the model kept the user's order)."""
+        K = self.internal_stiffness_matrix
+        if np.array_equal(self.vertex_order, np.arange(self.particle_count)):
+            return K
+        return K[self.vertex_rank][:, self.vertex_rank].tocsr()
+
     def system_matrix(self, dt: float) -> sp.csr_matrix:
-        """A = K + M/h² (float64, host, all vertices)."""
+        """A = K + M/h² (float64, host, all vertices) in the user's order."""
         return (self.stiffness_matrix + sp.diags(self.masses / dt**2)).tocsr()
+
+    def internal_system_matrix(self, dt: float) -> sp.csr_matrix:
+        """A = K + M/h² (float64, host, all vertices) in the internal order."""
+        return (self.internal_stiffness_matrix + sp.diags(self.internal_masses / dt**2)).tocsr()
 
     # -- states and controls --------------------------------------------------------------
     def state(self, positions: np.ndarray | None = None, velocities: np.ndarray | None = None) -> State:
-        """A State at ``positions`` (default: rest) with ``velocities`` (default: zero)."""
+        """A State at ``positions`` (N×3 m, user's order; default: rest) with ``velocities``
+        (N×3 m/s, user's order; default: zero)."""
         q = self.rest_positions if positions is None else np.asarray(positions, dtype=np.float64)
         v = np.zeros_like(self.rest_positions) if velocities is None else np.asarray(velocities, np.float64)
         if q.shape != self.rest_positions.shape or v.shape != q.shape:
             raise FrepdInputError(f"state arrays must have shape {self.rest_positions.shape}")
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
             raise FrepdInputError("state positions and velocities must be finite (found NaN or inf)")
-        return State(self._array(q, self.types.Vec3), self._array(v, self.types.Vec3))
+        t, order = self.types, self.vertex_order
+        return State(self._array(q[order], t.Vec3), self._array(v[order], t.Vec3), self.vertex_rank)
 
     def attachment_targets_at(self, time: float) -> np.ndarray:
         g = self.group("attachment")
@@ -411,8 +468,9 @@ class Model:
         """A Control with pins at their rest positions and attachments at their keyframes."""
         t = self.types
         return Control(
-            self._array(self.rest_positions, t.Vec3),
+            self._array(self.internal_rest_positions, t.Vec3),
             self._array(self.attachment_targets_at(time), t.Vec3),
+            self.vertex_order,
         )
 
     def update_control(self, control: Control, time: float) -> None:

@@ -121,7 +121,7 @@ class SceneSim:
         self.model = builder.finalize(device=self.device, precision=sim.precision)
         self.solver = self._make_solver()
         g = self.model.group("attachment")
-        self._attach_vertices = np.zeros(0, np.int64) if g is None else g.vertices[:, 0].copy()
+        self._attach_vertices = self.model.attachment_vertices  # user's order, as set_attachments takes them
         self._attach_weights = np.zeros(0) if g is None else g.weights.copy()
         self._attach_targets = np.zeros((len(self._attach_vertices), 3))
         for h in self.handles:
@@ -422,10 +422,12 @@ class SceneSim:
 
     # -- checkpoints ----------------------------------------------------------------------
     def checkpoint(self) -> dict[str, np.ndarray]:
-        """Everything that determines the future: positions, velocities (raw device precision),
-        frame, (ρ, γ), attachment vertices, weights and targets."""
+        """Everything that determines the future: positions, velocities (raw device precision,
+        user's vertex order, like everything else in it), frame, (ρ, γ), attachment vertices,
+        weights and targets."""
         rho, gamma = self.tune()
-        return {"q": self.state.q.numpy(), "v": self.state.v.numpy(), "frame": np.int64(self.frame),
+        rank = self.model.vertex_rank
+        return {"q": self.state.q.numpy()[rank], "v": self.state.v.numpy()[rank], "frame": np.int64(self.frame),
                 "rho": np.float64(rho), "gamma": np.float64(gamma),
                 "attach_vertices": self._attach_vertices.copy(), "attach_weights": self._attach_weights.copy(),
                 "attach_targets": self._attach_targets.copy(), "grabbed": np.asarray(self._grabbed, bool)}

@@ -104,7 +104,7 @@ def capture_frame(sim, number: int, stats: list, sim_ms: float, sim_cpu_ms: floa
     group = model.group("attachment")
     if group is not None:
         active = group.weights > 0
-        attached = q[group.vertices[active, 0]]
+        attached = q[model.attachment_vertices[active]]
         targets = sim.control.attachment_targets.numpy().astype(np.float64).reshape(-1, 3)[active]
     return SimFrame(
         number=number, time=float(sim.time), positions=q, stats=stats, sim_ms=sim_ms, sim_cpu_ms=sim_cpu_ms,

@@ -29,8 +29,8 @@ class CoarseCorrection:
             return
         object_of = m.vertex_component.numpy()
         objects = m.component_count
-        x = m.rest_positions.astype(np.float64)
-        weight = np.maximum(m.masses, 0.0) + 1e-30  # pinned vertices may carry no mass
+        x = m.internal_rest_positions.astype(np.float64)
+        weight = np.maximum(m.internal_masses, 0.0) + 1e-30  # pinned vertices may carry no mass
         centres = np.stack([np.bincount(object_of, weight * x[:, a], objects) for a in range(3)], 1)
         centres /= np.bincount(object_of, weight, objects)[:, None]
         offsets = x - centres[object_of]
@@ -38,7 +38,7 @@ class CoarseCorrection:
         self.offsets = wp.array(offsets, dtype=t.Vec3, device=dev)
         # K [1, w] in float64: K W vanishes in an object's interior (the patch test), so summing it
         # from the rounded CSR on the device would leave only rounding noise there
-        stiffness_weights = m.stiffness_matrix @ np.hstack([np.ones((len(x), 1)), offsets])
+        stiffness_weights = m.internal_stiffness_matrix @ np.hstack([np.ones((len(x), 1)), offsets])
         self.stiffness_weights = wp.array(stiffness_weights, dtype=t.Vec4, device=dev)
         self.coefficients = wp.zeros((objects, 4), dtype=t.Vec3, device=dev)
         self.corrected = wp.zeros(objects, dtype=wp.int32, device=dev)

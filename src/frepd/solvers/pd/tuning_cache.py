@@ -2,7 +2,7 @@
 settings starts at once.
 
 One JSON file per tuning under ``<cache dir>/tuning/<key>.json``; the key is a SHA-256 of
-everything the tuned values depend on: the model (rest positions, tets, masses, pins, every
+everything the tuned values depend on: the model (its vertex order, rest positions, tets, masses, pins, every
 constraint group's vertices, coefficients, weights and projection data, attachment targets at
 t = 0, gravity, damping, the colliders' kinds, poses, frictions and mesh geometry), its
 precision and device, the solver settings the caller passes (dt, method, budget, delay, guard,
@@ -53,8 +53,8 @@ def model_digest(model: Model) -> str:
     """SHA-256 (hex) of everything about ``model`` a tuning depends on (module docstring)."""
     digest = hashlib.sha256()
     digest.update(f"{model.precision}|{model.device.alias}|{model.device.name}|{model.damping!r}".encode())
-    for value in (model.rest_positions, model.tets, model.masses, model.pinned_mask, model.gravity,
-                  model.attachment_targets_at(0.0)):
+    for value in (model.vertex_order, model.rest_positions, model.tets, model.masses, model.pinned_mask,
+                  model.gravity, model.attachment_targets_at(0.0)):
         _update(digest, value)
     for group in model.groups:
         digest.update(group.kind.encode())

@@ -17,7 +17,7 @@ from frepd.solvers.pd.steps.held import HeldSetCache
 
 def _reduced_matrix(model: Model, dt: float, held: np.ndarray):
     keep = sp.diags((~held).astype(float))
-    reduced = (keep @ model.system_matrix(dt) @ keep + sp.diags(held.astype(float))).tocoo()
+    reduced = (keep @ model.internal_system_matrix(dt) @ keep + sp.diags(held.astype(float))).tocoo()
     blocks = reduced.data[:, None, None] * np.eye(3)[None]
     dev = model.device
     matrix = wps.bsr_from_triplets(

@@ -16,7 +16,7 @@ from frepd.solvers.pd.steps.held import HeldSetCache
 
 def _factorise(model: Model, dt: float, held: np.ndarray):
     free = np.flatnonzero(~held)
-    A = model.system_matrix(dt)
+    A = model.internal_system_matrix(dt)
     return free, spla.splu(A[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A")
 
 

@@ -22,7 +22,7 @@ class HeldSetCache:
         self._entries: OrderedDict = OrderedDict()
 
     def get(self, model: Model, dt: float, contact_state: wp.array | None):
-        held = model.pinned_mask.copy()
+        held = model.internal_pinned_mask  # a fresh array, in the device arrays' order
         if contact_state is not None and model.collider_count:
             held |= contact_state.numpy() > 0
         key = (model.version, dt, np.packbits(held).tobytes())
