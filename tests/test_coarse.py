@@ -21,7 +21,9 @@ def two_boxes(precision="float64", device="cpu", shifts=(0.0, 2.0)):
     for shift in shifts:
         rest, tets = box_tets(3, size=(0.5, 1.0, 0.4))
         builder.add_solid(rest + [shift, 0.6, 0.0], tets, frepd.Material(youngs_modulus=1e6, density=1000))
-    return builder.finalize(device, precision)
+    # the coarse correction is driven with device arrays in the model's internal order, built
+    # from the host (user-order) arrays: the user's order keeps the two the same
+    return builder.finalize(device, precision, vertex_order="none")
 
 
 def affine_basis(model, vertices):

@@ -16,7 +16,9 @@ def _model(solids, precision="float64"):
     for offset, material in solids:
         X, T = box_tets(3)
         builder.add_solid(X + offset, T, material)
-    return builder.finalize(device="cpu", precision=precision)
+    # the kernels are driven with the model's internal arrays and its element layout per box
+    # checked: the user's order keeps both aligned with the host arrays
+    return builder.finalize(device="cpu", precision=precision, vertex_order="none")
 
 
 def _deformed(model, seed: int) -> np.ndarray:

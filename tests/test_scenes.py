@@ -164,7 +164,8 @@ keys = [{ t = 1.0, translate = [0.0, 0.1, 0.0], rotate_deg = [90, 0, 0] }]
     with pytest.raises(FrepdInputError, match="grab slots are in use"):
         sim.grab(7, X[7])
     g = sim.model.group("attachment")
-    assert g.vertices[sim.grab_slots.start + slot, 0] == vertex and g.weights[sim.grab_slots.start + slot] == 1e3
+    assert sim.model.attachment_vertices[sim.grab_slots.start + slot] == vertex  # the group's are internal
+    assert g.weights[sim.grab_slots.start + slot] == 1e3
     sim.move_grab(slot, X[vertex] + (0, 0.1, 0))
     sim.release(slot)
     assert sim.model.group("attachment").weights[sim.grab_slots.start + slot] == 0
