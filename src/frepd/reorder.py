@@ -12,10 +12,11 @@ in the mesh are neighbours in memory. Two orders of the vertices:
 Elements are then sorted by the Morton code of their centroids (or by their smallest new
 vertex index, for RCM), so consecutive elements share vertices.
 
-Wiring it into a builder: ``order = vertex_order(X, [tets, triangles, ...])``, ``rank =
-inverse_permutation(order)``; the model stores ``X[order]``, masses ``[order]``, every element
-and pin/attachment index array through ``rank[...]`` (elements re-sorted with
-:func:`element_order`), and maps positions back to the user's order with ``q[rank]``.
+``ModelBuilder.finalize(vertex_order=...)`` applies this to every model: ``order =
+vertex_order(X, [tets, triangles, hinges])``, ``rank = inverse_permutation(order)``; the
+device holds ``X[order]``, masses ``[order]``, every element and pin/attachment index through
+``rank[...]`` (elements re-sorted with :func:`element_order`), and the Model, State and
+Control map positions back to the user's order with ``q[rank]`` (see ``frepd.physics.model.Model``).
 """
 
 from __future__ import annotations
