@@ -108,6 +108,21 @@ def resting(q_first: Vec3, s: Vec3, q_start: Vec3, n: Vec3, fall: Vec3, resting_
             and wp.abs(wp.dot(s - q_start - fall, n)) <= resting_gap)
 
 
+@wp.func
+def longer(a: Vec3, b: Vec3) -> wp.bool:
+    """|a| > |b|, ties broken by the components (x, then y, then z): the longest of a set of
+    vectors is then the same whatever order they come in (the vertex order is the builder's)."""
+    la = wp.dot(a, a)
+    lb = wp.dot(b, b)
+    if la != lb:
+        return la > lb
+    if a[0] != b[0]:
+        return a[0] > b[0]
+    if a[1] != b[1]:
+        return a[1] > b[1]
+    return a[2] > b[2]
+
+
 @wp.kernel
 def held_shift(
     component_offsets: wp.array(dtype=wp.int32),
@@ -126,7 +141,7 @@ def held_shift(
     component c that rest on a collider, lift[c] = 0. Where none rests but some arrive (an
     impact), shift[c] is the largest normal part of their corrections and lift[c] = 1: the rigid
     lift out of the collider, the stiff limit of an impact. Zero shift if no vertex touches. One
-    thread per component, its vertices in a fixed order (deterministic)."""
+    thread per component; the largest is found independently of the vertex order (:func:`longer`)."""
     c = wp.tid()
     rest = Vec3()
     impact = Vec3()
@@ -136,11 +151,11 @@ def held_shift(
             n = contact_normal[i]
             correction = q_first[i] - s[i]
             if resting(q_first[i], s[i], q_start[i], n, fall, resting_gap):
-                if wp.dot(correction, correction) > wp.dot(rest, rest):
+                if longer(correction, rest):
                     rest = correction
             else:
                 normal_part = n * wp.dot(correction, n)
-                if wp.dot(normal_part, normal_part) > wp.dot(impact, impact):
+                if longer(normal_part, impact):
                     impact = normal_part
     lifted = 0
     if wp.dot(rest, rest) == Real(0.0) and wp.dot(impact, impact) > Real(0.0):
