@@ -324,3 +324,31 @@ def test_fused_strain_volume_launch_equals_two_launches():
     assert volume.count == model.group("strain").count and np.any(energy[-volume.count:] > 0)
     np.testing.assert_allclose(fused_energy, energy, rtol=1e-10, atol=1e-12 * energy.max())
     np.testing.assert_allclose(fused_slots, slots, rtol=1e-10, atol=1e-10 * np.abs(slots).max())
+
+
+@pytest.mark.parametrize("tolerance", [None, 1e-2])
+@pytest.mark.parametrize("method", ["chebyshev", "jacobi"])
+def test_cpu_graph_equals_eager_launches(method, tolerance):
+    """On the CPU the loop replays Warp's recorded operation stream (with a tolerance: the
+    ``capture_while`` loop); it gives bitwise what the eager launches give, steps after step, on
+    a box dropped onto the ground with friction (the fused combine + contact) and pins."""
+    rest, tets = box_tets(3, size=(0.4, 0.4, 0.4))
+    builder = frepd.ModelBuilder()
+    builder.add_solid(rest + [0.0, 0.21, 0.0], tets, frepd.Material(youngs_modulus=1e5, density=500))
+    builder.add_ground(0.0, friction=0.5)
+    builder.pin([0])
+    model = builder.finalize("cpu", "float32")
+    runs = {}
+    for graph in (True, False):
+        solver = frepd.PDSolver(model, method, iterations=24, tolerance=tolerance, use_graph=graph, history=True)
+        a, b = model.state(), model.state()
+        stats = []
+        for _ in range(12):
+            stats.append(solver.step(a, b, None, 1 / 60))
+            a, b = b, a
+        runs[graph] = (a.q.numpy(), a.v.numpy(), [s.energy for s in stats], [s.iterations for s in stats])
+        assert (len(solver.graphs) > 0) == graph
+    assert a.positions()[:, 1].min() < 0.02  # it reached the ground
+    (q_graph, v_graph, *histories_graph), (q_eager, v_eager, *histories_eager) = runs[True], runs[False]
+    assert np.array_equal(q_graph, q_eager) and np.array_equal(v_graph, v_eager)
+    assert histories_graph == histories_eager  # every check's objective, iterations per step
