@@ -53,10 +53,12 @@ def test_bytes_per_iteration_counts_the_layout():
     builder = ModelBuilder(gravity=(0, 0, 0))
     builder.add_solid(X, T, Material(stiffness=1e5))
     model = builder.finalize(precision="float32")
-    n, m, nnz = model.particle_count, len(T), model.stiffness_matrix.nnz
+    n, m = model.particle_count, len(T)
     # per tet: tets 16 + Dm⁻¹ 36 + weight 4 + limits 8 + 4 slots 48 + energy 4; q read once
     local = m * 116 + n * 12
-    residual = n * (24 + 4 + 16 + 4 + 12 + 8) + 4 * m * 16 + nnz * 8
+    # per vertex: q, s 24 + mass 4 + pinned, contact state, incidence offset 12 + diagonal 4 +
+    # Jacobi point 12 + energy, residual 8; per slot: index 4 + force 12
+    residual = n * (24 + 4 + 12 + 4 + 12 + 8) + 4 * m * 16
     check = m * 4 + 2 * n * 4 + 2 * n * 12
     assert bytes_per_iteration(model) == local + residual + check + 4 * n * 12
     assert bytes_per_iteration(model, check_every=8) == local + residual + check / 8 + 4 * n * 12
@@ -72,6 +74,7 @@ def test_bench_frames_json(tmp_path):
     (row,) = doc["rows"]
     assert row["test"] == 3 and row["patches"] == 200 and row["perturbations"] == 664
     assert row["iterations"] == 64 and row["particles"] == 121 and row["pinned"] == 11
+    assert row["surface_patch_gap_m"] < 0.02 * row["size_m"]  # the surface follows the particles
     assert row["constraints"] == sum(row["constraint_kinds"].values()) > 0
     for key in ("simulation_ms", "tessellation_ms", "render_ms", "tuning_ms", "first_frame_ms", "simulation_cpu_ms",
                 "tessellation_cpu_ms", "render_cpu_ms"):

@@ -80,7 +80,7 @@ def run_test(test: int, device: str, precision: str, frames: int, warmup: int) -
         stats = solver.step(state, spare, control, DT)
         state, spare = spare, state
         marks.append((time.perf_counter(), time.process_time()))
-        field.update_frames(state.q)
+        field.update_frames(state.positions())  # the object's vertex order (the model's may differ)
         tessellator.run()
         tessellator.positions.numpy()  # waits for the device
         marks.append((time.perf_counter(), time.process_time()))
@@ -93,6 +93,14 @@ def run_test(test: int, device: str, precision: str, frames: int, warmup: int) -
                 times[f"{p}_ms"].append(1e3 * (b[0] - a[0]))
                 times[f"{p}_cpu_ms"].append(1e3 * (b[1] - a[1]))
     q = state.positions()
+    # the tessellated surface follows the simulated particles: the largest distance (m) between
+    # a patch's sample centroid and its base triangle's centroid (the frames were once fed the
+    # model's internal vertex order, a scrambled surface of the same extent)
+    samples = tessellator.positions.numpy().astype(np.float64)
+    patch_of = tessellator.sample_patch.numpy()
+    centroids = np.stack([np.bincount(patch_of, samples[:, k]) for k in range(3)], 1)
+    centroids /= np.bincount(patch_of)[:, None]
+    patch_gap = float(np.linalg.norm(centroids - q[obj.triangles].mean(axis=1), axis=1).max())
     median = {k: float(np.median(v)) for k, v in times.items()}
     if model.device.is_cuda:  # host CPU time says nothing about GPU work
         median = {k: (None if "cpu" in k else v) for k, v in median.items()}
@@ -108,6 +116,7 @@ def run_test(test: int, device: str, precision: str, frames: int, warmup: int) -
         "setup_ms": setup_ms, "tuning_ms": tuning_ms, "first_frame_ms": first_frame_ms,
         "rho": stats.rho, "gamma": stats.gamma,
         "lowest_point_m": float(q[:, 1].min()), "finite": bool(np.all(np.isfinite(q))),
+        "surface_patch_gap_m": patch_gap, "size_m": size,
         "image_mean": float(np.asarray(image, dtype=np.float64).mean()),
     }
 

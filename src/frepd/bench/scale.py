@@ -140,10 +140,9 @@ def bytes_per_iteration(model, fused: bool = False, check_every: int = 1) -> int
         per += s + (2 * s if g.kind in ("strain", "volume", "membrane") else 0) + nv * vec3 + s
         total += g.count * per + (0 if shared else n * vec3)
     slots = model.slot_count
-    nnz = int(model.internal_stiffness_matrix.nnz)
-    # residual: q, s, mass, pinned, contact state, incidence offsets + slots, CSR, diagonal;
-    # writes Jacobi point, vertex energy, squared residual
-    total += n * (2 * vec3 + s + 4 + 4 + 4 + 4 + s + vec3 + 2 * s) + slots * (4 + vec3) + nnz * (4 + s)
+    # residual: q, s, mass, pinned, contact state, incidence offsets + the slots' forces, diagonal;
+    # writes Jacobi point, vertex energy, squared residual (no CSR: the slots hold forces)
+    total += n * (2 * vec3 + s + 4 + 4 + 4 + s + vec3 + 2 * s) + slots * (4 + vec3)
     # convergence check: energy and residual sums, best iterate (read q, write best)
     total += (model.constraint_count * s + 2 * n * s + 2 * n * vec3) / check_every
     total += 4 * n * vec3  # Chebyshev combine: three reads, one write
