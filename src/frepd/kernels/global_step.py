@@ -43,7 +43,9 @@ SCHED_GAVE_UP = wp.constant(23)  # the guard ran out of restarts
 SCHED_BEST_GRADIENT = wp.constant(24)
 SCHED_PREDICTION_ENERGY = wp.constant(25)  # objective of the prediction as the first iterate
 SCHED_SHIFTED_ENERGY = wp.constant(26)  # objective of the shifted start (see shifted_start)
-SCHED_SIZE = 27
+SCHED_SEQUENCE_FIRST_CHECK = wp.constant(27)  # first history entry of the current Chebyshev sequence
+SCHED_SEQUENCE_MIN_CHECK = wp.constant(28)  # history entry of the sequence minimum (before the first: its start)
+SCHED_SIZE = 29
 
 # Layout of the per-step parameters ``params`` (set from the host before each step).
 PARAM_RHO = wp.constant(0)
@@ -53,14 +55,19 @@ PARAM_MAX_ITERATIONS = wp.constant(3)
 PARAM_WINDOW = wp.constant(4)  # guard: rising checks in a row that count as divergence
 PARAM_GUARD = wp.constant(5)
 PARAM_MAX_RESTARTS = wp.constant(6)
-# relative slack of "the objective ended above its start": contact and friction may raise the
-# objective a little (they are not part of it), divergence raises it by orders of magnitude
+# relative slack of "the objective ended above its best" (and of a rise the lost-progress test
+# counts): contact and friction may raise the objective a little (they are not part of it),
+# divergence raises it by orders of magnitude
 PARAM_SLACK = wp.constant(7)
 PARAM_FORCE_SCALE = wp.constant(8)  # ‖(m_i g)‖, N: the tolerance is relative to max(‖∇ε₀‖, this)
 # ½ M h² |g|², J (the objective of one step's fall): the slack is relative to max(|ε|, this), so
 # rounding noise of a near-zero objective (free fall) is not divergence
 PARAM_ENERGY_SCALE = wp.constant(9)
-PARAM_SIZE = 10
+PARAM_BACK = wp.constant(10)  # guard: checks before the sequence minimum that a late rise is compared with
+# guard: a late rise must also exceed this fraction of max(|ε_min|, energy scale): above float
+# rounding without colliders, the slack with them (contact makes the objective wander)
+PARAM_RISE_FLOOR = wp.constant(11)
+PARAM_SIZE = 12
 
 # The guard restarts only when a rise has undone this fraction of the sequence's progress:
 # Chebyshev's own ripple (measured on spot, DESIGN §5 case) stays below a tenth of it.
@@ -428,6 +435,27 @@ def pick_start(
         q_previous[i] = x
 
 
+@wp.func
+def rose_late(e: Real, lowest: Real, floor: Real, energy_history: wp.array(dtype=Real), first: int,
+              low_check: int, back: int):
+    """ε (the latest check) is above every objective of the ``back`` checks before the sequence
+    minimum (history entry ``low_check``), and above that minimum by more than ``floor`` (J).
+
+    False while the minimum is fewer than ``back`` checks into the sequence (its first history
+    entry is ``first``; an early divergence is the lost-progress test's) or beyond the history.
+    Why the peak of those checks and not one value: Chebyshev's ripple decays, so its peaks after
+    the minimum stay below the peaks before it (spot, s = 1e6, 1536 iterations, auto ρ: ripple of
+    period 24 iterations 0.04 J above the minimum, 0.007 J between the minimum and the check eight
+    before it), while a divergence grows past them."""
+    above = False
+    if back > 0 and low_check - back >= first and low_check < energy_history.shape[0]:
+        peak = energy_history[low_check - back]
+        for j in range(low_check - back + 1, low_check):
+            peak = wp.max(peak, energy_history[j])
+        above = e > peak and e - lowest > floor
+    return above
+
+
 @wp.kernel
 def check(
     energy_partials: wp.array(dtype=Real),
@@ -441,11 +469,16 @@ def check(
     """A convergence check of the current iterate q_k: ε(q_k) and ‖∇ε(q_k)‖ from the block
     partials, into the histories; best-iterate bookkeeping; the divergence guard; the stop test.
 
-    Guard: when ε is not finite, or rose at ``window`` checks in a row and so undid
-    GUARD_LOST_FRACTION of the sequence's progress (divergence, not Chebyshev's ripple), the
-    sequence restarts from the best iterate (ω = 1 for ``delay`` iterations) with
-    ρ ← 1 - 2(1 - ρ) (1 - 4(1 - ρ) after a non-finite ε); once ρ is 0, γ halves instead. After
-    ``max_restarts`` restarts the guard gives up and the loop stops."""
+    Guard: the sequence restarts from the best iterate (ω = 1 for ``delay`` iterations) with
+    ρ ← 1 - 2(1 - ρ) (1 - 4(1 - ρ) after a non-finite ε; once ρ is 0, γ halves instead) when ε is
+    not finite, or when it rose at ``window`` checks in a row and either
+    * undid GUARD_LOST_FRACTION of the sequence's progress (beyond the slack): an early divergence;
+    * or (see :func:`rose_late`) exceeds every value of the ``back`` checks that led to the
+      sequence minimum, by more than ``rise_floor`` · max(|ε_min|, energy scale): a late one. Near
+      the solution the progress is large, and a rise to 15 % of it is orders of magnitude above
+      the converged objective (spot, E = 1e5, ρ = 0.9997: ε − ε_min reached 354 J at iteration 928
+      with a lost threshold of 262 J, from 0.01 J at 440).
+    After ``max_restarts`` restarts the guard gives up and the loop stops."""
     block, lane = wp.tid()
     e_tile = total_of(energy_partials)
     r_tile = total_of(residual_partials)
@@ -481,15 +514,19 @@ def check(
         else:
             rises = 0
     lowest = sched[SCHED_SEQUENCE_MIN]
-    if finite:
-        lowest = wp.min(lowest, e)
+    if finite and e < lowest:
+        lowest = e
+        sched[SCHED_SEQUENCE_MIN_CHECK] = Real(c)
     sched[SCHED_SEQUENCE_MIN] = lowest
     progress = sched[SCHED_SEQUENCE_START] - lowest
     # contact and friction are not variational: near a solution the objective may wander by a
     # little more than Chebyshev's ripple, so a rise must also exceed the slack to count
     scale = wp.max(wp.abs(sched[SCHED_SEQUENCE_START]), params[PARAM_ENERGY_SCALE])
     lost = wp.max(Real(GUARD_LOST_FRACTION) * progress, params[PARAM_SLACK] * scale)
-    diverging = rises >= int(params[PARAM_WINDOW]) and e - lowest > lost
+    floor = params[PARAM_RISE_FLOOR] * wp.max(wp.abs(lowest), params[PARAM_ENERGY_SCALE])
+    late = rose_late(e, lowest, floor, energy_history, int(sched[SCHED_SEQUENCE_FIRST_CHECK]),
+                     int(sched[SCHED_SEQUENCE_MIN_CHECK]), int(params[PARAM_BACK]))
+    diverging = rises >= int(params[PARAM_WINDOW]) and (e - lowest > lost or late)
     if params[PARAM_GUARD] != Real(0.0) and c > 0 and (diverging or not finite):
         if sched[SCHED_RESTARTS] >= params[PARAM_MAX_RESTARTS]:
             sched[SCHED_GAVE_UP] = Real(1.0)
@@ -507,6 +544,8 @@ def check(
             sched[SCHED_SINCE_RESTART] = Real(0.0)
             sched[SCHED_SEQUENCE_START] = best
             sched[SCHED_SEQUENCE_MIN] = best
+            sched[SCHED_SEQUENCE_FIRST_CHECK] = Real(c + 1)
+            sched[SCHED_SEQUENCE_MIN_CHECK] = Real(c)  # the best iterate is not in the new sequence's history
             sched[SCHED_RESTARTS] = sched[SCHED_RESTARTS] + Real(1.0)
             sched[SCHED_RESTART_PENDING] = Real(1.0)
             rises = 0
@@ -549,12 +588,15 @@ def finish_step(
     """q_{t+1} and v_{t+1} = (q_{t+1} - q_t)/h, damped by exp(-damping·h).
 
     q_{t+1} is the last iterate, or the best one of the step when the objective ended non-finite,
-    above its start (beyond the slack), or while the guard was restarting or had given up. A non-finite
-    value never reaches the state: such a vertex stays at q_t with zero velocity."""
+    above the best one's by more than the slack (of max(|ε_best|, energy scale)), or while the
+    guard was restarting or had given up. Above the best, not only above the start: an iteration
+    that ran past its solution (a late divergence, guard off or out of iterations before it
+    fired) is far from it long before its objective passes the start's. A non-finite value never
+    reaches the state: such a vertex stays at q_t with zero velocity."""
     i = wp.tid()
     e = sched[SCHED_ENERGY]
-    start = sched[SCHED_START_ENERGY]
-    above = e - start > params[PARAM_SLACK] * wp.max(wp.abs(start), params[PARAM_ENERGY_SCALE])
+    best_energy = sched[SCHED_BEST_ENERGY]
+    above = e - best_energy > params[PARAM_SLACK] * wp.max(wp.abs(best_energy), params[PARAM_ENERGY_SCALE])
     restarting = sched[SCHED_RESTART_PENDING] != Real(0.0) or sched[SCHED_GAVE_UP] != Real(0.0)
     fall_back = not wp.isfinite(e) or above or restarting
     have_best = sched[SCHED_BEST_ITERATION] >= Real(0.0)

@@ -27,8 +27,16 @@ from frepd.solvers.pd.tuning import Tuning, probe_cost, tune
 METHODS = tuple(GLOBAL_STEPS)
 CONVERGED_RATIO = 1e-2  # relative gradient norm that counts as converged when no tolerance is set
 MAX_RESTARTS = 32
-# "ended above its start" (and a rise the guard counts) must exceed this fraction of the objective
+# "ended above its best" (and a rise the guard counts) must exceed this fraction of the objective
 SLACK = 1e-2
+# the guard's late-divergence test (kernels/global_step.rose_late) compares a rise with the checks
+# of this many iterations before the sequence minimum; the rise must exceed LATE_RISE_FLOOR of
+# the objective, or SLACK where colliders make the objective wander. Largest such rises of
+# healthy float32 runs (auto ρ, guard off): 6e-7 (spot, boxes, DESIGN §5 step, 1536 iterations),
+# 8e-5 (paper test 1 at 1024 iterations: ε creeps up once converged), 2e-4 with colliders
+# (sheet-drape); late divergences on spot (E = 1e5) are caught at the same check with 1e-5 or 1e-3
+GUARD_BACK = 64
+LATE_RISE_FLOOR = 1e-3
 # a held vertex rests on its collider (and lifts its body in the shifted first iterate) when its
 # contact target and its normal motion over the step apart from the fall (h v) are both within
 # this fraction of one step's fall h²|g| (kernels/global_step.resting); otherwise it is arriving
@@ -113,10 +121,12 @@ class PDSolver:
     and settings hash (``$FREPD_CACHE_DIR``, else the XDG user cache ``~/.cache/frepd``;
     ``FREPD_CACHE_DIR=""`` turns it off), so a second solver or process starts at once.
     ``guard`` restarts the Chebyshev sequence from
-    the best iterate with a smaller ρ (then γ) when the objective rises at the checks covering
-    ``guard_window`` iterations or becomes non-finite. ``check_every``: iterations between
-    convergence checks (1 evaluates every iterate, as ``bench convergence`` needs). ``history``:
-    StepStats carry the objective and gradient norm of every check (one more read per step).
+    the best iterate with a smaller ρ (then γ) when the objective becomes non-finite, or rises at
+    the checks covering ``guard_window`` iterations and has lost a good part of the progress or,
+    late in a sequence, climbed above the checks of GUARD_BACK iterations before its minimum.
+    ``check_every``: iterations between convergence checks (1 evaluates every iterate, as
+    ``bench convergence`` needs). ``history``: StepStats carry the objective and gradient norm of
+    every check (one more read per step).
     ``use_graph``: on CUDA the Jacobi-type loops run as one captured graph (``capture_while``
     with a tolerance), cached for the last few (state, control, dt, model version) combinations.
     ``coarse``: the Jacobi-type steps move each object by the Galerkin solution of the global step
@@ -359,13 +369,15 @@ class PDSolver:
         if run.coarse:
             self.coarse_correction.prepare()
         window = -(-self.guard_window // run.check_every)
+        back = -(-GUARD_BACK // run.check_every)
+        floor = SLACK if m.collider_count else LATE_RISE_FLOOR
         limit = run.iterations if run.tolerance is None else checks * run.check_every - run.check_every
         values = np.zeros(g.PARAM_SIZE)
         values[[g.PARAM_RHO, g.PARAM_GAMMA, g.PARAM_TOLERANCE, g.PARAM_MAX_ITERATIONS, g.PARAM_WINDOW,
                 g.PARAM_GUARD, g.PARAM_MAX_RESTARTS, g.PARAM_SLACK, g.PARAM_FORCE_SCALE,
-                g.PARAM_ENERGY_SCALE]] = [
+                g.PARAM_ENERGY_SCALE, g.PARAM_BACK, g.PARAM_RISE_FLOOR]] = [
             run.rho, run.gamma, run.tolerance or 0.0, limit, window, float(run.guard), MAX_RESTARTS,
-            SLACK, self._weight, 0.5 * m.masses.sum() * dt * dt * float(np.dot(m.gravity, m.gravity))]
+            SLACK, self._weight, 0.5 * m.masses.sum() * dt * dt * float(np.dot(m.gravity, m.gravity)), back, floor]
         b.params.assign(values)
         wp.synchronize_device(m.device)
         start = time.perf_counter()
@@ -408,7 +420,7 @@ class PDSolver:
             failed = True
         elif fell_back:
             # a broken iteration fails the step; one that only ran past its best iterate (a late
-            # divergence, a last iterate above the start) ends on that best iterate, unconverged
+            # divergence, a last iterate above the best) ends on that best iterate, unconverged
             best = int(sched[g.SCHED_BEST_ITERATION])
             if sched[g.SCHED_GAVE_UP]:
                 why, failed = f"the divergence guard gave up after {int(sched[g.SCHED_RESTARTS])} restarts", True
@@ -418,8 +430,7 @@ class PDSolver:
             elif sched[g.SCHED_RESTART_PENDING]:
                 why = "the objective was diverging when the iterations ran out"
             else:
-                why = (f"the objective ended at {sched[g.SCHED_ENERGY]:.6g} J, above its start "
-                       f"{sched[g.SCHED_START_ENERGY]:.6g} J")
+                why = f"the objective ended at {sched[g.SCHED_ENERGY]:.6g} J, above the best by more than {SLACK:g}"
             reason = f"{why}; kept the best iterate (iteration {best}, objective {energy:.6g} J)"
         return StepStats(
             method=self.method, iterations=iterations, objective=float(energy), gradient_ratio=ratio,
