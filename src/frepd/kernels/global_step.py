@@ -444,9 +444,10 @@ def rose_late(e: Real, lowest: Real, floor: Real, energy_history: wp.array(dtype
     False while the minimum is fewer than ``back`` checks into the sequence (its first history
     entry is ``first``; an early divergence is the lost-progress test's) or beyond the history.
     Why the peak of those checks and not one value: Chebyshev's ripple decays, so its peaks after
-    the minimum stay below the peaks before it (spot, s = 1e6, 1536 iterations, auto ρ: ripple of
-    period 24 iterations 0.04 J above the minimum, 0.007 J between the minimum and the check eight
-    before it), while a divergence grows past them."""
+    the minimum stay below the peaks before it while one value may sit in a trough (spot,
+    s = 1e6, automatic ρ for 1536 iterations, a check every 16: a ripple peak 1.5e-4 of ε above the
+    minimum passes the check 64 iterations before it, never their peak); a divergence grows past
+    them."""
     above = False
     if back > 0 and low_check - back >= first and low_check < energy_history.shape[0]:
         peak = energy_history[low_check - back]
