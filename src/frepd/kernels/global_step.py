@@ -477,8 +477,8 @@ def check(
     * or (see :func:`rose_late`) exceeds every value of the ``back`` checks that led to the
       sequence minimum, by more than ``rise_floor`` · max(|ε_min|, energy scale): a late one. Near
       the solution the progress is large, and a rise to 15 % of it is orders of magnitude above
-      the converged objective (spot, E = 1e5, ρ = 0.9997: ε − ε_min reached 354 J at iteration 928
-      with a lost threshold of 262 J, from 0.01 J at 440).
+      the converged objective (spot, E = 1e5, ρ = 0.99978, float32: best check at iteration 320,
+      0.06 J above ε*; the lost-progress test fires at 584, 635 J above it, this one at 360).
     After ``max_restarts`` restarts the guard gives up and the loop stops."""
     block, lane = wp.tid()
     e_tile = total_of(energy_partials)
