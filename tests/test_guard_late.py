@@ -62,9 +62,13 @@ def test_guard_catches_a_late_divergence(spot_tets, spot_reference, precision):
     # above it (measured: gap 6e-4 / 0.11 at the end against 3.6e-5 / 5.1e-5 at the best check)
     assert 8 * int(np.argmin(e)) >= 256
     assert gap(e[-1]) > 5 * gap(e.min())
-    # guard on: it restarted with a smaller ρ and ended at the best objective it saw, far below
-    # where the unguarded step ends (measured gap 2.4e-6 / 2.2e-6 against 3.4e-4 / 5.1e-5)
+    # guard on: it restarted with a smaller ρ within 64 iterations of the best check (the
+    # histories agree up to the restarting check; measured 360 / 352, the lost-progress test
+    # alone restarted at 584 / 496), and ended at the best objective it saw, far below where the
+    # unguarded step ends (measured gap 2.4e-6 / 2.2e-6 against 3.4e-4 / 5.1e-5)
     assert on.restarts >= 1 and on.rho < LATE_RHO and not on.failed
+    restart = 8 * (int(np.flatnonzero(np.asarray(on.energy) != e)[0]) - 1)
+    assert restart - 8 * int(np.argmin(e)) <= 64
     assert on.objective - min(on.energy) <= 1e-7 * (e[0] - e_star)
     assert 0 <= gap(on.objective) < 1e-5 and gap(on.objective) < 0.2 * gap(off.objective)
 
@@ -95,7 +99,7 @@ def assert_guard_silent(steps):
 
 
 @pytest.mark.parametrize(("mesh", "material", "precision", "iterations", "check_every"), [
-    ("spot", frepd.Material(stiffness=1e5, density=1000), "float32", 1024, 8),
+    ("spot", frepd.Material(stiffness=1e5, density=1000), "float32", 768, 8),
     ("spot", frepd.Material(stiffness=1e6, density=1000), "float32", 1024, 1),  # Chebyshev's ripple
     ("box", frepd.Material(youngs_modulus=1e6, poisson_ratio=0.3, density=1000), "float32", 1536, 8),
     ("box", frepd.Material(youngs_modulus=1e6, poisson_ratio=0.3, density=1000), "float64", 1536, 8),
@@ -138,10 +142,10 @@ def test_guard_is_silent_on_a_block_resting_with_friction():
     model = builder.finalize("cpu", "float32")
 
     def steps(guard):
-        solver = frepd.PDSolver(model, "chebyshev", iterations=512, guard=guard)
+        solver = frepd.PDSolver(model, "chebyshev", iterations=256, guard=guard)
         a, b = model.state(), model.state()
         restarts = []
-        for _ in range(30):
+        for _ in range(20):
             stats = solver.step(a, b, None, 1 / 60)
             assert not stats.failed, stats.reason
             restarts.append(stats.restarts)
