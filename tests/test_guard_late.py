@@ -47,28 +47,30 @@ def run(model, deformed, **options):
     return stats, out
 
 
-@pytest.mark.parametrize("precision", ["float32", "float64"])
-def test_guard_catches_a_late_divergence(spot_tets, spot_reference, precision):
+@pytest.mark.parametrize(("precision", "check_every"), [("float32", 8), ("float64", 8), ("float32", 1)])
+def test_guard_catches_a_late_divergence(spot_tets, spot_reference, precision, check_every):
     deformed, e_star = spot_reference
     model = spot_model(spot_tets, precision)
-    off, _ = run(model, deformed, iterations=LATE_ITERATIONS, rho=LATE_RHO, guard=False)
-    on, _ = run(model, deformed, iterations=LATE_ITERATIONS, rho=LATE_RHO, guard=True)
+    options = dict(iterations=LATE_ITERATIONS, rho=LATE_RHO, check_every=check_every)
+    off, _ = run(model, deformed, guard=False, **options)
+    on, _ = run(model, deformed, guard=True, **options)
     e = np.asarray(off.energy)
 
     def gap(x):
         return (x - e_star) / (e[0] - e_star)
 
     # guard off, it diverged late: the best check is hundreds of iterations in, the last one far
-    # above it (measured: gap 6e-4 / 0.11 at the end against 3.6e-5 / 5.1e-5 at the best check)
-    assert 8 * int(np.argmin(e)) >= 256
+    # above it (measured: gap 3.4e-4 / 0.11 / 3.4e-4 at the end, 3.6e-5 / 5.1e-5 / 1.9e-5 at the best)
+    assert check_every * int(np.argmin(e)) >= 256
     assert gap(e[-1]) > 5 * gap(e.min())
     # guard on: it restarted with a smaller ρ within 64 iterations of the best check (the
-    # histories agree up to the restarting check; measured 360 / 352, the lost-progress test
-    # alone restarted at 584 / 496), and ended at the best objective it saw, far below where the
-    # unguarded step ends (measured gap 2.4e-6 / 2.2e-6 against 3.4e-4 / 5.1e-5)
+    # histories agree up to the restarting check; measured 352 / 352 / 340, the lost-progress
+    # test alone restarted at 584 / 496 / never), and ended at the best objective it saw, far below
+    # where the unguarded step ends (measured gap 2.2e-6 / 2.3e-6 / 1.9e-6 against 3.4e-4 / 5.1e-5
+    # / 3.4e-4)
     assert on.restarts >= 1 and on.rho < LATE_RHO and not on.failed
-    restart = 8 * (int(np.flatnonzero(np.asarray(on.energy) != e)[0]) - 1)
-    assert restart - 8 * int(np.argmin(e)) <= 64
+    restart = check_every * (int(np.flatnonzero(np.asarray(on.energy) != e)[0]) - 1)
+    assert restart - check_every * int(np.argmin(e)) <= 64
     assert on.objective - min(on.energy) <= 1e-7 * (e[0] - e_star)
     assert 0 <= gap(on.objective) < 1e-5 and gap(on.objective) < 0.2 * gap(off.objective)
 

@@ -472,13 +472,17 @@ def check(
 
     Guard: the sequence restarts from the best iterate (ω = 1 for ``delay`` iterations) with
     ρ ← 1 - 2(1 - ρ) (1 - 4(1 - ρ) after a non-finite ε; once ρ is 0, γ halves instead) when ε is
-    not finite, or when it rose at ``window`` checks in a row and either
-    * undid GUARD_LOST_FRACTION of the sequence's progress (beyond the slack): an early divergence;
-    * or (see :func:`rose_late`) exceeds every value of the ``back`` checks that led to the
-      sequence minimum, by more than ``rise_floor`` · max(|ε_min|, energy scale): a late one. Near
-      the solution the progress is large, and a rise to 15 % of it is orders of magnitude above
-      the converged objective (spot, E = 1e5, ρ = 0.99978, float32: best check at iteration 320,
-      0.06 J above ε*; the lost-progress test fires at 584, 635 J above it, this one at 360).
+    not finite, or when
+    * it rose at ``window`` checks in a row and undid GUARD_LOST_FRACTION of the sequence's
+      progress (beyond the slack): an early divergence;
+    * or it rose at this check above every value of the ``back`` checks that led to the sequence
+      minimum, by more than ``rise_floor`` · max(|ε_min|, energy scale) (see :func:`rose_late`):
+      a late one. Near the solution the progress is large, and a rise to 15 % of it is orders of
+      magnitude above the converged objective (spot, E = 1e5, ρ = 0.99978, float32: best check
+      at iteration 320, 0.06 J above ε*; the lost-progress test fires at 584, 635 J above it,
+      this one at 352). No ``window`` here: the peak of those checks already stands above the
+      ripple, and a late divergence is erratic (checked every iteration, it did not rise 12
+      times in a row above that peak before iteration 825; this test fires at 340).
     After ``max_restarts`` restarts the guard gives up and the loop stops."""
     block, lane = wp.tid()
     e_tile = total_of(energy_partials)
@@ -527,7 +531,7 @@ def check(
     floor = params[PARAM_RISE_FLOOR] * wp.max(wp.abs(lowest), params[PARAM_ENERGY_SCALE])
     late = rose_late(e, lowest, floor, energy_history, int(sched[SCHED_SEQUENCE_FIRST_CHECK]),
                      int(sched[SCHED_SEQUENCE_MIN_CHECK]), int(params[PARAM_BACK]))
-    diverging = rises >= int(params[PARAM_WINDOW]) and (e - lowest > lost or late)
+    diverging = (rises >= int(params[PARAM_WINDOW]) and e - lowest > lost) or (rises > 0 and late)
     if params[PARAM_GUARD] != Real(0.0) and c > 0 and (diverging or not finite):
         if sched[SCHED_RESTARTS] >= params[PARAM_MAX_RESTARTS]:
             sched[SCHED_GAVE_UP] = Real(1.0)

@@ -121,9 +121,9 @@ class PDSolver:
     and settings hash (``$FREPD_CACHE_DIR``, else the XDG user cache ``~/.cache/frepd``;
     ``FREPD_CACHE_DIR=""`` turns it off), so a second solver or process starts at once.
     ``guard`` restarts the Chebyshev sequence from
-    the best iterate with a smaller ρ (then γ) when the objective becomes non-finite, or rises at
-    the checks covering ``guard_window`` iterations and has lost a good part of the progress or,
-    late in a sequence, climbed above the checks of GUARD_BACK iterations before its minimum.
+    the best iterate with a smaller ρ (then γ) when the objective becomes non-finite, rises at
+    the checks covering ``guard_window`` iterations and has lost a good part of the progress, or
+    (late in a sequence) rises above every check of the GUARD_BACK iterations before its minimum.
     ``check_every``: iterations between convergence checks (1 evaluates every iterate, as
     ``bench convergence`` needs). ``history``: StepStats carry the objective and gradient norm of
     every check (one more read per step).
