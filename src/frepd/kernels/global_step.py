@@ -255,24 +255,21 @@ def residual(
     inc_offsets: wp.array(dtype=wp.int32),
     inc_slot: wp.array(dtype=wp.int32),
     slots: wp.array(dtype=Vec3),
-    row_offsets: wp.array(dtype=wp.int32),
-    columns: wp.array(dtype=wp.int32),
-    values: wp.array(dtype=Real),
     diagonal: wp.array(dtype=Real),
-    reduced: int,
-    rhs_reduced: wp.array(dtype=Vec3),
+    correction: wp.array(dtype=Vec3),
     jacobi: wp.array(dtype=Vec3),
     vertex_energy: wp.array(dtype=Real),
     residual_sq: wp.array(dtype=Real),
     contact_force: wp.array(dtype=Vec3),
 ):
     """r = b - A q for vertex i (r = -∇ε, N: the inertia term plus the gathered forces), the
-    Jacobi point q + D⁻¹ r, and (if ``reduced``, for the direct and CG steps) the right-hand
-    side b_f - A_fh q_h of the system with the held vertices (pinned, or held by contact)
-    eliminated. Pinned vertices stay at their targets.
+    Jacobi point q + D⁻¹ r, and the right-hand side of the direct and CG steps in correction
+    form: A_ff δ_f = r_f, with δ_h = target - q on the held rows (pinned, or held by contact), so
+    that q + δ solves A_ff x_f = b_f - A_fh q_h; it needs no product with K, and r is small where
+    b and A q are large (a stiff body in float32). Pinned vertices stay at their targets.
 
     At a vertex held by contact, r is the force the collider must supply (``contact_force``); its
-    Jacobi point (and its row of the reduced right-hand side, which the direct and CG steps keep)
+    Jacobi point (and its target in the reduced right-hand side, which the direct and CG steps keep)
     is ``friction_point``, so every global step moves it the same way and the combine
     accelerates that move like any other (Chebyshev included). Its normal part pushing into the
     collider is balanced, and friction balances the tangential part up to μ times that: only the
@@ -280,7 +277,7 @@ def residual(
     pulls away from the collider)."""
     i = wp.tid()
     if pinned[i] != 0:
-        rhs_reduced[i] = pin_targets[i]
+        correction[i] = pin_targets[i] - q[i]
         jacobi[i] = pin_targets[i]
         vertex_energy[i] = Real(0.0)
         residual_sq[i] = Real(0.0)
@@ -298,7 +295,7 @@ def residual(
         n = contact_normal[i]
         target = friction_point(contact_target[i], r, n, m + diagonal[i], contact_friction[i], q_start[i],
                                 collider_velocities[contact_state[i] - 1], dt)
-        rhs_reduced[i] = target
+        correction[i] = target - qi
         jacobi[i] = target
         contact_force[i] = r
         rn = wp.dot(r, n)
@@ -307,14 +304,7 @@ def residual(
             rr = excess * excess
     else:
         jacobi[i] = qi + r / (m + diagonal[i])
-        if reduced != 0:
-            # b_f - A_fh q_h = m s + force + (K q) over the vertices that are not held
-            b = s[i] * m + force
-            for e in range(row_offsets[i], row_offsets[i + 1]):
-                j = columns[e]
-                if pinned[j] == 0 and contact_state[j] <= 0:
-                    b = b + q[j] * values[e]
-            rhs_reduced[i] = b
+        correction[i] = r
     residual_sq[i] = rr
 
 
@@ -356,6 +346,13 @@ def combine(
     written over q⁻ (each thread reads its own entries first). After a guard restart both q and
     q⁺ return to the best iterate of the step instead."""
     combine_vertex(wp.tid(), q_previous, q, q_hat, best, sched, relax)
+
+
+@wp.kernel
+def displace(q: wp.array(dtype=Vec3), delta: wp.array(dtype=Vec3), q_out: wp.array(dtype=Vec3)):
+    """q_out = q + δ (the reduced steps' solution from their correction)."""
+    i = wp.tid()
+    q_out[i] = q[i] + delta[i]
 
 
 @wp.kernel

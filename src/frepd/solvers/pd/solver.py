@@ -240,16 +240,16 @@ class PDSolver:
         else:
             self.launches.launch("combine", self.kernels.combine, m.particle_count, inputs=combine, outputs=[])
 
-    def _evaluate(self, q: wp.array, q_start: wp.array, control: Control, dt: float, step: GlobalStep) -> None:
-        """Local step and residual at iterate q: right-hand sides, Jacobi point, energy terms."""
+    def _evaluate(self, q: wp.array, q_start: wp.array, control: Control, dt: float) -> None:
+        """Local step and residual at iterate q: residual (the reduced steps' right-hand side), Jacobi
+        point, energy terms."""
         m, b = self.model, self.buffers
         self.local_step.run(q, control)
         self.launches.launch("residual", self.kernels.residual, m.particle_count,
                              inputs=[q, b.prediction, q_start, m.mass, m.types.Real(1.0 / (dt * dt)),
                                      m.types.Real(dt), m.pinned, control.pin_targets, b.contact_state,
                                      b.contact_target, b.contact_normal, b.contact_friction, m.collider_velocities,
-                                     m.inc_offsets, m.inc_slot, b.slots, m.row_offsets, m.columns, m.values,
-                                     m.diagonal, int(step.reduced)],
+                                     m.inc_offsets, m.inc_slot, b.slots, m.diagonal],
                              outputs=[b.rhs, b.jacobi_point, b.vertex_energy, b.residual_sq, b.contact_force])
 
     def _lanes(self) -> int:
@@ -273,7 +273,7 @@ class PDSolver:
         self.launches.launch("objective", self.kernels.energy_total, (1, lanes), block_dim=lanes,
                              inputs=[b.energy_partials, slot], outputs=[b.sched])
 
-    def _first_iterate(self, state_in: State, control: Control, dt: float, step: GlobalStep) -> None:
+    def _first_iterate(self, state_in: State, control: Control, dt: float) -> None:
         """Of the prediction (in iterates[0], contact resolved) and the shifted start (each
         component moved by the correction of its resting held vertices, or lifted rigidly out of
         the collider at an impact: kernels/global_step.shifted_start), keep the one with the lower
@@ -281,7 +281,7 @@ class PDSolver:
         m, g, b = self.model, self.kernels, self.buffers
         cur, prev = b.iterates
         if m.collider_count and any(m.gravity):
-            self._evaluate(cur, state_in.q, control, dt, step)
+            self._evaluate(cur, state_in.q, control, dt)
             self._objective_into(g.SCHED_PREDICTION_ENERGY)
             gap = m.types.Real(RESTING_GAP * dt * dt * float(np.linalg.norm(m.gravity)))
             self.launches.launch("held shift", g.held_shift, m.component_count,
@@ -294,12 +294,12 @@ class PDSolver:
                                          b.contact_normal, m.vertex_component, b.component_shift,
                                          b.component_lift, m.types.Real(self._squash_depth), cur],
                                  outputs=[b.shifted_start])
-            self._evaluate(b.shifted_start, state_in.q, control, dt, step)
+            self._evaluate(b.shifted_start, state_in.q, control, dt)
             self._objective_into(g.SCHED_SHIFTED_ENERGY)
             self.launches.launch("pick start", g.pick_start, m.particle_count,
                                  inputs=[b.shifted_start, b.sched, b.contact_target, b.contact_normal],
                                  outputs=[cur, prev, b.contact_state])
-        self._evaluate(cur, state_in.q, control, dt, step)
+        self._evaluate(cur, state_in.q, control, dt)
 
     def _check(self, q: wp.array) -> None:
         """Convergence check of iterate q (block reductions, guard, best iterate, stop test)."""
@@ -334,9 +334,9 @@ class PDSolver:
             if anderson is not None:
                 anderson.mix(prev, cur, b.contact_state, b.sched)
             t1 = clock()
-            self._evaluate(cur, state_in.q, control, dt, step)
+            self._evaluate(cur, state_in.q, control, dt)
             if anderson is not None:
-                anderson.safeguard(cur, prev, lambda q: self._evaluate(q, state_in.q, control, dt, step),
+                anderson.safeguard(cur, prev, lambda q: self._evaluate(q, state_in.q, control, dt),
                                    b.constraint_energy, b.vertex_energy)
             if timers is not None:
                 timers["global"] += t1 - t0
@@ -348,7 +348,7 @@ class PDSolver:
                   outputs=[b.prediction, cur, prev, b.contact_state])
         self._contact(cur, prev, state_in.q, dt)
         wp.launch(g.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
-        self._first_iterate(state_in, control, dt, step)
+        self._first_iterate(state_in, control, dt)
         self._check(cur)
         if anderson is not None:
             anderson.start(cur, b.constraint_energy, b.vertex_energy)

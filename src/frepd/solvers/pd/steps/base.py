@@ -38,10 +38,10 @@ class GlobalStep:
         until ``model.version`` or dt change)."""
 
     def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array, contact_state: wp.array) -> None:
-        """Overwrite the Jacobi point q_hat with the step's solution for right-hand side rhs,
-        starting from the iterate q, with the pinned vertices and those held by contact
-        (``contact_state`` != 0) at their targets (their rows of rhs). The Jacobi-type steps
-        keep q_hat as it is."""
+        """Overwrite the Jacobi point q_hat with the step's solution from the iterate q: q + δ
+        with A_ff δ_f = rhs_f (rhs: the residual r on the free rows, the displacement to their
+        targets on the rows of the pinned vertices and those held by contact, ``contact_state``
+        != 0). The Jacobi-type steps keep q_hat as it is."""
 
     @property
     def setup_ms(self) -> float:

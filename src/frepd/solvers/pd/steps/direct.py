@@ -1,5 +1,6 @@
 """Exact global step: A_ff q_f = b_f - A_fh q_h (f free, h held: pinned or held by contact)
-solved with a sparse LU factorisation (SciPy, on the host), one per held set, model version and dt."""
+solved with a sparse LU factorisation (SciPy, on the host), one per held set, model version and dt,
+in correction form: A_ff δ_f = r_f (the residual at the iterate), q_f + δ_f."""
 
 from __future__ import annotations
 
@@ -40,9 +41,9 @@ class Direct(GlobalStep):
 
     def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array, contact_state: wp.array) -> None:
         free, lu = self._factors.get(self._model, self._dt, contact_state)
-        x = rhs.numpy()  # held rows hold their targets
-        x[free] = lu.solve(x[free].astype(np.float64))
-        q_hat.assign(x)
+        delta = rhs.numpy().astype(np.float64)  # held rows: the displacement to their targets
+        delta[free] = lu.solve(delta[free])
+        q_hat.assign(q.numpy() + delta)
 
     @property
     def setup_ms(self) -> float:
