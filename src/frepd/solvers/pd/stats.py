@@ -16,9 +16,10 @@ class StepStats:
     says why state_out holds the best iterate of the step instead of the last one: the objective
     became non-finite, the guard ran out of restarts, or non-finite values were replaced — then
     ``failed`` is set and a run stops —, or the iterations ran past the best iterate (diverging at
-    the end, or ending above the start: a very stiff step that K iterations cannot converge) —
-    then the step is only not ``converged``. ``energy`` / ``gradient_norm`` hold the values at each convergence
-    check (every ``check_every`` iterations and the last) when the solver records histories."""
+    the end, or ending above the best objective by more than the slack: a very stiff step that K
+    iterations cannot converge) — then the step is only not ``converged``. ``energy`` /
+    ``gradient_norm`` hold the values at each convergence check (every ``check_every`` iterations
+    and the last) when the solver records histories."""
 
     method: str
     iterations: int
