@@ -326,9 +326,10 @@ def markdown(report: dict) -> str:
                 + ("; ".join(f"{_number(r['E_pa'])} Pa {r['body']} ({r['start']}, dt = 1/{round(1 / r['dt_s'])}, "
                              f"{r['method']}, {r.get('precision', 'float32')}): +{_number(r['energy_rise_j'])} J"
                              for r in grid if r["finite"] and not r["energy_bounded"]) or "none")
-                + ". A 2 mm shell at 1 GPa is below float32's resolution: the rounding of its membrane forces "
-                "(about eps·K·|x|) exceeds its weight, so the iterations have only rounding to work on; the same "
-                "case in float64 (its rows below) stays bounded.", "",
+                + ". The 2 mm shell at 1 GPa carries membrane forces about 1e4 times its weight: it stays bounded "
+                "in float32 because every constraint writes its force w (p - A S q) c_j, formed where it is small "
+                "(right-hand sides w p c_j, reduced by K q after the gather, left rounding larger than its weight); "
+                "the float64 rows below are the check.", "",
                 _table(["E (Pa)", "dt (s)", "body", "start", "method", "precision", "finite", "failed steps",
                         "unconverged steps", "energy bounded", "inverted tets", "height ratio"],
                        [[_number(r["E_pa"]), f"1/{round(1 / r['dt_s'])}", r["body"], r["start"], r["method"],
