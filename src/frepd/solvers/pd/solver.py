@@ -64,11 +64,11 @@ class _Run:
 
 def _median_edge_length(model: Model) -> float:
     """Median rest length (m) of the vertex pairs the constraints couple (inf if none)."""
-    coupled = model.stiffness_matrix.tocoo()
+    coupled = model.internal_stiffness_matrix.tocoo()  # either order gives the same lengths
     pairs = coupled.row < coupled.col
     if not pairs.any():
         return math.inf
-    x = model.rest_positions
+    x = model.internal_rest_positions
     return float(np.median(np.linalg.norm(x[coupled.row[pairs]] - x[coupled.col[pairs]], axis=1)))
 
 
@@ -492,8 +492,8 @@ class PDSolver:
         key = (self.model.version, dt)
         if key not in self._spectra:
             self._spectra = {k: v for k, v in self._spectra.items() if k[0] == self.model.version}
-            A = self.model.system_matrix(dt)
-            free = self.model.free_indices
+            A = self.model.internal_system_matrix(dt)  # the spectrum does not depend on the order
+            free = np.flatnonzero(~self.model.internal_pinned_mask)
             self._spectra[key] = params.jacobi_spectrum(A[free][:, free], self.model.device)
         return self._spectra[key]
 
