@@ -70,8 +70,9 @@ def well_conditioned(volume: Real, trace: Real) -> wp.bool:
 
 
 @wp.func
-def rotation_without_eigenvalues(G: Mat33) -> Mat33:
-    """polar.polar_rotation(G) without the trigonometric eigenvalues of C = GᵀG.
+def rotation_and_invariants(G: Mat33):
+    """polar.polar_rotation(G) without the trigonometric eigenvalues of C = GᵀG, and the det G
+    and tr C = ‖G‖² it computes on the way (the volume projection needs them too).
 
     The invariants of U = sqrt(C) follow from those of C: i3 = det G, i1 = tr U is the largest
     root of f(x) = x⁴ - 2 I x² - 8 i3 x + (I² - 4 II) (I, II the invariants of C), found by
@@ -84,18 +85,13 @@ def rotation_without_eigenvalues(G: Mat33) -> Mat33:
     g0 = Vec3(G[0, 0], G[1, 0], G[2, 0])
     g1 = Vec3(G[0, 1], G[1, 1], G[2, 1])
     g2 = Vec3(G[0, 2], G[1, 2], G[2, 2])
-    c00 = wp.dot(g0, g0)
-    c11 = wp.dot(g1, g1)
-    c22 = wp.dot(g2, g2)
-    c01 = wp.dot(g0, g1)
-    c02 = wp.dot(g0, g2)
-    c12 = wp.dot(g1, g2)
-    trace = c00 + c11 + c22
+    cd = Vec3(wp.dot(g0, g0), wp.dot(g1, g1), wp.dot(g2, g2))  # C = (cd, co), symmetric
+    co = Vec3(wp.dot(g0, g1), wp.dot(g0, g2), wp.dot(g1, g2))
+    trace = cd[0] + cd[1] + cd[2]
     volume = wp.dot(g0, wp.cross(g1, g2))
     if not well_conditioned(volume, trace):
-        return polar.polar_rotation(G)
-    squares = c00 * c00 + c11 * c11 + c22 * c22 + Real(2.0) * (c01 * c01 + c02 * c02 + c12 * c12)
-    constant = Real(2.0) * squares - trace * trace  # I² - 4 II, without cancellation
+        return polar.polar_rotation(G), volume, trace
+    constant = Real(2.0) * polar.symmetric_squared_norm(cd, co) - trace * trace  # I² - 4 II, no cancellation
     x = wp.sqrt(Real(3.0) * trace)
     for _ in range(TRACE_NEWTON_STEPS):
         x2 = x * x
@@ -106,30 +102,17 @@ def rotation_without_eigenvalues(G: Mat33) -> Mat33:
         if step * step * (Real(6.0) * x * x - Real(2.0) * trace) <= Real(TRACE_TOLERANCE) * x * df:
             break
     i2 = Real(0.5) * (x * x - trace)
-    # M = i1 C + i3 I and its adjugate (symmetric)
-    m00 = x * c00 + volume
-    m11 = x * c11 + volume
-    m22 = x * c22 + volume
-    m01 = x * c01
-    m02 = x * c02
-    m12 = x * c12
-    a00 = m11 * m22 - m12 * m12
-    a01 = m02 * m12 - m01 * m22
-    a02 = m01 * m12 - m02 * m11
-    a11 = m00 * m22 - m02 * m02
-    a12 = m01 * m02 - m00 * m12
-    a22 = m00 * m11 - m01 * m01
-    scale = Real(1.0) / (m00 * a00 + m01 * a01 + m02 * a02)
-    n00 = c00 + i2
-    n11 = c11 + i2
-    n22 = c22 + i2
-    u00 = (a00 * n00 + a01 * c01 + a02 * c02) * scale
-    u01 = (a00 * c01 + a01 * n11 + a02 * c12) * scale
-    u02 = (a00 * c02 + a01 * c12 + a02 * n22) * scale
-    u11 = (a01 * c01 + a11 * n11 + a12 * c12) * scale
-    u12 = (a01 * c02 + a11 * c12 + a12 * n22) * scale
-    u22 = (a02 * c02 + a12 * c12 + a22 * n22) * scale
-    return Mat33(
+    # adj M of M = i1 C + i3 I; U⁻¹ = adj M (C + i2 I) / det M, symmetric (the factors commute)
+    ad, ao, det = polar.symmetric_adjugate(cd * x + Vec3(volume, volume, volume), co * x)
+    nd = cd + Vec3(i2, i2, i2)
+    scale = Real(1.0) / det
+    u00 = (ad[0] * nd[0] + ao[0] * co[0] + ao[1] * co[1]) * scale
+    u11 = (ao[0] * co[0] + ad[1] * nd[1] + ao[2] * co[2]) * scale
+    u22 = (ao[1] * co[1] + ao[2] * co[2] + ad[2] * nd[2]) * scale
+    u01 = (ad[0] * co[0] + ao[0] * nd[1] + ao[1] * co[2]) * scale
+    u02 = (ad[0] * co[1] + ao[0] * co[2] + ao[1] * nd[2]) * scale
+    u12 = (ao[0] * co[1] + ad[1] * co[2] + ao[2] * nd[2]) * scale
+    R = Mat33(
         G[0, 0] * u00 + G[0, 1] * u01 + G[0, 2] * u02,
         G[0, 0] * u01 + G[0, 1] * u11 + G[0, 2] * u12,
         G[0, 0] * u02 + G[0, 1] * u12 + G[0, 2] * u22,
@@ -140,6 +123,14 @@ def rotation_without_eigenvalues(G: Mat33) -> Mat33:
         G[2, 0] * u01 + G[2, 1] * u11 + G[2, 2] * u12,
         G[2, 0] * u02 + G[2, 1] * u12 + G[2, 2] * u22,
     )
+    return R, volume, trace
+
+
+@wp.func
+def rotation_without_eigenvalues(G: Mat33) -> Mat33:
+    """The rotation of :func:`rotation_and_invariants`."""
+    R, volume, trace = rotation_and_invariants(G)
+    return R
 
 
 @wp.kernel
@@ -173,8 +164,8 @@ def project_tets(
 
 
 @wp.func
-def volume_projection_from(G: Mat33, volume: Real, R: Mat33, vmin: Real, vmax: Real) -> Mat33:
-    """polar.project_volume(G, vmin, vmax), re-using det G and the rotation R of G.
+def volume_projection_from(G: Mat33, volume: Real, trace: Real, R: Mat33, vmin: Real, vmax: Real) -> Mat33:
+    """polar.project_volume(G, vmin, vmax), re-using det G, ‖G‖² and the rotation R of G.
 
     Where the volume projection uses the rotation (far from the set, or near it and well
     conditioned) det G > 0 or the far branch holds, so R is the rotation it would compute."""
@@ -183,7 +174,7 @@ def volume_projection_from(G: Mat33, volume: Real, R: Mat33, vmin: Real, vmax: R
         return G
     if volume < Real(NEWTON_LOW) * target or volume > Real(NEWTON_HIGH) * target:
         return R * wp.pow(target, Real(1.0 / 3.0))
-    if well_conditioned(volume, wp.ddot(G, G)):
+    if well_conditioned(volume, trace):
         return polar.volume_newton(G, R, target)
     return polar.project_volume(G, vmin, vmax)  # badly conditioned: the SVD path
 
@@ -208,13 +199,13 @@ def project_strain_volume(
     """Strain constraint c and, where volume_index[c] = v >= 0, volume constraint v of the
     same tetrahedron, from one G and one rotation: writes what ``project_tets`` with STRAIN
     (over the strain group) and with VOLUME (over the volume group) write, the strain part
-    exactly and the volume part to rounding (its rotation comes from rotation_without_eigenvalues
+    exactly and the volume part to rounding (its rotation comes from rotation_and_invariants
     and its Newton steps from the stretch matrix, rather than from the eigenvalues of GᵀG)."""
     c = wp.tid()
     B = dm_inv[c]
     G = tet_gradient(q, tets[c], B)
     v = volume_index[c]
-    R = rotation_without_eigenvalues(G)
+    R, volume, trace = rotation_and_invariants(G)
     lim = strain_limits[c]
     P = R
     if lim[0] < Real(1.0) or lim[1] > Real(1.0):
@@ -224,7 +215,7 @@ def project_strain_volume(
     energy[strain_offset + c] = half_squared_distance(G, P, w)
     if v >= 0:
         vlim = volume_limits[v]
-        Pv = volume_projection_from(G, wp.determinant(G), R, vlim[0], vlim[1])
+        Pv = volume_projection_from(G, volume, trace, R, vlim[0], vlim[1])
         wv = volume_weights[v]
         write_tet_slots(B, G, Pv, wv, volume_slot_offset + 4 * v, slots)
         energy[volume_offset + v] = half_squared_distance(G, Pv, wv)

@@ -108,6 +108,26 @@ def project_strain(G: Mat33, lo: Real, hi: Real) -> Mat33:
 
 
 @wp.func
+def symmetric_matrix(d: Vec3, o: Vec3) -> Mat33:
+    """The symmetric 3x3 matrix with diagonal d = (s00, s11, s22) and off-diagonal o = (s01, s02, s12)."""
+    return Mat33(d[0], o[0], o[1], o[0], d[1], o[2], o[1], o[2], d[2])
+
+
+@wp.func
+def symmetric_squared_norm(d: Vec3, o: Vec3) -> Real:
+    """‖S‖² (Frobenius) of the symmetric matrix (d, o) (see :func:`symmetric_matrix`)."""
+    return wp.dot(d, d) + Real(2.0) * wp.dot(o, o)
+
+
+@wp.func
+def symmetric_adjugate(d: Vec3, o: Vec3):
+    """adj S of the symmetric matrix S = (d, o), symmetric too and in the same layout, and det S."""
+    a = Vec3(d[1] * d[2] - o[2] * o[2], d[0] * d[2] - o[1] * o[1], d[0] * d[1] - o[0] * o[0])
+    b = Vec3(o[1] * o[2] - o[0] * d[2], o[0] * o[2] - o[1] * d[1], o[0] * o[1] - d[0] * o[2])
+    return a, b, d[0] * a[0] + o[0] * b[0] + o[1] * b[1]
+
+
+@wp.func
 def volume_newton(G: Mat33, R: Mat33, target: Real) -> Mat33:
     """R·U′ for a well-conditioned G = R U: Newton steps on the product of the singular values σ
     of U until it is ``target``, each moving every σ_k by c/σ_k, i.e. U ← U + c U⁻¹ (see
@@ -116,31 +136,17 @@ def volume_newton(G: Mat33, R: Mat33, target: Real) -> Mat33:
     U ← U - (det U - target) adj U / ‖adj U‖²: no eigenvalues, no division but one per step,
     and U stays symmetric (six entries)."""
     S = wp.transpose(R) * G
-    u00 = S[0, 0]
-    u11 = S[1, 1]
-    u22 = S[2, 2]
-    u01 = Real(0.5) * (S[0, 1] + S[1, 0])
-    u02 = Real(0.5) * (S[0, 2] + S[2, 0])
-    u12 = Real(0.5) * (S[1, 2] + S[2, 1])
+    d = Vec3(S[0, 0], S[1, 1], S[2, 2])
+    o = Vec3(S[0, 1] + S[1, 0], S[0, 2] + S[2, 0], S[1, 2] + S[2, 1]) * Real(0.5)
     for _ in range(VOLUME_PROJECTION_NEWTON_STEPS):
-        a00 = u11 * u22 - u12 * u12
-        a01 = u02 * u12 - u01 * u22
-        a02 = u01 * u12 - u02 * u11
-        a11 = u00 * u22 - u02 * u02
-        a12 = u01 * u02 - u00 * u12
-        a22 = u00 * u11 - u01 * u01
-        excess = u00 * a00 + u01 * a01 + u02 * a02 - target
+        ad, ao, det = symmetric_adjugate(d, o)
+        excess = det - target
         if wp.abs(excess) <= Real(VOLUME_TOLERANCE) * target:
             break
-        norm = a00 * a00 + a11 * a11 + a22 * a22 + Real(2.0) * (a01 * a01 + a02 * a02 + a12 * a12)
-        k = -excess / norm
-        u00 = u00 + k * a00
-        u11 = u11 + k * a11
-        u22 = u22 + k * a22
-        u01 = u01 + k * a01
-        u02 = u02 + k * a02
-        u12 = u12 + k * a12
-    return R * Mat33(u00, u01, u02, u01, u11, u12, u02, u12, u22)
+        k = -excess / symmetric_squared_norm(ad, ao)
+        d = d + ad * k
+        o = o + ao * k
+    return R * symmetric_matrix(d, o)
 
 
 @wp.func
