@@ -2,10 +2,13 @@
 never a higher objective than the plain iteration, the same fixed point as a converged direct
 solve, the energy-decrease safeguard, and anderson=0 exactly the plain solver."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import box_tets
 
+import frepd
 from frepd.bench.convergence import normalize, stretch_and_twist
 from frepd.errors import FrepdInputError
 from frepd.physics.builder import ModelBuilder
@@ -139,10 +142,11 @@ def test_resting_on_the_ground(method):
     assert np.abs(x - x_converged).max() < 1e-5
 
 
-@pytest.mark.parametrize("method", ("direct", "chebyshev", "jacobi"))
+@pytest.mark.parametrize("method", ("direct", "jacobi"))
 def test_tolerance_stop_comes_sooner(case, method):
     """With a tolerance the loop runs check_every = 3 iterations per round (an odd count: the
-    iterate buffers swap back after each round): AA stops sooner, as close to the fixed point."""
+    iterate buffers swap back after each round): AA stops sooner, as close to the fixed point.
+    (On this 162-tet box Chebyshev is as fast as AA; the spot test below is where AA wins.)"""
     model, start, x_star = case
     options = {"tolerance": 1e-6, "max_iterations": 3000, "check_every": 3}
     _, plain, x_plain = _step(model, start, method, 16, 0, **options)
@@ -150,3 +154,27 @@ def test_tolerance_stop_comes_sooner(case, method):
     assert plain.converged and fast.converged
     assert fast.iterations < 0.7 * plain.iterations
     assert _error(x, x_star, start) < 2 * _error(x_plain, x_star, start)
+
+
+def test_chebyshev_step_three_times_fewer_iterations_on_spot():
+    """Issue 9's goal on the bundled spot (9621 tets, E = 1e5 Pa, ν = 0.3, float64, the
+    stretched-and-twisted step of bench peers): AA(5) in place of the Chebyshev weights, after
+    512 iterations, is closer to the fixed point of a converged direct solve than plain
+    Chebyshev after 3 × 512 (measured 4e-4 against 2e-3), and the safeguard accepts most of
+    its iterates."""
+    from frepd.io.meshes import load_solid
+
+    vertices, tets = load_solid(Path(frepd.__file__).parent / "data" / "spot_tets.vtk")
+    rest = normalize(vertices)
+    builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    builder.add_solid(rest, tets, Material(youngs_modulus=1e5, poisson_ratio=0.3, density=1000.0))
+    model = builder.finalize(device="cpu", precision="float64")
+    start = stretch_and_twist(rest)
+    x_star = _step(model, start, "direct", 600, 5)[2]
+    rho, gamma = PDSolver(model, "chebyshev", iterations=1024).parameters(DT)
+    plain = _error(_step(model, start, "chebyshev", 3 * 512, 0, rho=rho, gamma=gamma)[2], x_star, start)
+    solver, _, x = _step(model, start, "chebyshev", 512, 5, rho=rho, gamma=gamma)
+    fast = _error(x, x_star, start)
+    assert fast < min(plain, 1e-3), (fast, plain)
+    counts = solver.anderson.counts()
+    assert counts["accepted"] > counts["rejected"], counts

@@ -44,11 +44,11 @@ def test_coarse_move_is_the_galerkin_solution_and_lowers_the_objective():
     held = np.zeros(n, dtype=np.int32)
     held[:5] = 1  # a few vertices of the first box held by contact, none of the second
     dev = model.device
-    arrays = [wp.array(v, dtype=model.types.Vec3, device=dev) for v in (q, q_hat)]
+    arrays = [wp.array(v, dtype=model.types.Vec3, device=dev) for v in (q, q_hat - q)]
     coarse = CoarseCorrection(model, RecordedLaunches(dev))
     coarse.prepare()
     coarse.apply(*arrays, wp.array(held, dtype=wp.int32, device=dev), DT)
-    moved, moved_hat = (a.numpy() for a in arrays)
+    moved, moved_increment = (a.numpy() for a in arrays)
 
     first = np.arange(n // 2)
     free = first[held[first] == 0]
@@ -58,9 +58,9 @@ def test_coarse_move_is_the_galerkin_solution_and_lowers_the_objective():
     delta[free] = W @ np.linalg.solve(W.T @ A[np.ix_(free, free)] @ W, W.T @ r[free])
     assert np.abs(moved - q - delta).max() < 1e-9 * max(np.abs(delta).max(), 1e-3)
     assert np.abs(delta).max() > 1e-4  # the test moves something
-    is_free = held == 0  # the Jacobi point of the moved iterate; held vertices keep theirs
-    assert np.abs(moved_hat - (moved + (b - A @ moved) / D[:, None]))[is_free].max() < 1e-9
-    assert np.all(moved_hat[~is_free] == q_hat[~is_free])
+    is_free = held == 0  # the Jacobi increment of the moved iterate; held vertices keep theirs
+    assert np.abs(moved_increment - (b - A @ moved) / D[:, None])[is_free].max() < 1e-9
+    assert np.all(moved_increment[~is_free] == (q_hat - q)[~is_free])
     assert np.all(moved[n // 2:] == q[n // 2:])  # no held vertex: the second box is left alone
 
     def objective(x):
@@ -74,23 +74,23 @@ def test_coarse_move_is_the_galerkin_solution_and_lowers_the_objective():
         assert objective(trial) > objective(moved)
 
 
-def reference_correction(model, q, q_hat, held, dt):
-    """δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r per object (dense, float64; r = D (q̂ - q), the residual behind the
-    Jacobi point), zero for an object held at fewer than three vertices (none included), and the
-    moved Jacobi point q̂ + δ - D⁻¹ A δ at the free vertices."""
+def reference_correction(model, increment, held, dt):
+    """δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r per object (dense, float64; r = D δ̂, the residual behind the Jacobi
+    increment δ̂), zero for an object held at fewer than three vertices (none included), and the
+    moved iterate's Jacobi increment δ̂ - D⁻¹ A δ at the free vertices."""
     A = model.system_matrix(dt).toarray()
     D = np.diag(A)
-    r = (q_hat - q) * D[:, None]
+    r = increment * D[:, None]
     objects, object_of = csgraph.connected_components(model.stiffness_matrix, directed=False)
-    delta = np.zeros_like(q)
+    delta = np.zeros_like(increment)
     for o in range(objects):
         vertices = np.flatnonzero(object_of == o)
         free = vertices[held[vertices] == 0]
         if len(vertices) - len(free) >= 3:
             W = affine_basis(model, vertices)[held[vertices] == 0]
             delta[free] = W @ np.linalg.solve(W.T @ A[np.ix_(free, free)] @ W, W.T @ r[free])
-    moved_hat = np.where(held[:, None] == 0, q_hat + delta - (A @ delta) / D[:, None], q_hat)
-    return delta, moved_hat
+    moved_increment = np.where(held[:, None] == 0, increment - (A @ delta) / D[:, None], increment)
+    return delta, moved_increment
 
 
 def held_sets(count):
@@ -122,14 +122,15 @@ def test_coarse_correction_matches_a_float64_galerkin_solve(device, first, secon
         model.set_pinned(pinned)
         contact = held.copy()
         contact[pinned] = 0
-        q_hat = q + 0.02 * rng.standard_normal((n, 3))
-        arrays = [wp.array(v, dtype=model.types.Vec3, device=model.device) for v in (q, q_hat)]
+        increment = 0.02 * rng.standard_normal((n, 3))
+        arrays = [wp.array(v, dtype=model.types.Vec3, device=model.device) for v in (q, increment)]
         coarse.prepare()
         coarse.apply(*arrays, wp.array(contact, dtype=wp.int32, device=model.device), DT)
-        delta, moved_hat = reference_correction(model, q, q_hat, held, DT)
+        delta, moved_increment = reference_correction(model, increment, held, DT)
         scale = max(np.abs(delta).max(), 1e-3)
         assert np.abs(arrays[0].numpy() - q - delta).max() < 1e-10 * scale
-        assert np.abs(arrays[1].numpy() - moved_hat).max() < 1e-10 * max(np.abs(moved_hat - q_hat).max(), 1e-3)
+        change = max(np.abs(moved_increment - increment).max(), 1e-3)
+        assert np.abs(arrays[1].numpy() - moved_increment).max() < 1e-10 * change
         assert not coarse.near_held.numpy().any()
         q = arrays[0].numpy()
 
@@ -140,12 +141,12 @@ def test_float32_correction_is_the_galerkin_solve_to_float32_rounding():
     held = np.zeros(n, dtype=np.int32)
     held[rng.choice(n // 2, 12, replace=False)] = 1  # the second box holds nothing
     q = (model.rest_positions + 0.01 * rng.standard_normal((n, 3))).astype(np.float32)
-    q_hat = (q + 0.02 * rng.standard_normal((n, 3))).astype(np.float32)
-    arrays = [wp.array(v, dtype=model.types.Vec3, device=model.device) for v in (q, q_hat)]
+    increment = (0.02 * rng.standard_normal((n, 3))).astype(np.float32)
+    arrays = [wp.array(v, dtype=model.types.Vec3, device=model.device) for v in (q, increment)]
     coarse = CoarseCorrection(model, RecordedLaunches(model.device))
     coarse.prepare()
     coarse.apply(*arrays, wp.array(held, dtype=wp.int32, device=model.device), DT)
-    delta, _ = reference_correction(model, q.astype(np.float64), q_hat.astype(np.float64), held, DT)
+    delta, _ = reference_correction(model, increment.astype(np.float64), held, DT)
     assert np.abs(delta).max() > 1e-3
     assert np.abs(arrays[0].numpy() - q - delta).max() < 1e-4 * np.abs(delta).max()
 

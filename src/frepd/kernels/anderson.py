@@ -8,9 +8,10 @@ fixed order give the new row of the Gram matrix ΔFᵀΔF and the right side ΔF
 solves the m×m normal equations (Jacobi-scaled, regularised, Cholesky; θ = 0 when they are not
 positive definite or θ is not finite). Held vertices (pinned, or held by contact) are not mixed:
 they stay where the plain map put them, and their residual does not enter the least squares.
-A Chebyshev step's map x_{k+1} = G(x_k, x_{k-1}) is accelerated as the map of the pair
-(x_k, x_{k-1}) -> (x_{k+1}, x_k), so an accelerated iterate comes with a matching previous one
-and the momentum x_k - x_{k-1} is not kicked by the correction (see ``differences``).
+G is the plain map of the global step, without Chebyshev's momentum: on the Chebyshev steps AA
+mixes the relaxed Jacobi (or direct) iterates in place of the Chebyshev weights. Both accelerate
+the same map, and stacked (AA of the pair map (x_k, x_{k-1}) -> (x_{k+1}, x_k)) they measured
+only 1.2-1.5x fewer iterations than Chebyshev alone on spot; AA(5) in its place, about 4x.
 
 The per-step status lives in the small ``state`` array (layout below); the energy-decrease
 safeguard (``accept``) sets ``redo`` when the accelerated iterate's objective is not below the
@@ -23,9 +24,10 @@ Jacobi step: 1128 of 2047 accelerated iterates rejected), the sum of small chang
 
 import warp as wp
 
-from frepd.precision import scalar_types
+from frepd.precision import kernel_module, precision_of, scalar_types
 
 T = scalar_types(__name__)
+global_step = kernel_module("global_step", precision_of(__name__))
 Real, Vec3 = T.Real, T.Vec3
 
 # Layout of the per-step status array ``state``.
@@ -36,8 +38,7 @@ STATE_ENERGY_CHANGE = wp.constant(3)  # objective of this iteration's iterate - 
 STATE_MIXED = wp.constant(4)  # this iteration's iterate is accelerated (θ may be nonzero)
 STATE_REJECTIONS = wp.constant(5)  # accelerated iterates the safeguard replaced, this step
 STATE_ACCEPTANCES = wp.constant(6)  # accelerated iterates accepted, this step
-STATE_PAIR = wp.constant(7)  # the history holds pair-map columns (see ``differences``)
-STATE_SIZE = 8
+STATE_SIZE = 7
 
 REDUCTION_BLOCK = 256  # entries per block of the tile reductions
 
@@ -98,95 +99,73 @@ def keep_energies(
 
 
 @wp.func
-def pair_map(momentum: int, sched: wp.array(dtype=Real), omega_slot: int):
-    """Whether this iteration's map acts on the pair (iterate, previous iterate): a Chebyshev
-    step past its delay (ω != 1)."""
-    return momentum != 0 and sched[omega_slot] != Real(1.0)
-
-
-@wp.func
-def history_continues(state: wp.array(dtype=Real), hold: bool, pair: bool):
-    """Whether the new values extend the stored history: a previous value is stored, this is no
-    return to the best iterate, and the map's kind (pair or plain) is the history's."""
-    return (state[STATE_HAVE_PREVIOUS] != Real(0.0) and not hold
-            and (state[STATE_PAIR] != Real(0.0)) == pair)
+def history_continues(state: wp.array(dtype=Real), hold: bool):
+    """Whether the new values extend the stored history: a previous value is stored and this is
+    no return to the best iterate."""
+    return state[STATE_HAVE_PREVIOUS] != Real(0.0) and not hold
 
 
 @wp.kernel
 def differences(
     x: wp.array(dtype=Vec3),
     g_x: wp.array(dtype=Vec3),
+    increment: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
     contact_state: wp.array(dtype=wp.int32),
     sched: wp.array(dtype=Real),
     hold_slot: int,
-    omega_slot: int,
+    relax: int,
     state: wp.array(dtype=Real),
     window: int,
     stride: int,
-    momentum: int,
     f_previous: wp.array(dtype=Vec3),
-    g_previous: wp.array(dtype=Vec3),
-    fm_previous: wp.array(dtype=Vec3),
     x_previous: wp.array(dtype=Vec3),
-    x_kept: wp.array(dtype=Vec3),
+    g_plain: wp.array(dtype=Vec3),
     df: wp.array2d(dtype=Vec3),
     dg: wp.array2d(dtype=Vec3),
-    dfm: wp.array2d(dtype=Vec3),
-    dx: wp.array2d(dtype=Vec3),
     products: wp.array(dtype=Real),
 ):
-    """Vertex i of the new difference column ΔF = F_k - F_{k-1}, ΔG = G_k - G_{k-1} (F = G(x) - x,
-    zero at held vertices) and its contributions products[j·stride + i] = ΔF_new·ΔF_j and
-    products[(m + j)·stride + i] = ΔF_j·F_k for the columns j in use (zero elsewhere and for the
-    padding i >= n). The new values become the stored previous ones, except in an iteration the
-    divergence guard sent back to the best iterate (sched[hold_slot] != 0): that one is no map
-    value, and the history starts over after it. x_kept becomes x (the previous iterate the
-    safeguard restores).
-
-    With ``momentum`` (a Chebyshev step) and ω != 1 the map acts on the pair z = (x, y) of the
-    iterate and the one before it (x_kept on entry): z -> (G(x, y), x). F then has the second
-    part x - y (differences in dfm), and the map's second part x has its differences in dx. While
-    ω = 1 (the Chebyshev delay) G does not depend on y and the plain columns are used; the
-    history starts over where that changes."""
+    """Vertex i of the new difference column ΔF = F_k - F_{k-1}, ΔG = ΔX + ΔF and its
+    contributions products[j·stride + i] = ΔF_new·ΔF_j and products[(m + j)·stride + i] = ΔF_j·F_k
+    for the columns j in use (zero elsewhere and for the padding i >= n). F_k = G(x_k) - x_k is
+    the step's move, read from the global step's increment (γ δ̂, or the direct and CG steps' δ)
+    rather than formed as the difference of two stored positions: in float32 that difference of
+    1 m coordinates carries ~1e-7 m of rounding, as much as the move itself near convergence, and
+    the least squares then fits noise (measured on spot, AA(5): stalled at a position error of
+    1.5e-2 instead of reaching 4e-4). ΔG is formed from the same small pieces, ΔX = x_k - x_{k-1}
+    of two near positions being exact, and ``mix`` adds the correction to x_k once: G_k - ΔG θ of
+    stored positions would carry their rounding times |θ| (large where the columns are nearly
+    dependent) into every iterate (it stalled at 5e-3). F is zero at held vertices (pinned, or held
+    by contact). G(x_k) is kept in ``g_plain`` for the safeguard. The new values become the stored
+    previous ones, except in an iteration the divergence guard sent
+    back to the best iterate (sched[hold_slot] != 0): that one is no map value, and the history
+    starts over after it."""
     i = wp.tid()
-    n = x.shape[0]
+    n = g_x.shape[0]
     hold = sched[hold_slot] != Real(0.0)
-    pair = pair_map(momentum, sched, omega_slot)
-    have = history_continues(state, hold, pair)
+    have = history_continues(state, hold)
     col = int(state[STATE_NEXT])
     columns = 0
     if have:
         columns = wp.min(int(state[STATE_COLUMNS]) + 1, window)
     f = Vec3()
-    fm = Vec3()
     if i < n:
         if pinned[i] == 0 and contact_state[i] <= 0:
-            f = g_x[i] - x[i]
-            if pair:
-                fm = x[i] - x_kept[i]
+            f = increment[i] * global_step.step_scale(sched, relax)
         if have:
-            df[col, i] = f - f_previous[i]
-            dg[col, i] = g_x[i] - g_previous[i]
-            if pair:
-                dfm[col, i] = fm - fm_previous[i]
-                dx[col, i] = x[i] - x_previous[i]
+            d = f - f_previous[i]
+            df[col, i] = d
+            dg[col, i] = x[i] - x_previous[i] + d
         if not hold:
             f_previous[i] = f
-            g_previous[i] = g_x[i]
-            if pair:
-                fm_previous[i] = fm
-                x_previous[i] = x[i]
-        x_kept[i] = x[i]
+            x_previous[i] = x[i]
+        g_plain[i] = g_x[i]
     for j in range(window):
         gram = Real(0.0)
         right = Real(0.0)
         if i < n and j < columns:
             gram = wp.dot(df[col, i], df[j, i])
             right = wp.dot(df[j, i], f)
-            if pair:
-                gram += wp.dot(dfm[col, i], dfm[j, i])
-                right += wp.dot(dfm[j, i], fm)
         products[j * stride + i] = gram
         products[(window + j) * stride + i] = right
 
@@ -210,8 +189,6 @@ def solve(
     window: int,
     sched: wp.array(dtype=Real),
     hold_slot: int,
-    omega_slot: int,
-    momentum: int,
     regularization: Real,
     state: wp.array(dtype=Real),
     sums: wp.array(dtype=Real),
@@ -234,11 +211,7 @@ def solve(
     if lane != 0:
         return
     hold = sched[hold_slot] != Real(0.0)
-    pair = pair_map(momentum, sched, omega_slot)
-    have = history_continues(state, hold, pair)
-    state[STATE_PAIR] = Real(0.0)
-    if pair:
-        state[STATE_PAIR] = Real(1.0)
+    have = history_continues(state, hold)
     columns = 0
     if have:
         col = int(state[STATE_NEXT])
@@ -303,32 +276,24 @@ def solve(
 
 @wp.kernel
 def mix(
-    g_x: wp.array(dtype=Vec3),
     x: wp.array(dtype=Vec3),
+    f: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
     contact_state: wp.array(dtype=wp.int32),
     state: wp.array(dtype=Real),
     dg: wp.array2d(dtype=Vec3),
-    dx: wp.array2d(dtype=Vec3),
     theta: wp.array(dtype=Real),
     q: wp.array(dtype=Vec3),
-    q_previous: wp.array(dtype=Vec3),
 ):
-    """The accelerated iterate q = G_k - ΔG θ at the free vertices (held ones keep G_k); for the
-    pair map also the one before it, q_previous = x_k - Δx θ."""
+    """The accelerated iterate q = G_k - ΔG θ = x_k + (F_k - ΔG θ) at the free vertices (held ones
+    keep G_k), the small correction summed first and added to x_k once."""
     i = wp.tid()
     if state[STATE_MIXED] == Real(0.0) or pinned[i] != 0 or contact_state[i] > 0:
         return
-    pair = state[STATE_PAIR] != Real(0.0)
-    a = g_x[i]
-    b = x[i]
+    move = f[i]
     for j in range(int(state[STATE_COLUMNS])):
-        a = a - dg[j, i] * theta[j]
-        if pair:
-            b = b - dx[j, i] * theta[j]
-    q[i] = a
-    if pair:
-        q_previous[i] = b
+        move = move - dg[j, i] * theta[j]
+    q[i] = x[i] + move
 
 
 @wp.kernel

@@ -70,7 +70,7 @@ def affine(w: Vec4, c0: Vec3, c1: Vec3, c2: Vec3, c3: Vec3):
 @wp.kernel
 def coarse_solve(
     q: wp.array(dtype=Vec3),
-    q_hat: wp.array(dtype=Vec3),
+    increment: wp.array(dtype=Vec3),
     offsets: wp.array(dtype=Vec3),
     stiffness_weights: wp.array(dtype=Vec4),
     object_offsets: wp.array(dtype=wp.int32),
@@ -88,7 +88,7 @@ def coarse_solve(
     near_held: wp.array(dtype=wp.int32),
 ):
     """Object o's coarse coefficients C = (ΦᵀAΦ)⁻¹ Φᵀ r (4 Vec3: translation, then the linear
-    part), the residual read back from the Jacobi point: r_i = (q̂_i - q_i)(m_i/h² + K_ii).
+    part), the residual read back from the Jacobi increment: r_i = δ̂_i (m_i/h² + K_ii).
     ``stiffness_weights`` is K W (per vertex); the object's vertices are object_vertices[
     object_offsets[o] .. object_offsets[o + 1]], lane l of its block takes every block_dim-th from
     the l-th. Marks the free neighbours of held vertices in ``near_held`` (for coarse_move, which
@@ -109,7 +109,7 @@ def coarse_solve(
             wi = weights(offsets[i])
             if is_free(i, pinned, contact_state):
                 m = mass[i] * inv_dt2
-                r = (q_hat[i] - q[i]) * (m + diagonal[i])
+                r = increment[i] * (m + diagonal[i])
                 aw = wi * m + stiffness_weights[i]  # row i of A W
                 for k in range(4):
                     for a in range(3):
@@ -169,10 +169,10 @@ def coarse_move(
     near_held: wp.array(dtype=wp.int32),
     stride: int,
     q: wp.array(dtype=Vec3),
-    q_hat: wp.array(dtype=Vec3),
+    increment: wp.array(dtype=Vec3),
 ):
     """δ_i = Φ_i C at the free vertices (zero at the held ones), added to the iterate, and the
-    Jacobi point of the moved iterate, q̂ + δ - D⁻¹ A δ (the residual drops by A δ; the local
+    Jacobi increment of the moved iterate, δ̂ - D⁻¹ A δ (the residual drops by A δ; the local
     step's projections are kept until the next evaluation). A δ is (A W)_i C less the terms of the
     held neighbours, which only the vertices marked in ``near_held`` have (the mark is cleared).
     Objects without a correction (``corrected`` 0) are left alone. Thread t takes the vertices t,
@@ -202,4 +202,4 @@ def coarse_move(
                     if not is_free(j, pinned, contact_state):
                         ad -= affine(weights(offsets[j]), c0, c1, c2, c3) * values[e]
             q[i] = q[i] + d
-            q_hat[i] = q_hat[i] + d - ad / (m + diagonal[i])
+            increment[i] = increment[i] - ad / (m + diagonal[i])

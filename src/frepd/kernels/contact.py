@@ -2,7 +2,7 @@
 vertex entering a collider moves to its surface with velocity-level Coulomb friction, and is held
 on it while the collider pushes it, sliding when the tangential force leaves the friction cone
 (static and kinetic friction, relative to the collider's velocity; the friction disc itself is
-``friction_point`` in the global_step module, applied where the Jacobi point is formed)."""
+``friction_point`` in the global_step module, applied where the Jacobi increment is formed)."""
 
 import warp as wp
 
@@ -201,7 +201,7 @@ def resolve_contacts(
 def combine_and_resolve(
     q_previous: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
-    q_hat: wp.array(dtype=Vec3),
+    increment: wp.array(dtype=Vec3),
     best: wp.array(dtype=Vec3),
     sched: wp.array(dtype=Real),
     relax: int,
@@ -225,6 +225,6 @@ def combine_and_resolve(
     vertices: both touch vertex i only. The combine writes q⁺ over q⁻; the contact acts on
     q⁺ with q as its previous iterate (the solver then swaps the two buffers' roles)."""
     i = wp.tid()
-    global_step.combine_vertex(i, q_previous, q, q_hat, best, sched, relax)
+    global_step.combine_vertex(i, q_previous, q, increment, best, sched, relax)
     resolve_contact(i, q_previous, q, q_start, pinned, dt, kinds, positions, rotations, sizes, velocities, frictions,
                     meshes, contact_force, contact_state, contact_target, contact_normal, contact_friction)

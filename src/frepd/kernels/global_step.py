@@ -257,20 +257,22 @@ def residual(
     slots: wp.array(dtype=Vec3),
     diagonal: wp.array(dtype=Real),
     correction: wp.array(dtype=Vec3),
-    jacobi: wp.array(dtype=Vec3),
+    increment: wp.array(dtype=Vec3),
     vertex_energy: wp.array(dtype=Real),
     residual_sq: wp.array(dtype=Real),
     contact_force: wp.array(dtype=Vec3),
 ):
     """r = b - A q for vertex i (r = -∇ε, N: the inertia term plus the gathered forces), the
-    Jacobi point q + D⁻¹ r, and the right-hand side of the direct and CG steps in correction
+    Jacobi increment δ̂ = D⁻¹ r (the move to the Jacobi point q + δ̂, kept as a move: formed from
+    r it is exact to its own rounding, where q̂ - q of two stored positions is not), and the
+    right-hand side of the direct and CG steps in correction
     form: A_ff δ_f = r_f, with δ_h = target - q on the held rows (pinned, or held by contact), so
     that q + δ solves A_ff x_f = b_f - A_fh q_h; it needs no product with K, and r is small where
     b and A q are large (a stiff body in float32). Pinned vertices stay at their targets.
 
     At a vertex held by contact, r is the force the collider must supply (``contact_force``); its
     Jacobi point (and its target in the reduced right-hand side, which the direct and CG steps keep)
-    is ``friction_point``, so every global step moves it the same way and the combine
+    is ``friction_point`` (δ̂ the move to it), so every global step moves it the same way and the combine
     accelerates that move like any other (Chebyshev included). Its normal part pushing into the
     collider is balanced, and friction balances the tangential part up to μ times that: only the
     tangential excess over the friction cone counts into the gradient norm (all of r once it
@@ -278,7 +280,7 @@ def residual(
     i = wp.tid()
     if pinned[i] != 0:
         correction[i] = pin_targets[i] - q[i]
-        jacobi[i] = pin_targets[i]
+        increment[i] = correction[i]
         vertex_energy[i] = Real(0.0)
         residual_sq[i] = Real(0.0)
         return
@@ -296,16 +298,24 @@ def residual(
         target = friction_point(contact_target[i], r, n, m + diagonal[i], contact_friction[i], q_start[i],
                                 collider_velocities[contact_state[i] - 1], dt)
         correction[i] = target - qi
-        jacobi[i] = target
+        increment[i] = correction[i]
         contact_force[i] = r
         rn = wp.dot(r, n)
         if rn < Real(0.0):
             excess = wp.max(wp.length(r - n * rn) + contact_friction[i] * rn, Real(0.0))
             rr = excess * excess
     else:
-        jacobi[i] = qi + r / (m + diagonal[i])
+        increment[i] = r / (m + diagonal[i])
         correction[i] = r
     residual_sq[i] = rr
+
+
+@wp.func
+def step_scale(sched: wp.array(dtype=Real), relax: int):
+    """The factor of the step's increment in the combine: γ for a relaxed step, 1 otherwise."""
+    if relax != 0:
+        return sched[SCHED_GAMMA]
+    return Real(1.0)
 
 
 @wp.func
@@ -313,7 +323,7 @@ def combine_vertex(
     i: int,
     q_previous: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
-    q_hat: wp.array(dtype=Vec3),
+    increment: wp.array(dtype=Vec3),
     best: wp.array(dtype=Vec3),
     sched: wp.array(dtype=Real),
     relax: int,
@@ -324,35 +334,26 @@ def combine_vertex(
         q[i] = x
         q_previous[i] = x
         return
+    # as q + (ω γ δ + (ω - 1)(q - q⁻)): the small move summed first (q - q⁻ of two near positions is
+    # exact) and added to q once, so a float32 iterate carries one rounding of its coordinates
     omega = sched[SCHED_OMEGA]
-    gamma = Real(1.0)
-    if relax != 0:
-        gamma = sched[SCHED_GAMMA]
-    qp = q_previous[i]
     qi = q[i]
-    q_previous[i] = (gamma * (q_hat[i] - qi) + qi - qp) * omega + qp
+    q_previous[i] = qi + (step_scale(sched, relax) * increment[i] * omega + (qi - q_previous[i]) * (omega - Real(1.0)))
 
 
 @wp.kernel
 def combine(
     q_previous: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
-    q_hat: wp.array(dtype=Vec3),
+    increment: wp.array(dtype=Vec3),
     best: wp.array(dtype=Vec3),
     sched: wp.array(dtype=Real),
     relax: int,
 ):
-    """Chebyshev step q⁺ = ω(γ(q̂ - q) + q - q⁻) + q⁻ (ω = 1: relaxed step; relax = 0: γ = 1),
-    written over q⁻ (each thread reads its own entries first). After a guard restart both q and
-    q⁺ return to the best iterate of the step instead."""
-    combine_vertex(wp.tid(), q_previous, q, q_hat, best, sched, relax)
-
-
-@wp.kernel
-def displace(q: wp.array(dtype=Vec3), delta: wp.array(dtype=Vec3), q_out: wp.array(dtype=Vec3)):
-    """q_out = q + δ (the reduced steps' solution from their correction)."""
-    i = wp.tid()
-    q_out[i] = q[i] + delta[i]
+    """Chebyshev step q⁺ = ω(γ δ + q - q⁻) + q⁻ (δ: the step's increment q̂ - q; ω = 1: relaxed
+    step; relax = 0: γ = 1), written over q⁻ (each thread reads its own entries first). After a
+    guard restart both q and q⁺ return to the best iterate of the step instead."""
+    combine_vertex(wp.tid(), q_previous, q, increment, best, sched, relax)
 
 
 @wp.kernel

@@ -21,15 +21,16 @@ REGULARIZATION = {"float32": 1e-6, "float64": 1e-12}
 
 
 class Anderson:
-    """AA(``window``) of the plain iteration of a PD step on ``model``.
+    """AA(``window``) of the plain iteration of a PD step on ``model`` (``relaxed``: the global
+    step's move is scaled by γ, as the combine does).
 
     Per step: :meth:`start` after the first iterate is evaluated; per iteration :meth:`mix`
-    once the plain map has put G(x_k) into its iterate buffer (x_k still in the other one), then
-    :meth:`safeguard` once the iterate is evaluated."""
+    once the plain map has put G(x_k) into its iterate buffer, then :meth:`safeguard` once the
+    iterate is evaluated."""
 
-    def __init__(self, model: Model, launches: RecordedLaunches, window: int, momentum: bool):
+    def __init__(self, model: Model, launches: RecordedLaunches, window: int, relaxed: bool):
         t, dev = model.types, model.device
-        self.model, self.launches, self.window, self.momentum = model, launches, window, bool(momentum)
+        self.model, self.launches, self.window, self.relaxed = model, launches, window, bool(relaxed)
         self.kernels = kernel_module("anderson", model.precision)
         self.step_kernels = kernel_module("global_step", model.precision)
         block = self.kernels.REDUCTION_BLOCK
@@ -41,16 +42,10 @@ class Anderson:
         self.state = wp.zeros(self.kernels.STATE_SIZE, dtype=t.Real, device=dev)
         self.redo = wp.zeros(1, dtype=wp.int32, device=dev)
         self.f_previous = wp.zeros(n, dtype=t.Vec3, device=dev)
-        self.g_previous = wp.zeros(n, dtype=t.Vec3, device=dev)
-        self.x_kept = wp.zeros(n, dtype=t.Vec3, device=dev)
+        self.x_previous = wp.zeros(n, dtype=t.Vec3, device=dev)
+        self.g_plain = wp.zeros(n, dtype=t.Vec3, device=dev)
         self.df = wp.zeros((window, n), dtype=t.Vec3, device=dev)
         self.dg = wp.zeros((window, n), dtype=t.Vec3, device=dev)
-        # the second part of the pair map of a Chebyshev step (placeholders without momentum)
-        pair = n if momentum else 1
-        self.fm_previous = wp.zeros(pair, dtype=t.Vec3, device=dev)
-        self.x_previous = wp.zeros(pair, dtype=t.Vec3, device=dev)
-        self.dfm = wp.zeros((window, pair), dtype=t.Vec3, device=dev)
-        self.dx = wp.zeros((window, pair), dtype=t.Vec3, device=dev)
         self.products = wp.zeros(2 * window * self.stride, dtype=t.Real, device=dev)
         self.partials = wp.zeros(2 * window * self.column_stride, dtype=t.Real, device=dev)
         self.sums = wp.zeros(2 * window, dtype=t.Real, device=dev)
@@ -77,44 +72,43 @@ class Anderson:
                              inputs=[constraint_energy, vertex_energy, self.redo, int(always), self.constraint_stride],
                              outputs=[self.accepted_constraint, self.accepted_vertex])
 
-    def start(self, q: wp.array, constraint_energy: wp.array, vertex_energy: wp.array) -> None:
-        """Empty history; the first iterate q (its objective's terms: ``constraint_energy``,
-        ``vertex_energy``, J) is the accepted one, and the iterate before it."""
+    def start(self, constraint_energy: wp.array, vertex_energy: wp.array) -> None:
+        """Empty history; the first iterate (its objective's terms: ``constraint_energy``,
+        ``vertex_energy``, J) is the accepted one."""
         wp.launch(self.kernels.start, 1, device=self.model.device, outputs=[self.state])
-        self.launches.launch("anderson first", self.step_kernels.copy_vec3, self.model.particle_count,
-                             inputs=[q], outputs=[self.x_kept])
         self._keep_energies(constraint_energy, vertex_energy, True)
 
-    def mix(self, x: wp.array, g_x: wp.array, contact_state: wp.array, sched: wp.array) -> None:
-        """Overwrite g_x = G(x) (x: the previous iterate) with the accelerated iterate
-        G(x) - ΔG θ, and for the pair map of a Chebyshev step x with the matching previous
-        iterate; G(x) and x are kept for the safeguard. ``sched``: the step's schedule (ω; an
-        iteration the divergence guard sent back to the best iterate restarts the history)."""
+    def mix(self, x: wp.array, g_x: wp.array, increment: wp.array, contact_state: wp.array,
+            sched: wp.array) -> None:
+        """Overwrite g_x = G(x) (x: the previous iterate, ``increment`` the global step's move from
+        it, before the relaxation γ) with the accelerated iterate G(x) - ΔG θ; G(x) is kept for the
+        safeguard. ``sched``: the step's schedule (γ; an iteration the divergence guard sent back to
+        the best iterate restarts the history)."""
         a, m, lanes = self.kernels, self.model, self._lanes()
-        hold, omega = int(self.step_kernels.SCHED_HOLD), int(self.step_kernels.SCHED_OMEGA)
+        hold = int(self.step_kernels.SCHED_HOLD)
         self.launches.launch("anderson differences", a.differences, self.stride,
-                             inputs=[x, g_x, m.pinned, contact_state, sched, hold, omega, self.state, self.window,
-                                     self.stride, int(self.momentum)],
-                             outputs=[self.f_previous, self.g_previous, self.fm_previous, self.x_previous, self.x_kept,
-                                      self.df, self.dg, self.dfm, self.dx, self.products])
+                             inputs=[x, g_x, increment, m.pinned, contact_state, sched, hold, int(self.relaxed),
+                                     self.state, self.window, self.stride],
+                             outputs=[self.f_previous, self.x_previous, self.g_plain, self.df, self.dg,
+                                      self.products])
         self.launches.launch("anderson sums", a.column_sums, (2 * self.window * self.blocks_per_column, lanes),
                              block_dim=lanes, inputs=[self.products, self.blocks_per_column, self.column_stride],
                              outputs=[self.partials])
         self.launches.launch("anderson solve", a.solve, (1, lanes), block_dim=lanes,
-                             inputs=[self.partials, self.column_stride, self.window, sched, hold, omega,
-                                     int(self.momentum), self.regularization, self.state],
+                             inputs=[self.partials, self.column_stride, self.window, sched, hold,
+                                     self.regularization, self.state],
                              outputs=[self.sums, self.gram, self.factor, self.theta])
         self.launches.launch("anderson mix", a.mix, m.particle_count,
-                             inputs=[self.g_previous, self.x_kept, m.pinned, contact_state, self.state, self.dg,
-                                     self.dx, self.theta],
-                             outputs=[g_x, x])
+                             inputs=[x, self.f_previous, m.pinned, contact_state, self.state, self.dg,
+                                     self.theta],
+                             outputs=[g_x])
 
-    def safeguard(self, q: wp.array, q_previous: wp.array, evaluate: Callable[[wp.array], None],
-                  constraint_energy: wp.array, vertex_energy: wp.array) -> None:
+    def safeguard(self, q: wp.array, evaluate: Callable[[wp.array], None], constraint_energy: wp.array,
+                  vertex_energy: wp.array) -> None:
         """Peng's energy-decrease safeguard for the iterate q just evaluated (its objective's terms
         in ``constraint_energy`` / ``vertex_energy``, J): if its objective is not below the last
         accepted one, q becomes the plain iterate G(x_k) again, is re-evaluated (``evaluate(q)``
-        refills both arrays; q_previous returns to x_k too) and the history restarts."""
+        refills both arrays) and the history restarts."""
         a, lanes = self.kernels, self._lanes()
         self.launches.launch("anderson change", a.energy_change, self.change.shape[0],
                              inputs=[constraint_energy, vertex_energy, self.accepted_constraint,
@@ -127,19 +121,12 @@ class Anderson:
         self._keep_energies(constraint_energy, vertex_energy, False)
 
         def plain() -> None:
-            n = self.model.particle_count
-            self.launches.launch("anderson plain", self.step_kernels.copy_vec3, n, inputs=[self.g_previous],
-                                 outputs=[q])
-            if self.momentum:
-                self.launches.launch("anderson plain previous", self.step_kernels.copy_vec3, n,
-                                     inputs=[self.x_kept], outputs=[q_previous])
+            self.launches.launch("anderson plain", self.step_kernels.copy_vec3, self.model.particle_count,
+                                 inputs=[self.g_plain], outputs=[q])
             evaluate(q)
             self._keep_energies(constraint_energy, vertex_energy, True)
 
         wp.capture_if(self.redo, on_true=plain)
-        if self.momentum:  # the accepted pair's second part is the iterate before q from now on
-            self.launches.launch("anderson pair", self.step_kernels.copy_vec3, self.model.particle_count,
-                                 inputs=[q_previous], outputs=[self.x_kept])
 
     def counts(self) -> dict[str, int]:
         """Accelerated iterates accepted and replaced by the safeguard in the last step (a read;

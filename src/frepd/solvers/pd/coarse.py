@@ -45,19 +45,19 @@ class CoarseCorrection:
         self.near_held = wp.zeros(m.particle_count, dtype=wp.int32, device=dev)  # all clear between applies
         self._version = m.version
 
-    def apply(self, q: wp.array, q_hat: wp.array, contact_state: wp.array, dt: float) -> None:
-        """Move the free vertices of q by δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r, r the residual
-        behind the Jacobi point q_hat, and update q_hat to the moved iterate."""
+    def apply(self, q: wp.array, increment: wp.array, contact_state: wp.array, dt: float) -> None:
+        """Move the free vertices of q by δ = Φ (ΦᵀAΦ)⁻¹ Φᵀ r, r the residual behind the Jacobi
+        increment (D⁻¹ r), and update the increment to the moved iterate's."""
         m, k = self.model, self.kernels
         inv_dt2 = m.types.Real(1.0 / (dt * dt))
         common = [m.pinned, contact_state, m.mass, inv_dt2, m.diagonal, m.row_offsets, m.columns, m.values]
         lanes = k.COARSE_LANES if m.device.is_cuda else 1
         self.launches.launch("coarse solve", k.coarse_solve, (m.component_count, lanes), block_dim=lanes,
-                             inputs=[q, q_hat, self.offsets, self.stiffness_weights, m.component_offsets,
+                             inputs=[q, increment, self.offsets, self.stiffness_weights, m.component_offsets,
                                      m.component_vertices, *common],
                              outputs=[self.coefficients, self.corrected, self.near_held])
         threads = m.particle_count if m.device.is_cuda else 1
         self.launches.launch("coarse move", k.coarse_move, threads,
                              inputs=[self.offsets, self.stiffness_weights, m.vertex_component, self.coefficients,
                                      self.corrected, *common, self.near_held, threads],
-                             outputs=[q, q_hat])
+                             outputs=[q, increment])

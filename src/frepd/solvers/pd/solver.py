@@ -83,7 +83,7 @@ class _Buffers:
         def zeros(count, dtype):
             return wp.zeros(count, dtype=dtype, device=dev)
 
-        self.prediction, self.rhs, self.jacobi_point = zeros(n, t.Vec3), zeros(n, t.Vec3), zeros(n, t.Vec3)
+        self.prediction, self.rhs, self.jacobi_increment = zeros(n, t.Vec3), zeros(n, t.Vec3), zeros(n, t.Vec3)
         self.iterates = [zeros(n, t.Vec3), zeros(n, t.Vec3)]  # current and previous, roles swap
         self.best = zeros(n, t.Vec3)
         self.shifted_start = zeros(n, t.Vec3)
@@ -139,14 +139,13 @@ class PDSolver:
     ``anderson``: window m of Anderson acceleration AA(m) of the local/global map (0: off;
     Peng et al. 2018, solvers/pd/anderson.py), on the device with Peng's energy-decrease safeguard
     (an accelerated iterate whose objective is not below the last accepted one is replaced by the
-    plain one), for every global step. With the Chebyshev steps AA accelerates the
-    Chebyshev-combined map, momentum kept, as a map of the pair (iterate, previous iterate) once
-    ω != 1. Measured on the stretched-and-twisted spot of ``bench peers`` (float32): AA(5) of the
-    relaxed Jacobi step (ω = 1) stalled at a position error of 1.1e-2 after 2048 iterations, AA(5)
-    of the Chebyshev map as a map of the iterate alone (its momentum kicked by every correction)
-    was at 9.4e-2 after 1024 where plain Chebyshev (ρ = 0.9995) was at 2.3e-3; the pair map at
-    ρ = 0.999 after 1024: 4.4e-3 (m = 5), 1.7e-3 (m = 20), 3.0e-4 (m = 50), plain 9.5e-3. So m ≈ 5
-    for the direct steps (5× fewer iterations to 1e-3 there), 20–50 for the Chebyshev ones."""
+    plain one), for every global step. AA mixes the plain iterates of the global step: on the
+    Chebyshev steps it takes the place of the Chebyshev weights (ρ unused; γ kept). Measured on
+    the stretched-and-twisted spot of ``bench peers`` (docs/benchmarks.md): AA(5) of `direct` 5×
+    fewer iterations to a 1e-3 position error; of `chebyshev` in float64 about 4× (stacked on the
+    Chebyshev momentum, 1.6×); in float32 about 3× to 1e-2, but it stalls near 2e-3: the slow
+    modes it must see in the differences of the map's values are below the float32 rounding of
+    the local step, so use float64 (or ``direct``) with AA for tighter tolerances."""
 
     def __init__(self, model: Model, method: str = "chebyshev", iterations: int = 64, *,
                  rho="auto", gamma="auto", delay: int = 10, guard: bool = True, guard_window: int = 12,
@@ -187,7 +186,7 @@ class PDSolver:
         self._weight = float(np.linalg.norm(model.masses) * np.linalg.norm(model.gravity))  # ‖(m_i g)‖, N
         self._allocate(self._checks_needed(self.iterations, 1))
         window = options.positive_int("anderson", anderson, minimum=0)
-        self.anderson = Anderson(model, self.launches, window, self.global_step.chebyshev) if window else None
+        self.anderson = Anderson(model, self.launches, window, self.global_step.relaxed) if window else None
 
     # -- settings -------------------------------------------------------------------------
     @property
@@ -232,7 +231,7 @@ class PDSolver:
         """The Chebyshev combine into q_previous, with the contact of that new iterate in the same
         pass when the model has colliders."""
         m, b = self.model, self.buffers
-        combine = [q_previous, q, b.jacobi_point, b.best, b.sched, int(step.relaxed)]
+        combine = [q_previous, q, b.jacobi_increment, b.best, b.sched, int(step.relaxed)]
         if m.collider_count:
             inputs, outputs = self._contact_arguments(q_start, dt)
             self.launches.launch("combine and contact", self.contact_kernels.combine_and_resolve, m.particle_count,
@@ -250,7 +249,7 @@ class PDSolver:
                                      m.types.Real(dt), m.pinned, control.pin_targets, b.contact_state,
                                      b.contact_target, b.contact_normal, b.contact_friction, m.collider_velocities,
                                      m.inc_offsets, m.inc_slot, b.slots, m.diagonal],
-                             outputs=[b.rhs, b.jacobi_point, b.vertex_energy, b.residual_sq, b.contact_force])
+                             outputs=[b.rhs, b.jacobi_increment, b.vertex_energy, b.residual_sq, b.contact_force])
 
     def _lanes(self) -> int:
         # threads per tile: a CUDA block shares the reduction; on the CPU one thread sums the tile
@@ -325,19 +324,21 @@ class PDSolver:
             nonlocal cur, prev
             t0 = clock()
             if run.coarse:
-                self.coarse_correction.apply(cur, b.jacobi_point, b.contact_state, dt)
-            self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(step.chebyshev)],
+                self.coarse_correction.apply(cur, b.jacobi_increment, b.contact_state, dt)
+            # Anderson mixes the plain iterates in place of the Chebyshev weights (kernels/anderson.py)
+            chebyshev = step.chebyshev and anderson is None
+            self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(chebyshev)],
                                  outputs=[b.sched])
-            step.solve(cur, b.rhs, b.jacobi_point, b.contact_state)
+            step.solve(b.rhs, b.jacobi_increment, b.contact_state)
             self._combine(cur, prev, state_in.q, dt, step)
             cur, prev = prev, cur
             if anderson is not None:
-                anderson.mix(prev, cur, b.contact_state, b.sched)
+                anderson.mix(prev, cur, b.jacobi_increment, b.contact_state, b.sched)
             t1 = clock()
             self._evaluate(cur, state_in.q, control, dt)
             if anderson is not None:
-                anderson.safeguard(cur, prev, lambda q: self._evaluate(q, state_in.q, control, dt),
-                                   b.constraint_energy, b.vertex_energy)
+                anderson.safeguard(cur, lambda q: self._evaluate(q, state_in.q, control, dt), b.constraint_energy,
+                                   b.vertex_energy)
             if timers is not None:
                 timers["global"] += t1 - t0
                 timers["local"] += clock() - t1
@@ -351,7 +352,7 @@ class PDSolver:
         self._first_iterate(state_in, control, dt)
         self._check(cur)
         if anderson is not None:
-            anderson.start(cur, b.constraint_energy, b.vertex_energy)
+            anderson.start(b.constraint_energy, b.vertex_energy)
         if run.tolerance is None:
             for k in range(1, run.iterations + 1):
                 iteration()

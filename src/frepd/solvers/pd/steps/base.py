@@ -1,4 +1,4 @@
-"""What a global step of the PD iteration is: how the combine kernel uses the Jacobi point, and
+"""What a global step of the PD iteration is: how the combine kernel uses the Jacobi increment, and
 an optional exact or approximate linear solve that replaces it."""
 
 from __future__ import annotations
@@ -12,8 +12,9 @@ from frepd.physics.model import Model
 
 class GlobalStep:
     """A global step. The residual kernel computes, for the current iterate q, the right-hand
-    side b and the relaxed-Jacobi point q̂ = q + D⁻¹(b - A q); ``solve`` may overwrite q̂ with a
-    better solution of A q̂ = b; the combine kernel then forms the next iterate.
+    side b and the Jacobi increment δ̂ = D⁻¹(b - A q) (the move to the Jacobi point); ``solve`` may
+    overwrite δ̂ with the move δ to a better solution of A (q + δ) = b; the combine kernel then
+    forms the next iterate from q and the move.
 
     Class attributes: ``name`` (the method name users pass), ``reduced`` (the residual kernel
     writes the right-hand side of the system with pinned vertices eliminated, for ``solve``),
@@ -37,11 +38,11 @@ class GlobalStep:
         """Set up what ``solve`` needs for steps of ``dt`` s on ``model`` (cached by the step
         until ``model.version`` or dt change)."""
 
-    def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array, contact_state: wp.array) -> None:
-        """Overwrite the Jacobi point q_hat with the step's solution from the iterate q: q + δ
-        with A_ff δ_f = rhs_f (rhs: the residual r on the free rows, the displacement to their
-        targets on the rows of the pinned vertices and those held by contact, ``contact_state``
-        != 0). The Jacobi-type steps keep q_hat as it is."""
+    def solve(self, rhs: wp.array, increment: wp.array, contact_state: wp.array) -> None:
+        """Overwrite the Jacobi increment with the step's move δ from the iterate: A_ff δ_f = rhs_f
+        (rhs: the residual r on the free rows, the displacement to their targets on the rows of
+        the pinned vertices and those held by contact, ``contact_state`` != 0). The Jacobi-type
+        steps keep the increment as it is."""
 
     @property
     def setup_ms(self) -> float:

@@ -1,6 +1,6 @@
 """Global step by Warp's Jacobi-preconditioned conjugate gradients on the system with the held
 vertices (pinned, or held by contact) eliminated (their rows replaced by identity), in correction
-form from the current iterate (A δ = r from δ = 0, then q + δ); one matrix per held set, model
+form from the current iterate (A δ = r from δ = 0, the move the combine applies); one matrix per held set, model
 version and dt."""
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ import warp.sparse as wps
 from warp.optim.linear import cg, preconditioner
 
 from frepd.physics.model import Model
-from frepd.precision import kernel_module
 from frepd.solvers.pd.steps.base import GlobalStep
 from frepd.solvers.pd.steps.held import HeldSetCache
 
@@ -40,18 +39,12 @@ class ConjugateGradient(GlobalStep):
         self._matrices = HeldSetCache(_reduced_matrix)
         self._model = None
         self._dt = None
-        self._delta = None
-        self._kernels = None
 
     def prepare(self, model: Model, dt: float) -> None:
         self._model, self._dt = model, dt
-        self._kernels = kernel_module("global_step", model.precision)
         self._matrices.get(model, dt, None)
 
-    def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array, contact_state: wp.array) -> None:
+    def solve(self, rhs: wp.array, increment: wp.array, contact_state: wp.array) -> None:
         matrix, M = self._matrices.get(self._model, self._dt, contact_state)
-        if self._delta is None or self._delta.shape != q.shape:
-            self._delta = wp.zeros_like(q)
-        self._delta.zero_()
-        cg(matrix, rhs, self._delta, tol=1e-12, maxiter=self.cg_iterations, M=M, check_every=0, use_cuda_graph=False)
-        wp.launch(self._kernels.displace, q.shape[0], inputs=[q, self._delta], outputs=[q_hat], device=q.device)
+        increment.zero_()
+        cg(matrix, rhs, increment, tol=1e-12, maxiter=self.cg_iterations, M=M, check_every=0, use_cuda_graph=False)

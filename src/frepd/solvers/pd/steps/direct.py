@@ -39,11 +39,11 @@ class Direct(GlobalStep):
         self._factors.get(model, dt, None)
         self._setup_ms = 1e3 * (time.perf_counter() - t0)
 
-    def solve(self, q: wp.array, rhs: wp.array, q_hat: wp.array, contact_state: wp.array) -> None:
+    def solve(self, rhs: wp.array, increment: wp.array, contact_state: wp.array) -> None:
         free, lu = self._factors.get(self._model, self._dt, contact_state)
         delta = rhs.numpy().astype(np.float64)  # held rows: the displacement to their targets
         delta[free] = lu.solve(delta[free])
-        q_hat.assign(q.numpy() + delta)
+        increment.assign(delta)
 
     @property
     def setup_ms(self) -> float:
