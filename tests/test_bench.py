@@ -57,7 +57,7 @@ def test_bytes_per_iteration_counts_the_layout():
     # per tet: tets 16 + Dm⁻¹ 36 + weight 4 + limits 8 + 4 slots 48 + energy 4; q read once
     local = m * 116 + n * 12
     # per vertex: q, s 24 + mass 4 + pinned, contact state, incidence offset 12 + diagonal 4 +
-    # Jacobi point 12 + energy, residual 8; per slot: index 4 + force 12
+    # Jacobi increment 12 + energy, residual 8; per slot: index 4 + force 12
     residual = n * (24 + 4 + 12 + 4 + 12 + 8) + 4 * m * 16
     check = m * 4 + 2 * n * 4 + 2 * n * 12
     assert bytes_per_iteration(model) == local + residual + check + 4 * n * 12

@@ -3,8 +3,9 @@ healthy runs.
 
 Late: spot (E = 1e5, ν = 0.3, DESIGN §5 step) with ρ = 0.99978, a little above what a long budget
 tolerates (the automatic ρ for 1536 iterations is 0.99907), converges to its best check at
-iteration 320 (float32 and float64) and then climbs by orders of magnitude, long before its
-objective reaches the lost-progress threshold. Healthy: the automatic ρ on spot and a box, a
+iteration 320 (float64) or 472 (float32) and then climbs by orders of magnitude, long before its
+objective reaches the lost-progress threshold. (Where it turns is a matter of rounding: before the
+combine added one small move to q, float32 turned at 320 too.) Healthy: the automatic ρ on spot and a box, a
 paper shell at 1024 iterations per step, a block resting on the ground with friction."""
 
 import numpy as np
@@ -16,7 +17,7 @@ from frepd.bench.convergence import DT, normalize, stretch_and_twist
 from frepd.scene import SceneSim, load_scene
 
 LATE_RHO = 0.99978
-LATE_ITERATIONS = 512
+LATE_ITERATIONS = 768
 
 
 def solid(rest, tets, material, precision):
@@ -60,14 +61,13 @@ def test_guard_catches_a_late_divergence(spot_tets, spot_reference, precision, c
         return (x - e_star) / (e[0] - e_star)
 
     # guard off, it diverged late: the best check is hundreds of iterations in, the last one far
-    # above it (measured: gap 3.4e-4 / 0.11 / 3.4e-4 at the end, 3.6e-5 / 5.1e-5 / 1.9e-5 at the best)
+    # above it (measured: gap 0.13 / 2.3 / 0.13 at the end, 1.2e-5 / 6.6e-5 / 1.2e-5 at the best)
     assert check_every * int(np.argmin(e)) >= 256
     assert gap(e[-1]) > 5 * gap(e.min())
-    # guard on: it restarted with a smaller ρ within 64 iterations of the best check (the
-    # histories agree up to the restarting check; measured 352 / 352 / 340, the lost-progress
-    # test alone restarted at 584 / 496 / never), and ended at the best objective it saw, far below
-    # where the unguarded step ends (measured gap 2.2e-6 / 2.3e-6 / 1.9e-6 against 3.4e-4 / 5.1e-5
-    # / 3.4e-4)
+    # guard on: it restarted with a smaller ρ at most 64 iterations after the best check (the
+    # histories agree up to the restarting check; measured 360 / 336 / 355, before the unguarded
+    # best in float32), and ended at the best objective it saw, far below the unguarded step's
+    # best (measured gap 1.6e-7 / 1.7e-7 / 1.7e-7 against 1.2e-5 / 6.6e-5 / 1.2e-5)
     assert on.restarts >= 1 and on.rho < LATE_RHO and not on.failed
     restart = check_every * (int(np.flatnonzero(np.asarray(on.energy) != e)[0]) - 1)
     assert restart - check_every * int(np.argmin(e)) <= 64
@@ -76,15 +76,15 @@ def test_guard_catches_a_late_divergence(spot_tets, spot_reference, precision, c
 
 
 def test_a_step_that_ran_past_its_best_ends_on_it(spot_tets, spot_reference):
-    """Guard off, float64: the last iterate's objective is above the best (by far more than the
+    """Guard off, float32: the last iterate's objective is above the best (by far more than the
     slack) yet below the start; the step returns the best iterate, the very state a step of as
-    many iterations as the best one had returns."""
+    many iterations as the best one had returns. (In float64 this case climbs past its start.)"""
     deformed, _ = spot_reference
-    model = spot_model(spot_tets, "float64")
+    model = spot_model(spot_tets, "float32")
     stats, out = run(model, deformed, iterations=LATE_ITERATIONS, rho=LATE_RHO, guard=False)
     e = np.asarray(stats.energy)
     best = 8 * int(np.argmin(e))
-    assert e.min() * 1.01 < e[-1] < e[0]  # measured: 136.3 J best, 332 J last, 1887 J start
+    assert e.min() * 1.01 < e[-1] < e[0]  # measured: 136.3 J best, 366 J last, 1887 J start
     assert "above the best" in stats.reason and not stats.converged and not stats.failed
     assert stats.objective == e.min()
     _, out_best = run(model, deformed, iterations=best, rho=LATE_RHO, guard=False)

@@ -141,7 +141,7 @@ def bytes_per_iteration(model, fused: bool = False, check_every: int = 1) -> int
         total += g.count * per + (0 if shared else n * vec3)
     slots = model.slot_count
     # residual: q, s, mass, pinned, contact state, incidence offsets + the slots' forces, diagonal;
-    # writes Jacobi point, vertex energy, squared residual (no CSR: the slots hold forces)
+    # writes Jacobi increment, vertex energy, squared residual (no CSR: the slots hold forces)
     total += n * (2 * vec3 + s + 4 + 4 + 4 + s + vec3 + 2 * s) + slots * (4 + vec3)
     # convergence check: energy and residual sums, best iterate (read q, write best)
     total += (model.constraint_count * s + 2 * n * s + 2 * n * vec3) / check_every
