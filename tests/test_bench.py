@@ -124,6 +124,13 @@ def test_bench_peers_json(tmp_path, box_file):
         assert set(run["iterations_to"]) == {"1e-2", "1e-3"}
         errors = [run["errors"][k] for k in sorted(run["errors"], key=int)]
         assert errors[-1] < errors[0] <= 1.0 + 1e-6, name  # every solver moves towards its own x*
+        for tol, k in run["iterations_to"].items():  # a timed step of exactly k iterations
+            assert (run["ms_to"][tol] is None) == (k is None) == (run["cpu_ms_to"][tol] is None), (name, tol)
+            if k is not None:
+                assert run["ms_to"][tol] > 0 and run["cpu_ms_to"][tol] > 0, (name, tol)
+                if name.endswith("+anderson"):
+                    counts = run["anderson_iterates_to"][tol]
+                    assert 0 < counts["accepted"] + counts["rejected"] <= k, (name, tol)
     vbd = doc["solvers"]["newton:vbd"]
     k = vbd["iterations_to"]["1e-2"]  # VBD converges fastest per iteration on this tiny box
     assert k is not None and vbd["errors"][str(k)] < 1e-2 <= vbd["errors"][str(k - 1)]

@@ -20,7 +20,10 @@ after k iterations is ‖x_k − x*‖/‖x_0 − x*‖ (x_k: a fresh step of k 
 here is deterministic). Iterations to a tolerance: the first of a log-spaced grid of k that
 reaches it, refined by bisection between it and the previous grid point. Times per iteration
 are medians of three steps of ``iterations`` iterations, wall-clock and (CPU device) process
-CPU time.
+CPU time; the time to a tolerance is the median of three steps of exactly the iterations it
+took (after one untimed step of that count), not iterations × time per iteration: with Anderson
+acceleration an iteration costs more where the safeguard replaces iterates, which it does mostly
+once the objective has converged to rounding.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ ANDERSON_WINDOW = 5  # Peng et al.'s m
 # Newton's default soft_body_relaxation (0.9) diverges on this case (issue 9); 0.5 is stable.
 XPBD_RELAXATION = 0.5
 GRID_POINTS = 12
+TIMED_REPEATS = 3
 
 
 def require_newton():
@@ -160,6 +164,17 @@ def convergence(runner, iterations: int, x_star: np.ndarray, x0: np.ndarray) -> 
     return {"iterations_to": reached, "errors": {str(k): errors[k] for k in sorted(errors)}}
 
 
+def time_to(runner, k: int | None, cpu: bool) -> tuple[float | None, float | None, dict | None]:
+    """Wall-clock and (``cpu``) process CPU ms of a step of k iterations (median of TIMED_REPEATS
+    after one untimed step), and the Anderson safeguard's counts in it; Nones for k = None."""
+    if k is None:
+        return None, None, None
+    runner.run(k)
+    wall, cpu_ms = np.median(np.array([runner.run(k)[1:] for _ in range(TIMED_REPEATS)]), axis=0)
+    counts = runner.safeguard_counts() if isinstance(runner, FrepdRunner) else None
+    return float(wall), float(cpu_ms) if cpu else None, counts
+
+
 def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_modulus: float = 1e5,
               poisson_ratio: float = 0.3, device: str = "cpu", precision: str = "float32",
               reference_factor: int = 4, progress=None, anderson: int = ANDERSON_WINDOW) -> dict:
@@ -217,21 +232,22 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
         runner.run(iterations)  # compiles kernels (and factorises, for direct)
         if progress:
             progress(f"{name}: timing")
-        times = np.array([runner.run(iterations)[1:] for _ in range(3)])
+        times = np.array([runner.run(iterations)[1:] for _ in range(TIMED_REPEATS)])
         safeguard = runner.safeguard_counts() if family == "frepd" else None
         ms_per_iteration, cpu_ms_per_iteration = np.median(times, axis=0) / iterations
         cpu_ms_per_iteration = None if wp.get_device(device).is_cuda else float(cpu_ms_per_iteration)
         if progress:
             progress(f"{name}: convergence")
         curve = convergence(runner, iterations, x_star, deformed)
+        if progress:
+            progress(f"{name}: time to each tolerance")
+        to = {t: time_to(runner, k, cpu_ms_per_iteration is not None) for t, k in curve["iterations_to"].items()}
         entry = {"ms_per_iteration": float(ms_per_iteration), "cpu_ms_per_iteration": cpu_ms_per_iteration,
-                 "setup_ms": runner.setup_ms, "reference": reference_key,
-                 **curve, "ms_to": {t: None if k is None else k * float(ms_per_iteration)
-                                    for t, k in curve["iterations_to"].items()},
-                 "cpu_ms_to": {t: None if k is None or cpu_ms_per_iteration is None else k * cpu_ms_per_iteration
-                               for t, k in curve["iterations_to"].items()}}
+                 "setup_ms": runner.setup_ms, "reference": reference_key, **curve,
+                 "ms_to": {t: v[0] for t, v in to.items()}, "cpu_ms_to": {t: v[1] for t, v in to.items()}}
         if family == "frepd":
-            entry.update(rho=runner.rho, gamma=runner.gamma, anderson=runner.anderson, anderson_iterates=safeguard)
+            entry.update(rho=runner.rho, gamma=runner.gamma, anderson=runner.anderson, anderson_iterates=safeguard,
+                         anderson_iterates_to={t: v[2] for t, v in to.items()})
         result["solvers"][name] = entry
     return result
 
