@@ -19,6 +19,19 @@ CAPSULE = wp.constant(3)
 MESH = wp.constant(4)
 
 
+@wp.struct
+class Colliders:
+    """The model's colliders, one entry each (arrays the Model owns; poses updated in place)."""
+
+    kinds: wp.array(dtype=wp.int32)
+    positions: wp.array(dtype=Vec3)
+    rotations: wp.array(dtype=Mat33)
+    sizes: wp.array(dtype=Vec3)
+    velocities: wp.array(dtype=Vec3)
+    frictions: wp.array(dtype=Real)
+    meshes: wp.array(dtype=wp.uint64)
+
+
 @wp.func
 def box_distance(p: Vec3, half: Vec3):
     """Signed distance and outward normal of an axis-aligned box centred at the origin."""
@@ -79,14 +92,20 @@ def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, me
 
 
 @wp.func
-def deepest(kinds: wp.array(dtype=wp.int32), positions: wp.array(dtype=Vec3), rotations: wp.array(dtype=Mat33),
-            sizes: wp.array(dtype=Vec3), meshes: wp.array(dtype=wp.uint64), x: Vec3):
+def distance_to(colliders: Colliders, c: int, x: Vec3):
+    """:func:`collider_distance` of collider c."""
+    return collider_distance(colliders.kinds[c], colliders.positions[c], colliders.rotations[c], colliders.sizes[c],
+                             colliders.meshes[c], x)
+
+
+@wp.func
+def deepest(colliders: Colliders, x: Vec3):
     """Index, signed distance and normal of the collider x lies deepest in (-1 if none)."""
     best = int(-1)
     best_dist = Real(0.0)
     best_n = Vec3()
-    for c in range(kinds.shape[0]):
-        dist, n = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], x)
+    for c in range(colliders.kinds.shape[0]):
+        dist, n = distance_to(colliders, c, x)
         if dist < best_dist:
             best = c
             best_dist = dist
@@ -102,13 +121,7 @@ def resolve_contact(
     q_start: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
     dt: Real,
-    kinds: wp.array(dtype=wp.int32),
-    positions: wp.array(dtype=Vec3),
-    rotations: wp.array(dtype=Mat33),
-    sizes: wp.array(dtype=Vec3),
-    velocities: wp.array(dtype=Vec3),
-    frictions: wp.array(dtype=Real),
-    meshes: wp.array(dtype=wp.uint64),
+    colliders: Colliders,
     contact_force: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
     contact_target: wp.array(dtype=Vec3),
@@ -141,7 +154,7 @@ def resolve_contact(
             contact_state[i] = -1
             return
         x = q[i]
-        dist, n = collider_distance(kinds[c], positions[c], rotations[c], sizes[c], meshes[c], x)
+        dist, n = distance_to(colliders, c, x)
         x = x - n * dist
         p = q_previous[i]
         q_previous[i] = p + n * wp.dot(x - p, n)
@@ -150,16 +163,16 @@ def resolve_contact(
         q[i] = x
         return
     x = q[i]
-    c, dist, n = deepest(kinds, positions, rotations, sizes, meshes, x)
+    c, dist, n = deepest(colliders, x)
     if c < 0:
         return
     depth = -dist
     x = x + n * depth
     if contact_state[i] == 0:
-        relative = x - q_start[i] - velocities[c] * dt
+        relative = x - q_start[i] - colliders.velocities[c] * dt
         tangential = relative - n * wp.dot(relative, n)
         slide = wp.length(tangential)
-        limit = frictions[c] * depth
+        limit = colliders.frictions[c] * depth
         if slide <= limit:
             x = x - tangential
         else:
@@ -169,7 +182,7 @@ def resolve_contact(
     contact_state[i] = c + 1
     contact_target[i] = x
     contact_normal[i] = n
-    contact_friction[i] = frictions[c]
+    contact_friction[i] = colliders.frictions[c]
 
 
 @wp.kernel
@@ -179,13 +192,7 @@ def resolve_contacts(
     q_start: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
     dt: Real,
-    kinds: wp.array(dtype=wp.int32),
-    positions: wp.array(dtype=Vec3),
-    rotations: wp.array(dtype=Mat33),
-    sizes: wp.array(dtype=Vec3),
-    velocities: wp.array(dtype=Vec3),
-    frictions: wp.array(dtype=Real),
-    meshes: wp.array(dtype=wp.uint64),
+    colliders: Colliders,
     contact_force: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
     contact_target: wp.array(dtype=Vec3),
@@ -193,8 +200,8 @@ def resolve_contacts(
     contact_friction: wp.array(dtype=Real),
 ):
     """Contact of every vertex after a global step: :func:`resolve_contact`."""
-    resolve_contact(wp.tid(), q, q_previous, q_start, pinned, dt, kinds, positions, rotations, sizes, velocities,
-                    frictions, meshes, contact_force, contact_state, contact_target, contact_normal, contact_friction)
+    resolve_contact(wp.tid(), q, q_previous, q_start, pinned, dt, colliders, contact_force, contact_state,
+                    contact_target, contact_normal, contact_friction)
 
 
 @wp.kernel
@@ -208,13 +215,7 @@ def combine_and_resolve(
     q_start: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
     dt: Real,
-    kinds: wp.array(dtype=wp.int32),
-    positions: wp.array(dtype=Vec3),
-    rotations: wp.array(dtype=Mat33),
-    sizes: wp.array(dtype=Vec3),
-    velocities: wp.array(dtype=Vec3),
-    frictions: wp.array(dtype=Real),
-    meshes: wp.array(dtype=wp.uint64),
+    colliders: Colliders,
     contact_force: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
     contact_target: wp.array(dtype=Vec3),
@@ -226,5 +227,5 @@ def combine_and_resolve(
     q⁺ with q as its previous iterate (the solver then swaps the two buffers' roles)."""
     i = wp.tid()
     global_step.combine_vertex(i, q_previous, q, increment, best, sched, relax)
-    resolve_contact(i, q_previous, q, q_start, pinned, dt, kinds, positions, rotations, sizes, velocities, frictions,
-                    meshes, contact_force, contact_state, contact_target, contact_normal, contact_friction)
+    resolve_contact(i, q_previous, q, q_start, pinned, dt, colliders, contact_force, contact_state, contact_target,
+                    contact_normal, contact_friction)

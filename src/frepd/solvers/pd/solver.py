@@ -175,6 +175,7 @@ class PDSolver:
         self.global_step = GLOBAL_STEPS[method](self.cg_iterations)
         self.kernels = kernel_module("global_step", model.precision)
         self.contact_kernels = kernel_module("contact", model.precision)
+        self._colliders = None  # the contact kernels' Colliders struct, built at first use
         self.launches = RecordedLaunches(model.device)
         self.coarse_correction = CoarseCorrection(model, self.launches)
         self.graphs = GraphCache()
@@ -217,8 +218,11 @@ class PDSolver:
     def _contact_arguments(self, q_start: wp.array, dt: float) -> tuple[list, list]:
         """Inputs after the iterates and the outputs of the contact kernels."""
         m, b = self.model, self.buffers
-        return ([q_start, m.pinned, m.types.Real(dt), m.collider_kinds, m.collider_positions, m.collider_rotations,
-                 m.collider_sizes, m.collider_velocities, m.collider_frictions, m.collider_meshes, b.contact_force],
+        if self._colliders is None:  # the model's collider arrays: allocated once, poses set in place
+            self._colliders = self.contact_kernels.Colliders()
+            for name in ("kinds", "positions", "rotations", "sizes", "velocities", "frictions", "meshes"):
+                setattr(self._colliders, name, getattr(m, f"collider_{name}"))
+        return ([q_start, m.pinned, m.types.Real(dt), self._colliders, b.contact_force],
                 [b.contact_state, b.contact_target, b.contact_normal, b.contact_friction])
 
     def _contact(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float) -> None:
