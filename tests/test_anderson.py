@@ -2,13 +2,10 @@
 never a higher objective than the plain iteration, the same fixed point as a converged direct
 solve, the energy-decrease safeguard, and anderson=0 exactly the plain solver."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from conftest import box_tets
 
-import frepd
 from frepd.bench.convergence import normalize, stretch_and_twist
 from frepd.errors import FrepdInputError
 from frepd.physics.builder import ModelBuilder
@@ -156,21 +153,20 @@ def test_tolerance_stop_comes_sooner(case, method):
     assert _error(x, x_star, start) < 2 * _error(x_plain, x_star, start)
 
 
-def test_chebyshev_step_three_times_fewer_iterations_on_spot():
+def test_chebyshev_step_three_times_fewer_iterations_on_spot(spot_tets):
     """Issue 9's goal on the bundled spot (9621 tets, E = 1e5 Pa, ν = 0.3, float64, the
     stretched-and-twisted step of bench peers): AA(5) in place of the Chebyshev weights, after
     512 iterations, is closer to the fixed point of a converged direct solve than plain
     Chebyshev after 3 × 512 (measured 4e-4 against 2e-3), and the safeguard accepts most of
     its iterates."""
-    from frepd.io.meshes import load_solid
-
-    vertices, tets = load_solid(Path(frepd.__file__).parent / "data" / "spot_tets.vtk")
+    vertices, tets = spot_tets
     rest = normalize(vertices)
     builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
     builder.add_solid(rest, tets, Material(youngs_modulus=1e5, poisson_ratio=0.3, density=1000.0))
     model = builder.finalize(device="cpu", precision="float64")
     start = stretch_and_twist(rest)
-    x_star = _step(model, start, "direct", 600, 5)[2]
+    solver, stats, x_star = _step(model, start, "direct", 400, 0, tolerance=1e-9, max_iterations=3000)
+    assert stats.converged
     rho, gamma = PDSolver(model, "chebyshev", iterations=1024).parameters(DT)
     plain = _error(_step(model, start, "chebyshev", 3 * 512, 0, rho=rho, gamma=gamma)[2], x_star, start)
     solver, _, x = _step(model, start, "chebyshev", 512, 5, rho=rho, gamma=gamma)
@@ -178,3 +174,14 @@ def test_chebyshev_step_three_times_fewer_iterations_on_spot():
     assert fast < min(plain, 1e-3), (fast, plain)
     counts = solver.anderson.counts()
     assert counts["accepted"] > counts["rejected"], counts
+
+
+@pytest.mark.parametrize(("method", "gamma"), [("chebyshev", None), ("direct+chebyshev", 1.0)])
+def test_anderson_in_place_of_chebyshev_tunes_no_rho(case, method, gamma):
+    """AA takes the place of the Chebyshev weights, so its solver tunes only γ (the plain Jacobi
+    one of the spectrum; 1 for the direct step) and reports ρ = 0, with no probe runs."""
+    model = case[0]
+    tuning = PDSolver(model, method, iterations=64, anderson=5).tuning(DT)
+    assert tuning.rho == 0.0 and tuning.rule == "fixed" and not tuning.candidates
+    plain_gamma = PDSolver(model, "jacobi", iterations=64).parameters(DT)[1]
+    assert tuning.gamma == (plain_gamma if gamma is None else gamma)

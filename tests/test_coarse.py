@@ -40,11 +40,11 @@ def test_coarse_move_is_the_galerkin_solution_and_lowers_the_objective():
     D = np.diag(A)
     q = model.rest_positions + 0.01 * rng.standard_normal((n, 3))
     b = A @ (model.rest_positions + 0.02 * rng.standard_normal((n, 3)))
-    q_hat = q + (b - A @ q) / D[:, None]
+    increment = (b - A @ q) / D[:, None]
     held = np.zeros(n, dtype=np.int32)
     held[:5] = 1  # a few vertices of the first box held by contact, none of the second
     dev = model.device
-    arrays = [wp.array(v, dtype=model.types.Vec3, device=dev) for v in (q, q_hat - q)]
+    arrays = [wp.array(v, dtype=model.types.Vec3, device=dev) for v in (q, increment)]
     coarse = CoarseCorrection(model, RecordedLaunches(dev))
     coarse.prepare()
     coarse.apply(*arrays, wp.array(held, dtype=wp.int32, device=dev), DT)
@@ -60,7 +60,7 @@ def test_coarse_move_is_the_galerkin_solution_and_lowers_the_objective():
     assert np.abs(delta).max() > 1e-4  # the test moves something
     is_free = held == 0  # the Jacobi increment of the moved iterate; held vertices keep theirs
     assert np.abs(moved_increment - (b - A @ moved) / D[:, None])[is_free].max() < 1e-9
-    assert np.all(moved_increment[~is_free] == (q_hat - q)[~is_free])
+    assert np.all(moved_increment[~is_free] == increment[~is_free])
     assert np.all(moved[n // 2:] == q[n // 2:])  # no held vertex: the second box is left alone
 
     def objective(x):

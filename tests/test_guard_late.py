@@ -64,13 +64,14 @@ def test_guard_catches_a_late_divergence(spot_tets, spot_reference, precision, c
     # above it (measured: gap 0.13 / 2.3 / 0.13 at the end, 1.2e-5 / 6.6e-5 / 1.2e-5 at the best)
     assert check_every * int(np.argmin(e)) >= 256
     assert gap(e[-1]) > 5 * gap(e.min())
-    # guard on: it restarted with a smaller ρ at most 64 iterations after the best check (the
-    # histories agree up to the restarting check; measured 360 / 336 / 355, before the unguarded
-    # best in float32), and ended at the best objective it saw, far below the unguarded step's
-    # best (measured gap 1.6e-7 / 1.7e-7 / 1.7e-7 against 1.2e-5 / 6.6e-5 / 1.2e-5)
+    # guard on: it restarted with a smaller ρ late, at most 64 iterations after the best check (the
+    # histories agree up to the restarting check; measured 360 / 336 / 355: in float32 on the rise
+    # that starts the divergence, before a last dip to the unguarded best at 472), and ended at
+    # the best objective it saw, far below the unguarded step's best (measured gap 1.6e-7 /
+    # 1.7e-7 / 1.7e-7 against 1.2e-5 / 6.6e-5 / 1.2e-5)
     assert on.restarts >= 1 and on.rho < LATE_RHO and not on.failed
     restart = check_every * (int(np.flatnonzero(np.asarray(on.energy) != e)[0]) - 1)
-    assert restart - check_every * int(np.argmin(e)) <= 64
+    assert 256 <= restart <= check_every * int(np.argmin(e)) + 64
     assert on.objective - min(on.energy) <= 1e-7 * (e[0] - e_star)
     assert 0 <= gap(on.objective) < 1e-5 and gap(on.objective) < 0.2 * gap(off.objective)
 

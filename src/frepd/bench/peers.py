@@ -164,15 +164,15 @@ def convergence(runner, iterations: int, x_star: np.ndarray, x0: np.ndarray) -> 
     return {"iterations_to": reached, "errors": {str(k): errors[k] for k in sorted(errors)}}
 
 
-def time_to(runner, k: int | None, cpu: bool) -> tuple[float | None, float | None, dict | None]:
+def time_to(runner, k: int | None, cpu: bool, counts=None) -> tuple[float | None, float | None, dict | None]:
     """Wall-clock and (``cpu``) process CPU ms of a step of k iterations (median of TIMED_REPEATS
-    after one untimed step), and the Anderson safeguard's counts in it; Nones for k = None."""
+    after one untimed step), and ``counts()`` after it (the Anderson safeguard's); Nones for
+    k = None."""
     if k is None:
         return None, None, None
     runner.run(k)
     wall, cpu_ms = np.median(np.array([runner.run(k)[1:] for _ in range(TIMED_REPEATS)]), axis=0)
-    counts = runner.safeguard_counts() if isinstance(runner, FrepdRunner) else None
-    return float(wall), float(cpu_ms) if cpu else None, counts
+    return float(wall), float(cpu_ms) if cpu else None, counts() if counts else None
 
 
 def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_modulus: float = 1e5,
@@ -241,7 +241,9 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
         curve = convergence(runner, iterations, x_star, deformed)
         if progress:
             progress(f"{name}: time to each tolerance")
-        to = {t: time_to(runner, k, cpu_ms_per_iteration is not None) for t, k in curve["iterations_to"].items()}
+        counts = runner.safeguard_counts if family == "frepd" else None
+        to = {t: time_to(runner, k, cpu_ms_per_iteration is not None, counts)
+              for t, k in curve["iterations_to"].items()}
         entry = {"ms_per_iteration": float(ms_per_iteration), "cpu_ms_per_iteration": cpu_ms_per_iteration,
                  "setup_ms": runner.setup_ms, "reference": reference_key, **curve,
                  "ms_to": {t: v[0] for t, v in to.items()}, "cpu_ms_to": {t: v[1] for t, v in to.items()}}

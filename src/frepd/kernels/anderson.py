@@ -11,7 +11,8 @@ they stay where the plain map put them, and their residual does not enter the le
 G is the plain map of the global step, without Chebyshev's momentum: on the Chebyshev steps AA
 mixes the relaxed Jacobi (or direct) iterates in place of the Chebyshev weights. Both accelerate
 the same map, and stacked (AA of the pair map (x_k, x_{k-1}) -> (x_{k+1}, x_k)) they measured
-only 1.2-1.5x fewer iterations than Chebyshev alone on spot; AA(5) in its place, about 4x.
+only 1.2-1.6x fewer iterations to 1e-3 than Chebyshev alone on spot; AA(5) in its place, 3.7x
+(float64; docs/benchmarks.md).
 
 The per-step status lives in the small ``state`` array (layout below); the energy-decrease
 safeguard (``accept``) sets ``redo`` when the accelerated iterate's objective is not below the
@@ -33,7 +34,7 @@ Real, Vec3 = T.Real, T.Vec3
 # Layout of the per-step status array ``state``.
 STATE_COLUMNS = wp.constant(0)  # difference columns in the ring (0..m)
 STATE_NEXT = wp.constant(1)  # ring slot the next column goes to
-STATE_HAVE_PREVIOUS = wp.constant(2)  # F and G of the previous iterate are stored
+STATE_HAVE_PREVIOUS = wp.constant(2)  # F, the move and x of the previous iterate are stored
 STATE_ENERGY_CHANGE = wp.constant(3)  # objective of this iteration's iterate - the accepted one's
 STATE_MIXED = wp.constant(4)  # this iteration's iterate is accelerated (θ may be nonzero)
 STATE_REJECTIONS = wp.constant(5)  # accelerated iterates the safeguard replaced, this step
@@ -119,6 +120,7 @@ def differences(
     window: int,
     stride: int,
     f_previous: wp.array(dtype=Vec3),
+    move_previous: wp.array(dtype=Vec3),
     x_previous: wp.array(dtype=Vec3),
     g_plain: wp.array(dtype=Vec3),
     df: wp.array2d(dtype=Vec3),
@@ -136,7 +138,9 @@ def differences(
     of two near positions being exact, and ``mix`` adds the correction to x_k once: G_k - ΔG θ of
     stored positions would carry their rounding times |θ| (large where the columns are nearly
     dependent) into every iterate (it stalled at 5e-3). F is zero at held vertices (pinned, or held
-    by contact). G(x_k) is kept in ``g_plain`` for the safeguard. The new values become the stored
+    by contact) in the least squares; ΔG takes their actual move G(x) - x there, so a vertex
+    released later in the window mixes with its true map differences. G(x_k) is kept in
+    ``g_plain`` for the safeguard. The new values become the stored
     previous ones, except in an iteration the divergence guard sent
     back to the best iterate (sched[hold_slot] != 0): that one is no map value, and the history
     starts over after it."""
@@ -150,14 +154,16 @@ def differences(
         columns = wp.min(int(state[STATE_COLUMNS]) + 1, window)
     f = Vec3()
     if i < n:
+        move = g_x[i] - x[i]  # held: wherever the pin or the contact put it
         if pinned[i] == 0 and contact_state[i] <= 0:
-            f = increment[i] * global_step.step_scale(sched, relax)
+            move = increment[i] * global_step.step_scale(sched, relax)
+            f = move
         if have:
-            d = f - f_previous[i]
-            df[col, i] = d
-            dg[col, i] = x[i] - x_previous[i] + d
+            df[col, i] = f - f_previous[i]
+            dg[col, i] = x[i] - x_previous[i] + (move - move_previous[i])
         if not hold:
             f_previous[i] = f
+            move_previous[i] = move
             x_previous[i] = x[i]
         g_plain[i] = g_x[i]
     for j in range(window):

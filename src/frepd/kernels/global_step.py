@@ -350,9 +350,10 @@ def combine(
     sched: wp.array(dtype=Real),
     relax: int,
 ):
-    """Chebyshev step q⁺ = ω(γ δ + q - q⁻) + q⁻ (δ: the step's increment q̂ - q; ω = 1: relaxed
-    step; relax = 0: γ = 1), written over q⁻ (each thread reads its own entries first). After a
-    guard restart both q and q⁺ return to the best iterate of the step instead."""
+    """Chebyshev step q⁺ = ω(γ δ + q - q⁻) + q⁻, evaluated as q + (ωγδ + (ω - 1)(q - q⁻)) (δ: the
+    step's increment q̂ - q; ω = 1: relaxed step; relax = 0: γ = 1), written over q⁻ (each thread
+    reads its own entries first). After a guard restart both q and q⁺ return to the best iterate
+    of the step instead."""
     combine_vertex(wp.tid(), q_previous, q, increment, best, sched, relax)
 
 

@@ -42,6 +42,7 @@ class Anderson:
         self.state = wp.zeros(self.kernels.STATE_SIZE, dtype=t.Real, device=dev)
         self.redo = wp.zeros(1, dtype=wp.int32, device=dev)
         self.f_previous = wp.zeros(n, dtype=t.Vec3, device=dev)
+        self.move_previous = wp.zeros(n, dtype=t.Vec3, device=dev)
         self.x_previous = wp.zeros(n, dtype=t.Vec3, device=dev)
         self.g_plain = wp.zeros(n, dtype=t.Vec3, device=dev)
         self.df = wp.zeros((window, n), dtype=t.Vec3, device=dev)
@@ -89,8 +90,8 @@ class Anderson:
         self.launches.launch("anderson differences", a.differences, self.stride,
                              inputs=[x, g_x, increment, m.pinned, contact_state, sched, hold, int(self.relaxed),
                                      self.state, self.window, self.stride],
-                             outputs=[self.f_previous, self.x_previous, self.g_plain, self.df, self.dg,
-                                      self.products])
+                             outputs=[self.f_previous, self.move_previous, self.x_previous, self.g_plain, self.df,
+                                      self.dg, self.products])
         self.launches.launch("anderson sums", a.column_sums, (2 * self.window * self.blocks_per_column, lanes),
                              block_dim=lanes, inputs=[self.products, self.blocks_per_column, self.column_stride],
                              outputs=[self.partials])

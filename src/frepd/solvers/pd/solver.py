@@ -143,7 +143,7 @@ class PDSolver:
     Chebyshev steps it takes the place of the Chebyshev weights (ρ unused; γ kept). Measured on
     the stretched-and-twisted spot of ``bench peers`` (docs/benchmarks.md): AA(5) of `direct` 5×
     fewer iterations to a 1e-3 position error; of `chebyshev` in float64 about 4× (stacked on the
-    Chebyshev momentum, 1.6×); in float32 about 3× to 1e-2, but it stalls near 2e-3: the slow
+    Chebyshev momentum, 1.2–1.6×); in float32 about 3× to 1e-2, but it stalls near 2e-3: the slow
     modes it must see in the differences of the map's values are below the float32 rounding of
     the local step, so use float64 (or ``direct``) with AA for tighter tolerances."""
 
@@ -245,7 +245,7 @@ class PDSolver:
 
     def _evaluate(self, q: wp.array, q_start: wp.array, control: Control, dt: float) -> None:
         """Local step and residual at iterate q: residual (the reduced steps' right-hand side), Jacobi
-        point, energy terms."""
+        increment, energy terms."""
         m, b = self.model, self.buffers
         self.local_step.run(q, control)
         self.launches.launch("residual", self.kernels.residual, m.particle_count,
@@ -514,22 +514,31 @@ class PDSolver:
         whether it was read from the disk cache)."""
         dt = options.time_step(dt)
         budget = self.iterations if self.tolerance is None else self.max_iterations
-        key = (self.model.version, dt, self.method, budget, self.delay, self.guard, self.guard_window,
+        kind = self._tuning_kind()
+        key = (self.model.version, dt, self.method, kind, budget, self.delay, self.guard, self.guard_window,
                self.check_every, self.tune_iterations, self.rho, self.gamma, self.coarse)
         if key not in self._tunings:
             self._tunings = {k: v for k, v in self._tunings.items() if k[0] == self.model.version}
-            settings = {"dt": dt, "method": self.method, "budget": budget, "delay": self.delay, "guard": self.guard,
-                        "guard_window": self.guard_window, "check_every": self.check_every,
+            settings = {"dt": dt, "method": self.method, "kind": kind, "budget": budget, "delay": self.delay,
+                        "guard": self.guard, "guard_window": self.guard_window, "check_every": self.check_every,
                         "tune_iterations": self.tune_iterations, "cg_iterations": self.cg_iterations,
                         "rho": self.rho, "gamma": self.gamma, "coarse": self._coarse_for(self.global_step)}
             probe_work = probe_cost(self.model.constraint_count, self.tune_iterations)
             tuning = tuning_cache.cached(self.model, settings, lambda: tune(
-                self.global_step.tuning, lambda r, g, name: self._probe(dt, r, g, name), lambda: self.spectrum(dt),
+                kind, lambda r, g, name: self._probe(dt, r, g, name), lambda: self.spectrum(dt),
                 self.rho, self.gamma, budget, probe_work, self.model.collider_count > 0))
             if tuning.spectrum is not None:  # a cached tuning spares the Lanczos run too
                 self._spectra.setdefault((self.model.version, dt), tuple(tuning.spectrum))
             self._tunings[key] = tuning
         return self._tunings[key]
+
+    def _tuning_kind(self) -> str:
+        """The global step's tuning kind; with Anderson in place of the Chebyshev weights only γ
+        matters (ρ = 0: "jacobi" instead of "spectrum", "none" instead of "direct")."""
+        kind = self.global_step.tuning
+        if self.anderson is not None and self.global_step.chebyshev:
+            kind = {"spectrum": "jacobi", "direct": "none"}.get(kind, kind)
+        return kind
 
     def _probe(self, dt: float, rho: float, gamma: float, method: str) -> tuple[np.ndarray, np.ndarray]:
         """One step from the probe deformation, every iterate checked: (energy, gradient) histories."""
