@@ -352,3 +352,26 @@ def test_cpu_graph_equals_eager_launches(method, tolerance):
     (q_graph, v_graph, *histories_graph), (q_eager, v_eager, *histories_eager) = runs[True], runs[False]
     assert np.array_equal(q_graph, q_eager) and np.array_equal(v_graph, v_eager)
     assert histories_graph == histories_eager  # every check's objective, iterations per step
+
+
+def test_graph_captured_only_for_states_that_come_again():
+    """A step from fresh states runs eagerly (no capture that would never be replayed); the same
+    pair of states the second time is captured and replayed, bitwise the same result."""
+    rest, tets = box_tets(2)
+    builder = frepd.ModelBuilder(gravity=(0.0, -9.81, 0.0))
+    builder.add_solid(rest, tets, frepd.Material(youngs_modulus=1e5, density=500))
+    builder.pin([0])
+    model = builder.finalize("cpu", "float32")
+    solver = frepd.PDSolver(model, "chebyshev", iterations=16)
+    results, kept = [], []  # kept: no freed array's address comes back as a "new" state's
+    for _ in range(3):
+        kept.append((model.state(), model.state()))
+        solver.step(*kept[-1], None, 1 / 60)
+        results.append(kept[-1][1].q.numpy())
+    assert len(solver.graphs) == 0  # new arrays every step: never captured
+    a, b = model.state(), model.state()
+    for count in (0, 1, 1):
+        solver.step(a, b, None, 1 / 60)
+        assert len(solver.graphs) == count
+        results.append(b.q.numpy())
+    assert all(np.array_equal(r, results[0]) for r in results)

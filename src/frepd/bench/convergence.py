@@ -74,14 +74,16 @@ def iterations_to(energy: np.ndarray, e_star: float) -> dict[str, int | None]:
 
 
 def measure(model, name: str, deformed, e_star: float, iterations: int, **options) -> dict:
-    """One solver on the standard case: a warm-up step (compilation, tuning, factorisation),
-    then TIMED_REPEATS measured steps (deterministic, so each repeats the warm-up exactly);
+    """One solver on the standard case: a warm-up step (compilation, tuning, factorisation) and one
+    that captures the graph, then TIMED_REPEATS measured steps (deterministic, so each repeats the warm-up exactly);
     the time per iteration is their median."""
     solver = PDSolver(model, name.split("[")[0], iterations=iterations, check_every=1, history=True, **options)
+    start, out = model.state(deformed), model.state()  # the same states every step: the graph is replayed
     t0 = time.perf_counter()
-    solver.step(model.state(deformed), model.state(), None, DT)
+    solver.step(start, out, None, DT)
     setup_ms = 1e3 * (time.perf_counter() - t0)
-    runs = [solver.step(model.state(deformed), model.state(), None, DT) for _ in range(TIMED_REPEATS)]
+    solver.step(start, out, None, DT)  # captures the graph
+    runs = [solver.step(start, out, None, DT) for _ in range(TIMED_REPEATS)]
     stats = runs[0]
     energy = np.asarray(stats.energy)
     ms_per_iteration = float(np.median([r.total_ms for r in runs])) / iterations

@@ -20,10 +20,11 @@ after k iterations is ‖x_k − x*‖/‖x_0 − x*‖ (x_k: a fresh step of k 
 here is deterministic). Iterations to a tolerance: the first of a log-spaced grid of k that
 reaches it, refined by bisection between it and the previous grid point. Times per iteration
 are medians of three steps of ``iterations`` iterations, wall-clock and (CPU device) process
-CPU time; the time to a tolerance is the median of three steps of exactly the iterations it
-took (after one untimed step of that count), not iterations × time per iteration: with Anderson
-acceleration an iteration costs more where the safeguard replaces iterates, which it does mostly
-once the objective has converged to rounding.
+CPU time, from the same states every time (so frepd's graph is replayed, as in a simulation
+loop); the time to a tolerance is the median of three steps of exactly the iterations it took
+(after two untimed steps of that count: the second captures the graph), not iterations × time
+per iteration: with Anderson acceleration an iteration costs more where the safeguard replaces
+iterates, which it does mostly once the objective has converged to rounding.
 """
 
 from __future__ import annotations
@@ -79,6 +80,8 @@ class FrepdRunner:
         self.rho, self.gamma = tuner.parameters(DT)
         self.setup_ms = 1e3 * (time.perf_counter() - t0)
         self._solvers: dict = {}
+        # the same states for every run, as a simulation loop has: the solver's graph is replayed
+        self._start, self._out = self.model.state(deformed), self.model.state()
 
     def safeguard_counts(self) -> dict[str, int] | None:
         """Accelerated iterates the last step accepted / replaced by the plain ones (None without AA)."""
@@ -92,9 +95,8 @@ class FrepdRunner:
         if k not in self._solvers:
             self._solvers = {k: PDSolver(self.model, self.method, iterations=k, rho=self.rho, gamma=self.gamma,
                                          anderson=self.anderson)}
-        start, out = self.model.state(self.deformed), self.model.state()
-        wall, cpu = timed(lambda: self._solvers[k].step(start, out, None, DT), self.model.device)
-        return out.positions(), wall, cpu
+        wall, cpu = timed(lambda: self._solvers[k].step(self._start, self._out, None, DT), self.model.device)
+        return self._out.positions(), wall, cpu
 
 
 class NewtonRunner:
@@ -171,6 +173,7 @@ def time_to(runner, k: int | None, cpu: bool, counts=None) -> tuple[float | None
     if k is None:
         return None, None, None
     runner.run(k)
+    runner.run(k)  # the first step runs eagerly, the second captures its graph (PDSolver's use_graph)
     wall, cpu_ms = np.median(np.array([runner.run(k)[1:] for _ in range(TIMED_REPEATS)]), axis=0)
     return float(wall), float(cpu_ms) if cpu else None, counts() if counts else None
 
@@ -230,6 +233,7 @@ def run_peers(mesh: str | Path, solvers=SOLVERS, iterations: int = 256, youngs_m
             references[reference_key] = runner.run(reference_factor * iterations)[0]
         x_star = references[reference_key]
         runner.run(iterations)  # compiles kernels (and factorises, for direct)
+        runner.run(iterations)  # captures the solver's graph
         if progress:
             progress(f"{name}: timing")
         times = np.array([runner.run(iterations)[1:] for _ in range(TIMED_REPEATS)])

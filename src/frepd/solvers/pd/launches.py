@@ -33,11 +33,23 @@ class RecordedLaunches:
 
 
 class GraphCache:
-    """Captured CUDA graphs by key, least recently used first out beyond ``capacity``."""
+    """Captured CUDA graphs by key, least recently used first out beyond ``capacity``, and the
+    keys seen without a graph (as many)."""
 
     def __init__(self, capacity: int = 8):
         self.capacity = capacity
         self._graphs: OrderedDict = OrderedDict()
+        self._seen: OrderedDict = OrderedDict()
+
+    def seen_before(self, key) -> bool:
+        """Whether ``key`` was passed here before; notes it (the least recently noted beyond
+        ``capacity`` are forgotten)."""
+        known = key in self._seen
+        self._seen[key] = None
+        self._seen.move_to_end(key)
+        while len(self._seen) > self.capacity:
+            self._seen.popitem(last=False)
+        return known
 
     def get(self, key):
         graph = self._graphs.get(key)
@@ -53,6 +65,7 @@ class GraphCache:
 
     def clear(self) -> None:
         self._graphs.clear()
+        self._seen.clear()
 
     def __len__(self) -> int:
         return len(self._graphs)

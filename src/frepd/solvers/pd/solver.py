@@ -131,7 +131,9 @@ class PDSolver:
     tolerance), cached for the last few (state, control, dt, model version) combinations: a CUDA
     graph, or on the CPU Warp's recorded operation stream replayed in C++ without Python between
     launches (paper test 1, 651 particles: 8.0 → 5.2 ms of CPU time per step, bitwise the same
-    result). StepStats' local/global split is timed only without a graph.
+    result). A combination is captured the second time it comes (the first step runs eagerly), so
+    fresh states for every step cost no capture that is never replayed. StepStats' local/global
+    split is timed only without a graph.
     ``coarse``: the Jacobi-type steps move each object by the Galerkin solution of the global step
     over its 12 affine modes before every global step (solvers/pd/coarse.py), which Jacobi
     iterations alone converge only over many element rings (a stiff object on the ground sags).
@@ -402,16 +404,20 @@ class PDSolver:
         b.params.assign(values)
         wp.synchronize_device(m.device)
         start = time.perf_counter()
-        timers = None if m.device.is_cuda or run.graph else {"local": 0.0, "global": 0.0}
+        graph = None
         if run.graph:
             key = (m.version, state_in.q.ptr, state_in.v.ptr, state_out.q.ptr, state_out.v.ptr,
                    control.pin_targets.ptr, control.attachment_targets.ptr, dt, run)
             graph = self.graphs.get(key)
-            if graph is None:
+            # captured the second time the same states come: a caller making fresh states for
+            # every step would pay a capture each time and never replay it (spot: +30 % per step)
+            if graph is None and self.graphs.seen_before(key):
                 with wp.ScopedCapture(device=m.device) as capture:
                     self._loop(state_in, state_out, control, dt, run, None)
                 graph = capture.graph
                 self.graphs.put(key, graph)
+        timers = None if m.device.is_cuda or run.graph else {"local": 0.0, "global": 0.0}
+        if graph is not None:
             wp.capture_launch(graph)
         else:
             self._loop(state_in, state_out, control, dt, run, timers)
