@@ -42,6 +42,8 @@ BAD = {
     "zero frames": ("frames = 3", "frames = 0", ["simulation.frames", "greater than 0"]),
     "empty pin region": ("[[-0.3, -1, -1], [-0.24, 1, 1]]", "[[5, 5, 5], [6, 6, 6]]",
                          ["objects.0.pins.0", "'left end'", "holds no vertex"]),
+    "negative anderson window": ("frames = 3", "frames = 3\n[solver]\nanderson = -2",
+                                 ["solver.anderson", "greater than or equal to 0"]),
 }
 
 
@@ -185,3 +187,20 @@ def test_warp_stays_quiet_and_info_says_why_cuda_is_not_usable():
         assert part in info.stdout, part
     if not wp.is_cuda_available():
         assert "not usable: " in info.stdout
+
+
+def test_scene_solver_takes_anderson_acceleration(tmp_path):
+    """[solver] anderson = m reaches the PDSolver (AA in place of the Chebyshev weights: ρ = 0),
+    and a short run with it keeps the pinned bar finite and near its rest length."""
+    scene = load_scene(write_scene(tmp_path, VALID + """
+[solver]
+anderson = 5
+"""))
+    sim = SceneSim(scene, "cpu")
+    assert sim.solver.anderson is not None and sim.solver.anderson.window == 5
+    x0 = sim.positions()
+    for _ in range(3):
+        stats = sim.step_frame()
+    x = sim.positions()
+    assert np.isfinite(x).all() and all(not s.failed and s.rho == 0.0 for s in stats)
+    assert np.ptp(x[:, 0]) == pytest.approx(np.ptp(x0[:, 0]), rel=0.05)

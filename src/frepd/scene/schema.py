@@ -76,6 +76,7 @@ class Solver(Section):
     max_iterations: int | None = Field(None, gt=0, description="Upper bound on iterations with a tolerance.")
     check_every: int = Field(8, gt=0, description="Iterations between convergence checks.")
     cg_iterations: int = Field(10, gt=0, description="CG iterations per global step of the cg method.")
+    anderson: int = Field(0, ge=0, description="Window m of Anderson acceleration (0: off; see PDSolver).")
 
 
 class Perturbations(Section):

@@ -158,7 +158,7 @@ class SceneSim:
         s = self.scene.solver
         return PDSolver(self.model, s.method, s.iterations, rho=s.rho, gamma=s.gamma, delay=s.delay, guard=s.guard,
                         tolerance=s.tolerance, max_iterations=s.max_iterations, check_every=s.check_every,
-                        cg_iterations=s.cg_iterations)
+                        cg_iterations=s.cg_iterations, anderson=s.anderson)
 
     def _camera(self) -> Camera:
         c = self.scene.camera
