@@ -55,15 +55,17 @@ def test_set_pinned_after_capture_equals_a_fresh_solver():
     model, rest = dropped_box("cuda", pinned=True)
     solver = frepd.PDSolver(model, "chebyshev", iterations=32)
     a, b = model.state(), model.state()
-    solver.step(a, b, None, 1 / 60)
-    solver.step(b, a, None, 1 / 60)  # replays the captured graph
+    solver.step(a, b, None, 1 / 60)  # eager: the first time these states come
+    solver.step(a, b, None, 1 / 60)  # captures the graph (and replays it)
+    assert len(solver.graphs) == 1
     model.set_pinned([1, 2])
     model.set_weights("strain", 3.0 * model.group("strain").weights)
     mine, fresh = model.state(), model.state()
     solver.step(a, mine, None, 1 / 60)
+    solver.step(a, mine, None, 1 / 60)  # a new graph for the new model version
     frepd.PDSolver(model, "chebyshev", iterations=32).step(a, fresh, None, 1 / 60)
     assert np.array_equal(mine.q.numpy(), fresh.q.numpy())
-    assert len(solver.graphs) >= 2  # a new graph for the new model version
+    assert len(solver.graphs) == 2  # a new graph for the new model version
 
 
 def test_two_cuda_runs_are_bitwise_identical():

@@ -25,6 +25,9 @@ TOLERANCES = ("1e-2", "1e-3", "1e-4")
 DT = 1.0 / 30.0
 SWEEP_EXPONENTS = np.arange(0.0, 3.75, 0.25)
 TIMED_REPEATS = 3
+# steps of the two alternating states before the drop's timed ones: each pair runs eagerly once,
+# then captures its graph (PDSolver's use_graph)
+CAPTURED = 4
 
 
 def normalize(vertices: np.ndarray) -> np.ndarray:
@@ -132,7 +135,7 @@ def dropped_object(rest: np.ndarray, tets: np.ndarray, stiffness: float, device:
         a, b = b, a
     return {"tolerance": tolerance, "method": method, "iterations_limit": iterations,
             "mean_iterations": float(np.mean(used)), "max_iterations": int(max(used)),
-            "last_10_mean_iterations": float(np.mean(used[-10:])), "mean_ms_per_step": float(np.mean(ms[1:])),
+            "last_10_mean_iterations": float(np.mean(used[-10:])), "mean_ms_per_step": float(np.mean(ms[CAPTURED:])),
             "failed_steps": int(failed), "final_min_height": float(a.positions()[:, 1].min()),
             "iterations_per_step": used}
 

@@ -122,7 +122,7 @@ def run_test(test: int, device: str, precision: str, frames: int, warmup: int) -
 
 
 def run_frames(tests=TESTS, device: str = "cpu", precision: str = "float32", frames: int = 10,
-               warmup: int = 3, progress=None) -> dict:
+               warmup: int = 4, progress=None) -> dict:
     """The table for ``tests``: one row per test (see :func:`run_test`). Returns the JSON document."""
     import warp as wp
 

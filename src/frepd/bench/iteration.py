@@ -46,6 +46,7 @@ def run_iteration_bench(mesh: str | Path, iterations: int = 64, repeats: int = 5
                                 gamma=0.6, coarse=coarse)
         start, out = model.state(vertices * np.array([1.1, 0.9, 1.0])), model.state()
         solver.step(start, out, None, DT)  # compiles the kernels, records the launches
+        solver.step(start, out, None, DT)  # captures the graph the timed steps replay
         runs[(check_every, coarse)] = (solver, start, out, [], [])
     for _ in range(repeats):
         for solver, start, out, times, used in runs.values():

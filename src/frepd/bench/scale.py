@@ -244,6 +244,7 @@ class Variant:
         self.solver.use_graph = False
         self.split = self.step()
         self.solver.use_graph = True
+        self.step()  # the first graph step of these states captures (the first one ran eagerly)
         if self.local is not None:
             self.local.separate()
             self.local.fused()

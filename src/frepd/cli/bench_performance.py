@@ -41,7 +41,8 @@ def _ms(value: float | None, digits: int = 2) -> str:
 def bench_frames(
     tests: str = typer.Option("1,2,3", help="Comma-separated paper tests (1, 2, 3)."),
     frames: int = typer.Option(10, help="Measured frames per test (medians reported)."),
-    warmup: int = typer.Option(3, help="Frames run before measuring (the first one compiles)."),
+    warmup: int = typer.Option(4, help="Frames run before measuring (the first one compiles; the two states "
+                                       "each run eagerly once, then capture their graph)."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
     precision: str = typer.Option("float32", help="float32 or float64."),
     json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),

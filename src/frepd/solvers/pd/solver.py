@@ -133,7 +133,7 @@ class PDSolver:
     launches (paper test 1, 651 particles: 8.0 → 5.2 ms of CPU time per step, bitwise the same
     result). A combination is captured the second time it comes (the first step runs eagerly), so
     fresh states for every step cost no capture that is never replayed. StepStats' local/global
-    split is timed only without a graph.
+    split is timed only with ``use_graph`` off.
     ``coarse``: the Jacobi-type steps move each object by the Galerkin solution of the global step
     over its 12 affine modes before every global step (solvers/pd/coarse.py), which Jacobi
     iterations alone converge only over many element rings (a stiff object on the ground sags).
