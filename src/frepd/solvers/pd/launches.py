@@ -41,14 +41,18 @@ class GraphCache:
         self._graphs: OrderedDict = OrderedDict()
         self._seen: OrderedDict = OrderedDict()
 
+    def _remember(self, entries: OrderedDict, key, value) -> None:
+        """entries[key] = value as the most recent entry; the oldest beyond ``capacity`` go."""
+        entries[key] = value
+        entries.move_to_end(key)
+        while len(entries) > self.capacity:
+            entries.popitem(last=False)
+
     def seen_before(self, key) -> bool:
         """Whether ``key`` was passed here before; notes it (the least recently noted beyond
         ``capacity`` are forgotten)."""
         known = key in self._seen
-        self._seen[key] = None
-        self._seen.move_to_end(key)
-        while len(self._seen) > self.capacity:
-            self._seen.popitem(last=False)
+        self._remember(self._seen, key, None)
         return known
 
     def get(self, key):
@@ -58,10 +62,7 @@ class GraphCache:
         return graph
 
     def put(self, key, graph) -> None:
-        self._graphs[key] = graph
-        self._graphs.move_to_end(key)
-        while len(self._graphs) > self.capacity:
-            self._graphs.popitem(last=False)
+        self._remember(self._graphs, key, graph)
 
     def clear(self) -> None:
         self._graphs.clear()
