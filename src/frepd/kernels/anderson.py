@@ -140,10 +140,9 @@ def differences(
     dependent) into every iterate (it stalled at 5e-3). F is zero at held vertices (pinned, or held
     by contact) in the least squares; ΔG takes their actual move G(x) - x there, so a vertex
     released later in the window mixes with its true map differences. G(x_k) is kept in
-    ``g_plain`` for the safeguard. The new values become the stored
-    previous ones, except in an iteration the divergence guard sent
-    back to the best iterate (sched[hold_slot] != 0): that one is no map value, and the history
-    starts over after it."""
+    ``g_plain`` for the safeguard. The new values become the stored previous ones, except in an
+    iteration the divergence guard sent back to the best iterate (sched[hold_slot] != 0): that
+    one is no map value, and the history starts over after it."""
     i = wp.tid()
     n = g_x.shape[0]
     hold = sched[hold_slot] != Real(0.0)

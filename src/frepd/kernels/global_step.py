@@ -27,26 +27,25 @@ SCHED_SEQUENCE_START = wp.constant(6)  # objective when the sequence (re)started
 SCHED_SEQUENCE_MIN = wp.constant(7)
 SCHED_ITERATION = wp.constant(8)  # iterations done in this step
 SCHED_CHECKS = wp.constant(9)  # checks done (entries in the histories)
-SCHED_START_ENERGY = wp.constant(10)  # objective at iteration 0
-SCHED_START_GRADIENT = wp.constant(11)
-SCHED_ENERGY = wp.constant(12)  # objective at the latest check
-SCHED_GRADIENT = wp.constant(13)
-SCHED_BEST_ENERGY = wp.constant(14)
-SCHED_BEST_ITERATION = wp.constant(15)  # -1: no finite iterate yet
-SCHED_NEW_BEST = wp.constant(16)  # the latest check found a new best iterate (keep_best copies it)
-SCHED_RESTART_PENDING = wp.constant(17)  # the guard restarts: the next combine returns to the best iterate
-SCHED_HOLD = wp.constant(18)  # this iteration's combine returns to the best iterate
-SCHED_STOPPED = wp.constant(19)  # the tolerance was reached
-SCHED_FELL_BACK = wp.constant(20)  # state_out holds the best iterate, not the last one
-SCHED_SANITIZED = wp.constant(21)  # non-finite values were replaced by the start of the step
-SCHED_FIRST_NONFINITE = wp.constant(22)  # iteration of the first non-finite objective (-1: none)
-SCHED_GAVE_UP = wp.constant(23)  # the guard ran out of restarts
-SCHED_BEST_GRADIENT = wp.constant(24)
-SCHED_PREDICTION_ENERGY = wp.constant(25)  # objective of the prediction as the first iterate
-SCHED_SHIFTED_ENERGY = wp.constant(26)  # objective of the shifted start (see shifted_start)
-SCHED_SEQUENCE_FIRST_CHECK = wp.constant(27)  # first history entry of the current Chebyshev sequence
-SCHED_SEQUENCE_MIN_CHECK = wp.constant(28)  # history entry of the sequence minimum (before the first: its start)
-SCHED_SIZE = 29
+SCHED_START_GRADIENT = wp.constant(10)
+SCHED_ENERGY = wp.constant(11)  # objective at the latest check
+SCHED_GRADIENT = wp.constant(12)
+SCHED_BEST_ENERGY = wp.constant(13)
+SCHED_BEST_ITERATION = wp.constant(14)  # -1: no finite iterate yet
+SCHED_NEW_BEST = wp.constant(15)  # the latest check found a new best iterate (keep_best copies it)
+SCHED_RESTART_PENDING = wp.constant(16)  # the guard restarts: the next combine returns to the best iterate
+SCHED_HOLD = wp.constant(17)  # this iteration's combine returns to the best iterate
+SCHED_STOPPED = wp.constant(18)  # the tolerance was reached
+SCHED_FELL_BACK = wp.constant(19)  # state_out holds the best iterate, not the last one
+SCHED_SANITIZED = wp.constant(20)  # non-finite values were replaced by the start of the step
+SCHED_FIRST_NONFINITE = wp.constant(21)  # iteration of the first non-finite objective (-1: none)
+SCHED_GAVE_UP = wp.constant(22)  # the guard ran out of restarts
+SCHED_BEST_GRADIENT = wp.constant(23)
+SCHED_PREDICTION_ENERGY = wp.constant(24)  # objective of the prediction as the first iterate
+SCHED_SHIFTED_ENERGY = wp.constant(25)  # objective of the shifted start (see shifted_start)
+SCHED_SEQUENCE_FIRST_CHECK = wp.constant(26)  # first history entry of the current Chebyshev sequence
+SCHED_SEQUENCE_MIN_CHECK = wp.constant(27)  # history entry of the sequence minimum (before the first: its start)
+SCHED_SIZE = 28
 
 # Layout of the per-step parameters ``params`` (set from the host before each step).
 PARAM_RHO = wp.constant(0)
@@ -265,10 +264,10 @@ def residual(
     """r = b - A q for vertex i (r = -∇ε, N: the inertia term plus the gathered forces), the
     Jacobi increment δ̂ = D⁻¹ r (the move to the Jacobi point q + δ̂, kept as a move: formed from
     r it is exact to its own rounding, where q̂ - q of two stored positions is not), and the
-    right-hand side of the direct and CG steps in correction
-    form: A_ff δ_f = r_f, with δ_h = target - q on the held rows (pinned, or held by contact), so
-    that q + δ solves A_ff x_f = b_f - A_fh q_h; it needs no product with K, and r is small where
-    b and A q are large (a stiff body in float32). Pinned vertices stay at their targets.
+    right-hand side of the direct and CG steps in correction form: A_ff δ_f = r_f, with
+    δ_h = target - q on the held rows (pinned, or held by contact), so that q + δ solves
+    A_ff x_f = b_f - A_fh q_h; it needs no product with K, and r is small where b and A q are
+    large (a stiff body in float32). Pinned vertices stay at their targets.
 
     At a vertex held by contact, r is the force the collider must supply (``contact_force``); its
     Jacobi point (and its target in the reduced right-hand side, which the direct and CG steps keep)
@@ -505,11 +504,12 @@ def check(
     * or it rose at this check above every value of the ``back`` checks that led to the sequence
       minimum, by more than ``rise_floor`` · max(|ε_min|, energy scale) (see :func:`rose_late`):
       a late one. Near the solution the progress is large, and a rise to 15 % of it is orders of
-      magnitude above the converged objective (spot, E = 1e5, ρ = 0.99978, float32: best check
-      at iteration 320, 0.06 J above ε*; the lost-progress test fires at 584, 635 J above it,
-      this one at 352). No ``window`` here: the peak of those checks already stands above the
-      ripple, and a late divergence is erratic (checked every iteration, it did not rise 12
-      times in a row above that peak before iteration 825; this test fires at 340).
+      magnitude above the converged objective (spot, E = 1e5, ρ = 0.99978, float32, measured
+      with session 4's combine: best check at iteration 320, 0.06 J above ε*; the lost-progress
+      test fires at 584, 635 J above it, this one at 352). No ``window`` here: the peak of those
+      checks already stands above the ripple, and a late divergence is erratic (checked every
+      iteration, it did not rise 12 times in a row above that peak before iteration 825; this
+      test fires at 340).
     After ``max_restarts`` restarts the guard gives up and the loop stops."""
     block, lane = wp.tid()
     e_tile = total_of(energy_partials)
@@ -526,7 +526,6 @@ def check(
     sched[SCHED_CHECKS] = Real(c + 1)
     finite = wp.isfinite(e) and wp.isfinite(g)
     if c == 0:
-        sched[SCHED_START_ENERGY] = e
         sched[SCHED_START_GRADIENT] = g
         sched[SCHED_SEQUENCE_START] = e
         sched[SCHED_SEQUENCE_MIN] = e
