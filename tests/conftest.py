@@ -54,15 +54,9 @@ def _cuda_available() -> bool:
 
 
 def pytest_collection_modifyitems(config, items):
-    """``gpu`` tests run only where CUDA is usable; ``slow`` ones only with FREPD_SLOW=1."""
-    import os
-
+    """``gpu`` tests run only where CUDA is usable."""
     skip_gpu = pytest.mark.skip(reason="needs a CUDA device (run on the device machine)")
-    skip_slow = pytest.mark.skip(reason="slow soak; set FREPD_SLOW=1 to run")
     cuda = _cuda_available()
-    slow = os.environ.get("FREPD_SLOW") == "1"
     for item in items:
         if "gpu" in item.keywords and not cuda:
             item.add_marker(skip_gpu)
-        if "slow" in item.keywords and not slow:
-            item.add_marker(skip_slow)

@@ -3,6 +3,7 @@
 behind; a crashing mesher does not take the process down."""
 
 import json
+import os
 import subprocess
 import sys
 import tomllib
@@ -166,14 +167,16 @@ def test_reliability_report_puts_given_grid_rows_on_the_page(tmp_path):
     assert not (tmp_path / "b.json").exists()
 
 
-@pytest.mark.slow
-def test_ten_thousand_steps_of_spot_drop_stay_finite_bounded_and_at_rest():
-    """The soak of issue 10: 10 000 PD steps of the bundled spot-drop scene on the CPU; no NaN, the
-    energy never rises above its start, the cow comes to rest (no vertex moving more than 0.1 mm for
-    1 s, not before 5 s) and from then on drifts less than 1 mm."""
-    record = soak("spot-drop", steps=10_000, overrides={"output.video": False}, device="cpu", settle_s=5.0)
+def test_spot_drop_soak_stays_finite_bounded_and_at_rest():
+    """The soak of issue 10: PD steps of the bundled spot-drop scene on the CPU; no NaN, the energy
+    never rises above its start, the cow comes to rest (no vertex moving more than 0.1 mm for 1 s,
+    not before 5 s) and from then on drifts less than 1 mm. 1500 steps (25 s simulated, ~2 min:
+    at rest from ~11 s, 14 s of drift) in every run; FREPD_SOAK_STEPS=10000 gives the full soak
+    (~17 min; `frepd bench soak` writes the same record as JSON)."""
+    steps = int(os.environ.get("FREPD_SOAK_STEPS", "1500"))
+    record = soak("spot-drop", steps=steps, overrides={"output.video": False}, device="cpu", settle_s=5.0)
     assert record["failure"] is None and record["first_nan_frame"] is None
-    assert record["steps"] == 10_000
+    assert record["steps"] == steps
     assert record["energy_growth"] <= ENERGY_GROWTH_LIMIT
     assert record["rest_s"] is not None and record["rest_s"] >= 5.0
     assert record["drift_m"] < DRIFT_LIMIT_M
