@@ -143,3 +143,15 @@ def test_numpy_scalars_are_numbers_and_strings_are_not():
         frepd.Material(youngs_modulus="1e5")
     with pytest.raises(FrepdInputError, match="poisson_ratio"):
         frepd.Material(youngs_modulus=1e5, poisson_ratio=True)
+
+
+@pytest.mark.parametrize("offset, match", [
+    (-0.01, "contact_offset must be finite and >= 0"), (float("nan"), "contact_offset must be finite"),
+    (np.r_[np.zeros(26), -1.0], "at vertex 26"), (np.zeros(5), "27 \\(one per vertex\\)"),
+    ("thick", "a number of metres"),
+])
+def test_bad_contact_offsets_are_named(offset, match):
+    rest, tets = box_tets(2)
+    with pytest.raises(FrepdInputError, match=match) as e:
+        frepd.ModelBuilder().add_solid(rest, tets, SOFT, name="box", contact_offset=offset)
+    assert one_sentence(e).startswith("box contact_offset")

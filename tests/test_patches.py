@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from conftest import BUNDLED, DATA
+from conftest import BUNDLED, DATA, box_tets
 from reference import free_form
 from typer.testing import CliRunner
 
@@ -13,7 +13,14 @@ import frepd
 from frepd.cli import app
 from frepd.errors import FrepdInputError
 from frepd.geometry.field import PatchField
-from frepd.geometry.generate import PAPER_TESTS, grid_shell, object_from_mesh, paper_test_object, random_perturbations
+from frepd.geometry.generate import (
+    PAPER_TESTS,
+    grid_shell,
+    object_from_mesh,
+    paper_test_object,
+    random_perturbations,
+    solid_object,
+)
 from frepd.geometry.tessellate import Tessellator
 from frepd.io.frep_format import load_frep, save_frep
 from frepd.run import bundled
@@ -257,3 +264,62 @@ def test_export_obj_ply_glb_usd(tmp_path, bumpy_grid):
     points = UsdGeom.Mesh.Get(stage, "/frepd/surface").GetPointsAttr()
     assert points.GetNumTimeSamples() == 3
     assert np.asarray(points.Get(2))[:, 1].mean() == pytest.approx(0.2, abs=0.01)
+
+
+def lattice_heights(obj, level=24):
+    """Float64 surface heights on a level-``level`` barycentric lattice of every patch (P×S)."""
+    lattice = np.array([(level - i - j, i, j) for j in range(level + 1) for i in range(level + 1 - j)]) / level
+    points = np.einsum("sk,pkd->psd", lattice, obj.vertices[obj.triangles]).reshape(-1, 3)
+    heights = PatchField(obj, "cpu", "float64").surface_heights(points, np.repeat(np.arange(obj.patch_count),
+                                                                                   len(lattice)))
+    return heights.reshape(obj.patch_count, -1)
+
+
+def test_surface_reach_bounds_the_sampled_surface_on_both_sides(bumpy_grid):
+    heights, reach = lattice_heights(bumpy_grid), bumpy_grid.surface_reach()
+    assert (reach >= 0).all()
+    assert (reach[:, 1] >= heights.max(axis=1) - 1e-12).all()  # bumps
+    assert (reach[:, 0] >= -heights.min(axis=1) - 1e-12).all()  # dents
+    assert (heights.max(axis=1) > 1e-3).sum() > 10 and (heights.min(axis=1) < -1e-3).sum() > 3
+    # a shell keeps either side's reach at its vertices; a solid only its bumps'
+    clearance = bumpy_grid.vertex_clearance()
+    for v in (0, 9, 17):
+        around = np.flatnonzero((bumpy_grid.triangles == v).any(axis=1))
+        assert clearance[v] == reach[around].max()
+    solid = solid_object(*box_tets(3))
+    solid.perturbations = random_perturbations(solid, per_patch=2, amplitude=0.5, seed=4)
+    heights, reach = lattice_heights(solid), solid.surface_reach()
+    assert (reach[:, 1] >= heights.max(axis=1) - 1e-12).all() and (reach[:, 0] >= -heights.min(axis=1) - 1e-12).all()
+    clearance, outward = solid.vertex_clearance(), np.zeros(len(solid.vertices))
+    np.maximum.at(outward, solid.triangles, reach[:, 1, None])
+    assert np.array_equal(clearance, outward)
+
+
+def test_surface_reach_is_the_peak_of_a_single_bump():
+    obj = grid_shell((3, 2), cell_size=0.1)
+    P = obj.patch_count
+    rng = np.random.default_rng(8)
+    r3 = rng.uniform(0.005, 0.01, P)
+    centre = rng.uniform(-0.3, 0.3, P) * r3
+    amplitude = rng.uniform(0.002, 0.008, P) * np.where(np.arange(P) % 2, 1.0, -1.0)
+    obj.perturbations = {"patch": np.arange(P), "barycentric": np.full((P, 3), 1 / 3), "height": centre,
+                         "radii": np.column_stack([np.full((P, 2), 0.01), r3]), "angle": np.zeros(P),
+                         "amplitude": amplitude}
+    obj.validate()
+    # closed form on the centre column: the largest root of s·h = |f| (1 - ((s·h - c)/r3)²)³, by bisection
+    # from above the support (float64), s the bump's side
+    side = np.sign(amplitude)
+    lo, hi = np.zeros(P), np.abs(amplitude).copy()
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        below = mid <= np.abs(amplitude) * np.clip(1 - ((side * mid - centre) / r3) ** 2, 0, None) ** 3
+        # the excess h - G(h) is increasing above its last root here (one bump, |f| < r3)
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+    peak = hi
+    reach = obj.surface_reach()[np.arange(P), (side > 0).astype(int)]
+    assert (reach >= peak - 1e-15).all()
+    assert (reach - peak <= 3 * np.abs(amplitude) / 512).all()
+    # the field's own height over the centre agrees
+    centroids = obj.vertices[obj.triangles].mean(axis=1)
+    heights = PatchField(obj, "cpu", "float64").surface_heights(centroids, np.arange(P))
+    assert np.allclose(np.abs(heights), peak, atol=1e-12)

@@ -52,10 +52,10 @@ def test_animated_pins_follow_their_targets():
     assert np.array_equal(b.positions()[[0, 1]], targets[[0, 1]])
 
 
-def falling_box(collider, offset=(0.0, 0.6, 0.0), steps=40, method="chebyshev"):
+def falling_box(collider, offset=(0.0, 0.6, 0.0), steps=40, method="chebyshev", contact_offset=0.0):
     rest, tets = box_tets(2, size=(0.4, 0.4, 0.4))
     builder = frepd.ModelBuilder()
-    builder.add_solid(rest + np.asarray(offset), tets, SOFT)
+    builder.add_solid(rest + np.asarray(offset), tets, SOFT, contact_offset=contact_offset)
     collider(builder)
     model = builder.finalize("cpu", "float32")
     state, _ = simulate(model, frepd.PDSolver(model, method, iterations=16), steps)
@@ -71,7 +71,8 @@ def test_nothing_ends_below_the_ground():
     assert q[:, 1].min() < 0.01  # it landed
 
 
-def test_sphere_box_capsule_colliders_push_vertices_out():
+@pytest.mark.parametrize("clearance", [0.0, 0.03])
+def test_sphere_box_capsule_colliders_push_vertices_out(clearance):
     center = np.array([0.0, -0.3, 0.0])
     checks = {
         "sphere": (lambda b: b.add_sphere(center, 0.4), lambda q: np.linalg.norm(q - center, axis=1) - 0.4),
@@ -82,9 +83,25 @@ def test_sphere_box_capsule_colliders_push_vertices_out():
                                        np.hypot(q[:, 1] - center[1], q[:, 2] - center[2])) - 0.3),
     }
     for name, (add, distance) in checks.items():
-        q = falling_box(add, steps=25)
-        assert distance(q).min() >= -CONTACT_TOLERANCE, name
+        q = falling_box(add, steps=25, contact_offset=clearance)
+        assert distance(q).min() >= clearance - CONTACT_TOLERANCE, name
         assert q[:, 1].min() < 0.45, name  # it reached the collider
+        assert distance(q).min() < clearance + 0.01, name  # and rests on it
+
+
+@pytest.mark.parametrize("method", ["chebyshev", "direct"])
+def test_each_vertex_rests_its_own_contact_offset_above_the_ground(method):
+    rest, tets = box_tets(2, size=(0.4, 0.4, 0.4))
+    offsets = np.random.default_rng(5).uniform(0.0, 0.02, len(rest))  # the user's vertex order
+    builder = frepd.ModelBuilder()
+    builder.add_solid(rest + [0.0, 0.25, 0.0], tets, SOFT, contact_offset=offsets)
+    builder.add_ground(0.0, friction=0.6)
+    model = builder.finalize("cpu", "float32")  # Morton order: the offsets follow their vertices
+    assert not np.array_equal(model.vertex_order, np.arange(len(rest)))
+    q = simulate(model, frepd.PDSolver(model, method, iterations=32), 60)[0].positions()
+    assert (q[:, 1] >= offsets - CONTACT_TOLERANCE).all()
+    bottom = rest[:, 1] == rest[:, 1].min()
+    assert np.abs(q[bottom, 1] - offsets[bottom]).max() < 1e-3  # resting on it, each at its own
 
 
 def test_static_mesh_collider():
@@ -183,3 +200,14 @@ def test_shell_hangs_from_two_corners():
     assert np.array_equal(q[corners], X[corners])
     # flat rest shape: zero bending curvature at rest
     assert np.allclose(model.group("bending").data["rest"], 0.0, atol=1e-12)
+
+
+def test_a_shell_lies_half_its_thickness_above_the_ground():
+    X = np.array([[0.0, 0.1, 0.0], [0.2, 0.1, 0.0], [0.0, 0.1, 0.2], [0.2, 0.1, 0.2]])
+    builder = frepd.ModelBuilder()
+    builder.add_shell(X, np.array([[0, 2, 1], [1, 2, 3]]), frepd.Material(youngs_modulus=1e5, thickness=0.006))
+    builder.add_ground(0.0)
+    model = builder.finalize("cpu", "float64")
+    assert np.allclose(model.contact_offsets, 0.003)
+    q = simulate(model, frepd.PDSolver(model, "direct", iterations=8), 40)[0].positions()
+    assert np.allclose(q[:, 1], 0.003, atol=1e-6)

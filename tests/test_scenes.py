@@ -204,3 +204,21 @@ anderson = 5
     x = sim.positions()
     assert np.isfinite(x).all() and all(not s.failed and s.rho == 0.0 for s in stats)
     assert np.ptp(x[:, 0]) == pytest.approx(np.ptp(x0[:, 0]), rel=0.05)
+
+
+def test_the_draped_sheets_drawn_surface_stays_outside_the_sphere():
+    """Contact holds vertices; the contact offsets (half the thickness, the perturbations' reach)
+    keep the free-form surface between them out of the sphere too (it dipped 2.9 mm inside)."""
+    from frepd.geometry.field import PatchField
+    from frepd.geometry.tessellate import Tessellator
+
+    sim = SceneSim(load_scene("sheet-drape"), "cpu")
+    sphere = next(c for c in sim.colliders if c.kind == "sphere")
+    for _ in range(12):  # lands on the sphere by frame 8
+        sim.step_frame()
+    q = sim.positions()
+    surface = Tessellator(PatchField(sim.objects[0], "cpu", "float64"), 6).mesh(q)[0]
+    gap = np.linalg.norm(surface - np.asarray(sphere.center), axis=1) - sphere.radius
+    assert 0.0 < gap.min() < 0.003  # lying on it, not in it
+    thickness = sim.scene.objects[0].material.thickness
+    assert (np.linalg.norm(q - np.asarray(sphere.center), axis=1) - sphere.radius).min() > 0.5 * thickness - 1e-5

@@ -17,6 +17,10 @@ from frepd.errors import FrepdInputError
 PERTURBATION_FIELDS = ("patch", "barycentric", "height", "radii", "angle", "amplitude")
 # Supports must clear the prism's side planes by this fraction of the patch's inradius.
 SUPPORT_CLEARANCE = 1e-9
+# grid cells of surface_reach's bound on each patch's height range: the bound exceeds the true
+# reach by at most a few cells of Σ|f_i|/REACH_CELLS
+REACH_CELLS = 512
+REACH_CHUNK = 4096  # patches per pass of that bound (its grids take 8·REACH_CELLS bytes per patch)
 # Heights, radii and amplitudes larger than this many times the object's size are refused: they
 # are unit mix-ups, and float32 kernels lose the object's detail under them.
 MAX_RELATIVE_SIZE = 10.0
@@ -94,6 +98,51 @@ class PatchObject:
         np.maximum.at(hi, p, pert["height"] + pert["radii"][:, 2])
         np.minimum.at(lo, p, pert["height"] - pert["radii"][:, 2])
         return np.stack([np.minimum(lo, -amp_sum) * 1.01, np.maximum(hi, amp_sum) * 1.01], axis=1)
+
+    def surface_reach(self) -> np.ndarray:
+        """Upper bounds (P×2, m) on how far each patch's surface reaches below (dents, column 0)
+        and above (bumps, column 1) its base triangle, both >= 0, within a few REACH_CELLS⁻¹ of
+        the patch's Σ|f_i|. The height h over a base point solves h = Σ f_i R_i(P + h n), and R_i
+        at height h is at most its value on the perturbation's centre column, g_i(h) = (1 - ((h -
+        height_i)/r3_i)²)³₊; so a bump's h satisfies h <= G(h) = Σ_{f_i > 0} f_i g_i(h), which
+        (G Lipschitz: |g_i'| <= 1.72/r3_i) is ruled out cell by cell on a grid of [0, Σ f_i]."""
+        order, offsets = self.sorted_perturbations()
+        reach = np.zeros((self.patch_count, 2))
+        for start in range(0, self.patch_count, REACH_CHUNK):  # bounded memory on large objects
+            stop = min(start + REACH_CHUNK, self.patch_count)
+            chunk = order[offsets[start]:offsets[stop]]
+            for side, sign in ((0, -1.0), (1, 1.0)):
+                reach[start:stop, side] = self._reach_bound(chunk, sign, start, stop - start)
+        return reach
+
+    def _reach_bound(self, perturbations: np.ndarray, sign: float, first_patch: int, patches: int) -> np.ndarray:
+        """surface_reach's bound on one side (``sign`` 1: bumps, -1: dents) of the ``patches``
+        patches from ``first_patch``, whose perturbations are ``perturbations`` (indices)."""
+        pert = self.perturbations
+        these = perturbations[sign * pert["amplitude"][perturbations] > 0]
+        patch, f = pert["patch"][these] - first_patch, np.abs(pert["amplitude"][these])
+        centre, radius = sign * pert["height"][these], pert["radii"][these, 2]
+        top, lipschitz = np.zeros(patches), np.ones(patches)
+        np.add.at(top, patch, f)
+        np.add.at(lipschitz, patch, 1.72 * f / radius)  # of h - G(h)
+        heights = top[:, None] * np.linspace(0.0, 1.0, REACH_CELLS + 1)
+        excess = heights.copy()
+        columns = np.clip(1.0 - ((heights[patch] - centre[:, None]) / radius[:, None]) ** 2, 0.0, None)
+        np.subtract.at(excess, patch, f[:, None] * columns**3)
+        # a cell may hold a surface point unless its ends' excess rules it out
+        possible = excess[:, :-1] + excess[:, 1:] <= (lipschitz * top / REACH_CELLS)[:, None]
+        highest = REACH_CELLS - 1 - np.argmax(possible[:, ::-1], axis=1)
+        return heights[np.arange(patches), highest + 1]
+
+    def vertex_clearance(self) -> np.ndarray:
+        """Per base vertex (N,, m): the largest :meth:`surface_reach` of the patches around it,
+        outward for a solid (its bumps), either side for a shell. Contact that keeps each vertex
+        this far from a flat collider keeps the surface between the vertices out of it."""
+        reach = self.surface_reach()
+        per_patch = reach[:, 1] if self.kind == "solid" else reach.max(axis=1)
+        clearance = np.zeros(len(self.vertices))
+        np.maximum.at(clearance, self.triangles, per_patch[:, None])
+        return clearance
 
     # -- validation -----------------------------------------------------------------------
     def validate(self) -> None:
@@ -199,8 +248,12 @@ class PatchObject:
         return np.linalg.inv(Dm)
 
     def add_to(self, builder, material) -> range:
-        """Add the base mesh to a ModelBuilder: the tetrahedra (solid) or the triangles (shell)."""
+        """Add the base mesh to a ModelBuilder: the tetrahedra (solid) or the triangles (shell),
+        with contact offsets that keep the free-form surface between the vertices out of the
+        colliders (:meth:`vertex_clearance`; plus half the thickness of a shell)."""
+        clearance = self.vertex_clearance()
         if self.kind == "solid":
-            return builder.add_solid(self.vertices, self.tets, material, name=self.name)
-        return builder.add_shell(self.vertices, self.triangles, material, name=self.name)
+            return builder.add_solid(self.vertices, self.tets, material, name=self.name, contact_offset=clearance)
+        return builder.add_shell(self.vertices, self.triangles, material, name=self.name,
+                                 contact_offset=clearance + 0.5 * material.thickness)
 

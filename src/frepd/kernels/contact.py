@@ -1,8 +1,10 @@
 """Contact applied after the global step of every iteration, the same for every global step: a
-vertex entering a collider moves to its surface with velocity-level Coulomb friction, and is held
-on it while the collider pushes it, sliding when the tangential force leaves the friction cone
-(static and kinetic friction, relative to the collider's velocity; the friction disc itself is
-``friction_point`` in the global_step module, applied where the Jacobi increment is formed)."""
+vertex entering a collider moves to its surface (kept its ``contact_offset`` outside it: half a
+shell's thickness, and the height of the free-form surface between the vertices) with
+velocity-level Coulomb friction, and is held on it while the collider pushes it, sliding when
+the tangential force leaves the friction cone (static and kinetic friction, relative to the
+collider's velocity; the friction disc itself is ``friction_point`` in the global_step module,
+applied where the Jacobi increment is formed)."""
 
 import warp as wp
 
@@ -99,13 +101,15 @@ def distance_to(colliders: Colliders, c: int, x: Vec3):
 
 
 @wp.func
-def deepest(colliders: Colliders, x: Vec3):
-    """Index, signed distance and normal of the collider x lies deepest in (-1 if none)."""
+def deepest(colliders: Colliders, x: Vec3, offset: Real):
+    """Index, signed distance less ``offset`` (m) and normal of the collider x lies deepest in
+    once every collider is grown by ``offset`` (-1 if none)."""
     best = int(-1)
     best_dist = Real(0.0)
     best_n = Vec3()
     for c in range(colliders.kinds.shape[0]):
         dist, n = distance_to(colliders, c, x)
+        dist = dist - offset
         if dist < best_dist:
             best = c
             best_dist = dist
@@ -122,6 +126,7 @@ def resolve_contact(
     pinned: wp.array(dtype=wp.int32),
     dt: Real,
     colliders: Colliders,
+    contact_offset: wp.array(dtype=Real),
     contact_force: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
     contact_target: wp.array(dtype=Vec3),
@@ -130,7 +135,9 @@ def resolve_contact(
 ):
     """Contact of vertex i after a global step, identical for every global step.
 
-    A free vertex inside a collider is pushed out along the normal n by its depth; that changes
+    Vertex i keeps ``contact_offset[i]`` (m) outside every collider: depths and targets are
+    measured on the collider grown by it. A free vertex inside is pushed out along the normal n
+    by its depth; that changes
     its normal velocity by depth/h, and friction changes its tangential velocity relative to the
     collider (velocity v_c) by at most μ·depth/h (velocity-level Coulomb: it keeps its tangential
     displacement (x - q_t - h v_c)_t less at most μ·depth). The vertex is then held at that
@@ -155,7 +162,7 @@ def resolve_contact(
             return
         x = q[i]
         dist, n = distance_to(colliders, c, x)
-        x = x - n * dist
+        x = x - n * (dist - contact_offset[i])
         p = q_previous[i]
         q_previous[i] = p + n * wp.dot(x - p, n)
         contact_normal[i] = n
@@ -163,7 +170,7 @@ def resolve_contact(
         q[i] = x
         return
     x = q[i]
-    c, dist, n = deepest(colliders, x)
+    c, dist, n = deepest(colliders, x, contact_offset[i])
     if c < 0:
         return
     depth = -dist
@@ -193,6 +200,7 @@ def resolve_contacts(
     pinned: wp.array(dtype=wp.int32),
     dt: Real,
     colliders: Colliders,
+    contact_offset: wp.array(dtype=Real),
     contact_force: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
     contact_target: wp.array(dtype=Vec3),
@@ -200,8 +208,8 @@ def resolve_contacts(
     contact_friction: wp.array(dtype=Real),
 ):
     """Contact of every vertex after a global step: :func:`resolve_contact`."""
-    resolve_contact(wp.tid(), q, q_previous, q_start, pinned, dt, colliders, contact_force, contact_state,
-                    contact_target, contact_normal, contact_friction)
+    resolve_contact(wp.tid(), q, q_previous, q_start, pinned, dt, colliders, contact_offset, contact_force,
+                    contact_state, contact_target, contact_normal, contact_friction)
 
 
 @wp.kernel
@@ -216,6 +224,7 @@ def combine_and_resolve(
     pinned: wp.array(dtype=wp.int32),
     dt: Real,
     colliders: Colliders,
+    contact_offset: wp.array(dtype=Real),
     contact_force: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
     contact_target: wp.array(dtype=Vec3),
@@ -227,5 +236,5 @@ def combine_and_resolve(
     q⁺ with q as its previous iterate (the solver then swaps the two buffers' roles)."""
     i = wp.tid()
     global_step.combine_vertex(i, q_previous, q, increment, best, sched, relax)
-    resolve_contact(i, q_previous, q, q_start, pinned, dt, colliders, contact_force, contact_state, contact_target,
-                    contact_normal, contact_friction)
+    resolve_contact(i, q_previous, q, q_start, pinned, dt, colliders, contact_offset, contact_force, contact_state,
+                    contact_target, contact_normal, contact_friction)

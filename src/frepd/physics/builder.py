@@ -107,6 +107,7 @@ class ModelBuilder:
     def __init__(self, gravity=(0.0, -9.81, 0.0), damping: float = 0.0):
         self.positions: list[np.ndarray] = []
         self.masses: list[np.ndarray] = []
+        self.contact_offsets: list[np.ndarray] = []
         self._pins: list[np.ndarray] = []
         self._tets, self._tris, self._surface = [], [], []
         self._groups: dict[str, list[dict]] = {}
@@ -142,7 +143,26 @@ class ModelBuilder:
         start = self.particle_count
         self.positions.append(X)
         self.masses.append(np.zeros(len(X)))
+        self.contact_offsets.append(np.zeros(len(X)))
         return X, start
+
+    def _set_contact_offset(self, name: str, offset) -> None:
+        """The contact offsets (m) of the body just added: one number, or one per vertex."""
+        try:
+            values = np.asarray(offset, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise FrepdInputError(f"{name} contact_offset must be a number of metres, got {offset!r}") from None
+        count = len(self.contact_offsets[-1])
+        if values.ndim > 1 or (values.ndim == 1 and len(values) != count):
+            raise FrepdInputError(f"{name} contact_offset must be one number or {count} (one per vertex), "
+                                  f"got shape {values.shape}")
+        flat = values.reshape(-1)
+        bad = np.flatnonzero(~np.isfinite(flat) | (flat < 0))
+        if bad.size:
+            where = f" at vertex {int(bad[0])}" if values.ndim else ""
+            raise FrepdInputError(f"{name} contact_offset must be finite and >= 0 (m), got {float(flat[bad[0]])!r}"
+                                  f"{where}")
+        self.contact_offsets[-1][:] = values
 
     def _add_group(self, kind: str, vertices, coefficients, weights, **data) -> None:
         self._groups.setdefault(kind, []).append(
@@ -150,10 +170,13 @@ class ModelBuilder:
         )
 
     # -- bodies ---------------------------------------------------------------------------
-    def add_solid(self, vertices, tets, material: Material, name: str = "solid") -> range:
+    def add_solid(self, vertices, tets, material: Material, name: str = "solid", contact_offset=0.0) -> range:
         """Add a tetrahedral solid: vertices (N×3, m), tets (M×4). Winding is made positive.
-        Returns the range of its particle indices."""
+        ``contact_offset`` (m, one number or one per vertex): the clearance contact keeps between
+        each vertex and the colliders (a surface drawn beyond the vertices, e.g. a free-form
+        patch's bumps). Returns the range of its particle indices."""
         X, start = self._add_particles(vertices, name)
+        self._set_contact_offset(name, contact_offset)
         T = _indices(f"{name} tetrahedron", tets, 4, len(X))
         if len(T) == 0:
             raise FrepdInputError(f"{name} has no tetrahedra")
@@ -183,9 +206,12 @@ class ModelBuilder:
         return self.add_solid(vertices, tets, material, name=str(path))
 
     def add_shell(self, vertices, triangles, material: Material, name: str = "shell",
-                  bending: bool = True) -> range:
-        """Add a shell: vertices (N×3, m), triangles (M×3); membrane strain + hinge bending."""
+                  bending: bool = True, contact_offset=None) -> range:
+        """Add a shell: vertices (N×3, m), triangles (M×3); membrane strain + hinge bending.
+        ``contact_offset`` (m, one number or one per vertex) as for :meth:`add_solid`; default
+        half the material's thickness, so the mid-surface stays that far from the colliders."""
         X, start = self._add_particles(vertices, name)
+        self._set_contact_offset(name, 0.5 * material.thickness if contact_offset is None else contact_offset)
         F = _indices(f"{name} triangle", triangles, 3, len(X))
         if len(F) == 0:
             raise FrepdInputError(f"{name} has no triangles")
@@ -341,7 +367,7 @@ class ModelBuilder:
             colliders=self.colliders,
             surface_triangles=np.concatenate(self._surface) if self._surface else np.zeros((0, 3), np.int64),
             tets=np.concatenate(self._tets) if self._tets else np.zeros((0, 4), np.int64),
-            vertex_order=order,
+            vertex_order=order, contact_offsets=np.concatenate(self.contact_offsets),
         )
 
     @staticmethod

@@ -159,15 +159,15 @@ class Model:
     Two vertex orders. The builder may renumber the particles for memory locality: internal
     vertex i is the user's vertex ``vertex_order[i]``, and the user's vertex u is internal vertex
     ``vertex_rank[u]``. In the USER's order (the indices the model was built with): the host
-    arrays ``rest_positions``, ``masses``, ``pinned_mask``, ``free_indices``, ``tets`` and
-    ``surface_triangles`` (in the builder's element order), ``attachment_vertices``, the host
-    matrices ``stiffness_matrix`` and ``system_matrix(dt)``, and everything passed to or read
+    arrays ``rest_positions``, ``masses``, ``contact_offsets``, ``pinned_mask``, ``free_indices``,
+    ``tets`` and ``surface_triangles`` (in the builder's element order), ``attachment_vertices``,
+    the host matrices ``stiffness_matrix`` and ``system_matrix(dt)``, and everything passed to or read
     from :meth:`state`, :class:`State`'s ``positions()`` / ``velocities()``,
     :meth:`Control.set_pin_targets`, :meth:`set_pinned` and :meth:`set_attachments`. In the
     INTERNAL order: every device array (``State.q`` / ``State.v``, ``Control.pin_targets``,
-    ``mass``, ``pinned``, ``free``, the CSR, incidences and components, ``device_groups``), the
-    vertex indices of ``groups`` (whose elements are sorted to follow the vertices; attachments
-    keep the order they were added in), and the ``internal_*`` host arrays."""
+    ``mass``, ``contact_offset``, ``pinned``, ``free``, the CSR, incidences and components,
+    ``device_groups``), the vertex indices of ``groups`` (whose elements are sorted to follow the
+    vertices; attachments keep the order they were added in), and the ``internal_*`` host arrays."""
 
     def __init__(
         self,
@@ -185,9 +185,12 @@ class Model:
         surface_triangles: np.ndarray,
         tets: np.ndarray,
         vertex_order: np.ndarray,
+        contact_offsets: np.ndarray | None = None,
     ):
-        """``rest_positions``, ``masses``, ``pinned``, ``surface_triangles`` and ``tets`` in the
-        user's order; ``groups`` in the internal order ``vertex_order`` (see the class)."""
+        """``rest_positions``, ``masses``, ``pinned``, ``surface_triangles``, ``tets`` and
+        ``contact_offsets`` (N,, m: the clearance contact keeps between each vertex and every
+        collider; default 0) in the user's order; ``groups`` in the internal order
+        ``vertex_order`` (see the class)."""
         self.device = wp.get_device(device)
         self.precision = precision
         self.types = types_of(precision)
@@ -195,6 +198,7 @@ class Model:
         self.vertex_rank = inverse_permutation(self.vertex_order)
         self.rest_positions = rest_positions
         self.masses = masses
+        self.contact_offsets = np.zeros(len(masses)) if contact_offsets is None else contact_offsets
         self.internal_rest_positions = rest_positions[self.vertex_order]
         self.internal_masses = masses[self.vertex_order]
         self.groups = groups
@@ -208,6 +212,7 @@ class Model:
         self._colliders_host = colliders
         self._collider_meshes = []
         self.mass = self._array(self.internal_masses, self.types.Real)
+        self.contact_offset = self._array(self.contact_offsets[self.vertex_order], self.types.Real)
         self._upload_groups()
         self._upload_colliders()
         self._pinned_host = np.zeros(self.particle_count, dtype=np.int32)

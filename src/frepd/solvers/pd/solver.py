@@ -224,7 +224,7 @@ class PDSolver:
             self._colliders = self.contact_kernels.Colliders()
             for name in ("kinds", "positions", "rotations", "sizes", "velocities", "frictions", "meshes"):
                 setattr(self._colliders, name, getattr(m, f"collider_{name}"))
-        return ([q_start, m.pinned, m.types.Real(dt), self._colliders, b.contact_force],
+        return ([q_start, m.pinned, m.types.Real(dt), self._colliders, m.contact_offset, b.contact_force],
                 [b.contact_state, b.contact_target, b.contact_normal, b.contact_friction])
 
     def _contact(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float) -> None:
