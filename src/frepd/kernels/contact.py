@@ -13,6 +13,7 @@ from frepd.precision import kernel_module, precision_of, scalar_types
 T = scalar_types(__name__)
 global_step = kernel_module("global_step", precision_of(__name__))
 Real, Vec3, Mat33 = T.Real, T.Vec3, T.Mat33
+Contacts = global_step.Contacts
 
 PLANE = wp.constant(0)
 SPHERE = wp.constant(1)
@@ -127,22 +128,17 @@ def resolve_contact(
     dt: Real,
     colliders: Colliders,
     contact_offset: wp.array(dtype=Real),
-    contact_force: wp.array(dtype=Vec3),
-    contact_state: wp.array(dtype=wp.int32),
-    contact_target: wp.array(dtype=Vec3),
-    contact_normal: wp.array(dtype=Vec3),
-    contact_friction: wp.array(dtype=Real),
+    contacts: Contacts,
 ):
     """Contact of vertex i after a global step, identical for every global step.
 
     Vertex i keeps ``contact_offset[i]`` (m) outside every collider: depths and targets are
     measured on the collider grown by it. A free vertex inside is pushed out along the normal n
-    by its depth; that changes
-    its normal velocity by depth/h, and friction changes its tangential velocity relative to the
-    collider (velocity v_c) by at most μ·depth/h (velocity-level Coulomb: it keeps its tangential
-    displacement (x - q_t - h v_c)_t less at most μ·depth). The vertex is then held at that
-    target: the direct and CG steps eliminate it like a pin (at its friction point) instead of
-    pushing it back in.
+    by its depth; that changes its normal velocity by depth/h, and friction changes its
+    tangential velocity relative to the collider (velocity v_c) by at most μ·depth/h
+    (velocity-level Coulomb: it keeps its tangential displacement (x - q_t - h v_c)_t less at
+    most μ·depth). The vertex is then held at that target: the direct and CG steps eliminate it
+    like a pin (at its friction point) instead of pushing it back in.
 
     A held vertex moves in the global steps to its ``friction_point`` (global_step module: the
     friction disc applied to the Jacobi point of its tangential residual), accelerated by the
@@ -152,21 +148,21 @@ def resolve_contact(
     momentum only. A vertex released in this step and touching again is only pushed out: its
     friction so far came from the force rule, and a second velocity-level impulse would count it
     twice.
-    ``contact_state`` holds the collider index + 1 (0: free, -1: free again after a contact)."""
+    ``contacts``: the vertex's contact (global_step.Contacts), updated here but for ``force``."""
     if pinned[i] != 0:
         return
-    if contact_state[i] > 0:
-        c = contact_state[i] - 1
-        if wp.dot(contact_force[i], contact_normal[i]) >= Real(0.0):
-            contact_state[i] = -1
+    if contacts.state[i] > 0:
+        c = contacts.state[i] - 1
+        if wp.dot(contacts.force[i], contacts.normal[i]) >= Real(0.0):
+            contacts.state[i] = -1
             return
         x = q[i]
         dist, n = distance_to(colliders, c, x)
         x = x - n * (dist - contact_offset[i])
         p = q_previous[i]
         q_previous[i] = p + n * wp.dot(x - p, n)
-        contact_normal[i] = n
-        contact_target[i] = x
+        contacts.normal[i] = n
+        contacts.target[i] = x
         q[i] = x
         return
     x = q[i]
@@ -175,7 +171,7 @@ def resolve_contact(
         return
     depth = -dist
     x = x + n * depth
-    if contact_state[i] == 0:
+    if contacts.state[i] == 0:
         relative = x - q_start[i] - colliders.velocities[c] * dt
         tangential = relative - n * wp.dot(relative, n)
         slide = wp.length(tangential)
@@ -186,10 +182,10 @@ def resolve_contact(
             x = x - tangential * (limit / slide)
     q[i] = x
     q_previous[i] = x
-    contact_state[i] = c + 1
-    contact_target[i] = x
-    contact_normal[i] = n
-    contact_friction[i] = colliders.frictions[c]
+    contacts.state[i] = c + 1
+    contacts.target[i] = x
+    contacts.normal[i] = n
+    contacts.friction[i] = colliders.frictions[c]
 
 
 @wp.kernel
@@ -201,15 +197,10 @@ def resolve_contacts(
     dt: Real,
     colliders: Colliders,
     contact_offset: wp.array(dtype=Real),
-    contact_force: wp.array(dtype=Vec3),
-    contact_state: wp.array(dtype=wp.int32),
-    contact_target: wp.array(dtype=Vec3),
-    contact_normal: wp.array(dtype=Vec3),
-    contact_friction: wp.array(dtype=Real),
+    contacts: Contacts,
 ):
     """Contact of every vertex after a global step: :func:`resolve_contact`."""
-    resolve_contact(wp.tid(), q, q_previous, q_start, pinned, dt, colliders, contact_offset, contact_force,
-                    contact_state, contact_target, contact_normal, contact_friction)
+    resolve_contact(wp.tid(), q, q_previous, q_start, pinned, dt, colliders, contact_offset, contacts)
 
 
 @wp.kernel
@@ -225,16 +216,11 @@ def combine_and_resolve(
     dt: Real,
     colliders: Colliders,
     contact_offset: wp.array(dtype=Real),
-    contact_force: wp.array(dtype=Vec3),
-    contact_state: wp.array(dtype=wp.int32),
-    contact_target: wp.array(dtype=Vec3),
-    contact_normal: wp.array(dtype=Vec3),
-    contact_friction: wp.array(dtype=Real),
+    contacts: Contacts,
 ):
     """global_step.combine and then resolve_contact of the new iterate, in one pass over the
     vertices: both touch vertex i only. The combine writes q⁺ over q⁻; the contact acts on
     q⁺ with q as its previous iterate (the solver then swaps the two buffers' roles)."""
     i = wp.tid()
     global_step.combine_vertex(i, q_previous, q, increment, best, sched, relax)
-    resolve_contact(i, q_previous, q, q_start, pinned, dt, colliders, contact_offset, contact_force, contact_state,
-                    contact_target, contact_normal, contact_friction)
+    resolve_contact(i, q_previous, q, q_start, pinned, dt, colliders, contact_offset, contacts)

@@ -16,6 +16,18 @@ from frepd.precision import scalar_types
 T = scalar_types(__name__)
 Real, Vec3, Mat33 = T.Real, T.Vec3, T.Mat33
 
+
+@wp.struct
+class Contacts:
+    """Per-vertex contact of the current iterate (the solver's buffers, internal vertex order)."""
+
+    state: wp.array(dtype=wp.int32)  # collider index + 1; 0: free, -1: free again after a contact
+    target: wp.array(dtype=Vec3)  # where the collider holds the vertex (m)
+    normal: wp.array(dtype=Vec3)  # the collider's outward unit normal there
+    force: wp.array(dtype=Vec3)  # the residual at the held vertex: what the collider supplies (N)
+    friction: wp.array(dtype=Real)  # the collider's Coulomb coefficient
+
+
 # Layout of the per-step schedule / status array ``sched``.
 SCHED_RHO = wp.constant(0)
 SCHED_OMEGA = wp.constant(1)
@@ -135,8 +147,7 @@ def held_shift(
     component_vertices: wp.array(dtype=wp.int32),
     s: wp.array(dtype=Vec3),
     q_start: wp.array(dtype=Vec3),
-    contact_state: wp.array(dtype=wp.int32),
-    contact_normal: wp.array(dtype=Vec3),
+    contacts: Contacts,
     q_first: wp.array(dtype=Vec3),
     fall: Vec3,
     resting_gap: Real,
@@ -153,8 +164,8 @@ def held_shift(
     impact = Vec3()
     for e in range(component_offsets[c], component_offsets[c + 1]):
         i = component_vertices[e]
-        if contact_state[i] > 0:
-            n = contact_normal[i]
+        if contacts.state[i] > 0:
+            n = contacts.normal[i]
             correction = q_first[i] - s[i]
             if resting(q_first[i], s[i], q_start[i], n, fall, resting_gap):
                 if longer(correction, rest):
@@ -175,9 +186,7 @@ def held_shift(
 def shifted_start(
     s: wp.array(dtype=Vec3),
     pinned: wp.array(dtype=wp.int32),
-    contact_state: wp.array(dtype=wp.int32),
-    contact_target: wp.array(dtype=Vec3),
-    contact_normal: wp.array(dtype=Vec3),
+    contacts: Contacts,
     vertex_component: wp.array(dtype=wp.int32),
     shift: wp.array(dtype=Vec3),
     lift: wp.array(dtype=wp.int32),
@@ -205,10 +214,10 @@ than ``squash_depth`` (m).
     if pinned[i] == 0:
         c = vertex_component[i]
         moved = s[i] + shift[c]
-        if contact_state[i] <= 0:
+        if contacts.state[i] <= 0:
             x = moved
         else:
-            squash = wp.dot(moved - contact_target[i], contact_normal[i])
+            squash = wp.dot(moved - contacts.target[i], contacts.normal[i])
             if squash > squash_depth or (lift[c] != 0 and squash > Real(0.0)):
                 x = moved
     shifted[i] = x
@@ -246,10 +255,7 @@ def residual(
     dt: Real,
     pinned: wp.array(dtype=wp.int32),
     pin_targets: wp.array(dtype=Vec3),
-    contact_state: wp.array(dtype=wp.int32),
-    contact_target: wp.array(dtype=Vec3),
-    contact_normal: wp.array(dtype=Vec3),
-    contact_friction: wp.array(dtype=Real),
+    contacts: Contacts,
     collider_velocities: wp.array(dtype=Vec3),
     inc_offsets: wp.array(dtype=wp.int32),
     inc_slot: wp.array(dtype=wp.int32),
@@ -259,7 +265,6 @@ def residual(
     increment: wp.array(dtype=Vec3),
     vertex_energy: wp.array(dtype=Real),
     residual_sq: wp.array(dtype=Real),
-    contact_force: wp.array(dtype=Vec3),
 ):
     """r = b - A q for vertex i (r = -∇ε, N: the inertia term plus the gathered forces), the
     Jacobi increment δ̂ = D⁻¹ r (the move to the Jacobi point q + δ̂, kept as a move: formed from
@@ -269,7 +274,7 @@ def residual(
     A_ff x_f = b_f - A_fh q_h; it needs no product with K, and r is small where b and A q are
     large (a stiff body in float32). Pinned vertices stay at their targets.
 
-    At a vertex held by contact, r is the force the collider must supply (``contact_force``); its
+    At a vertex held by contact, r is the force the collider must supply (``contacts.force``); its
     Jacobi point (and its target in the reduced right-hand side, which the direct and CG steps keep)
     is ``friction_point`` (δ̂ the move to it), so every global step moves it the same way and the combine
     accelerates that move like any other (Chebyshev included). Its normal part pushing into the
@@ -292,16 +297,16 @@ def residual(
     r = force - d * m
     vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)
     rr = wp.dot(r, r)
-    if contact_state[i] > 0:
-        n = contact_normal[i]
-        target = friction_point(contact_target[i], r, n, m + diagonal[i], contact_friction[i], q_start[i],
-                                collider_velocities[contact_state[i] - 1], dt)
+    if contacts.state[i] > 0:
+        n = contacts.normal[i]
+        target = friction_point(contacts.target[i], r, n, m + diagonal[i], contacts.friction[i], q_start[i],
+                                collider_velocities[contacts.state[i] - 1], dt)
         correction[i] = target - qi
         increment[i] = correction[i]
-        contact_force[i] = r
+        contacts.force[i] = r
         rn = wp.dot(r, n)
         if rn < Real(0.0):
-            excess = wp.max(wp.length(r - n * rn) + contact_friction[i] * rn, Real(0.0))
+            excess = wp.max(wp.length(r - n * rn) + contacts.friction[i] * rn, Real(0.0))
             rr = excess * excess
     else:
         increment[i] = r / (m + diagonal[i])
@@ -443,11 +448,9 @@ def energy_total(energy_partials: wp.array(dtype=Real), slot: int, sched: wp.arr
 def pick_start(
     shifted: wp.array(dtype=Vec3),
     sched: wp.array(dtype=Real),
-    contact_target: wp.array(dtype=Vec3),
-    contact_normal: wp.array(dtype=Vec3),
+    contacts: Contacts,
     q_first: wp.array(dtype=Vec3),
     q_previous: wp.array(dtype=Vec3),
-    contact_state: wp.array(dtype=wp.int32),
 ):
     """First iterate (and its predecessor): the shifted start where its objective is lower than
     the prediction's (a NaN objective never wins). A held vertex the shifted start lifted off its
@@ -455,8 +458,8 @@ def pick_start(
     i = wp.tid()
     if sched[SCHED_SHIFTED_ENERGY] < sched[SCHED_PREDICTION_ENERGY]:
         x = shifted[i]
-        if contact_state[i] > 0 and wp.dot(x - contact_target[i], contact_normal[i]) > Real(0.0):
-            contact_state[i] = 0
+        if contacts.state[i] > 0 and wp.dot(x - contacts.target[i], contacts.normal[i]) > Real(0.0):
+            contacts.state[i] = 0
         q_first[i] = x
         q_previous[i] = x
 

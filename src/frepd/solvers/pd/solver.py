@@ -91,9 +91,11 @@ class _Buffers:
         self.component_lift = zeros(n, wp.int32)
         self.slots, self.constraint_energy = zeros(max(model.slot_count, 1), t.Vec3), zeros(nc, t.Real)
         self.vertex_energy, self.residual_sq = zeros(n, t.Real), zeros(n, t.Real)
-        self.contact_state, self.contact_target = zeros(n, wp.int32), zeros(n, t.Vec3)
-        self.contact_normal, self.contact_force = zeros(n, t.Vec3), zeros(n, t.Vec3)
-        self.contact_friction = zeros(n, t.Real)
+        g = kernel_module("global_step", model.precision)
+        self.contacts = g.Contacts()
+        self.contacts.state, self.contacts.target = zeros(n, wp.int32), zeros(n, t.Vec3)
+        self.contacts.normal, self.contacts.force = zeros(n, t.Vec3), zeros(n, t.Vec3)
+        self.contacts.friction = zeros(n, t.Real)
         self.constraint_blocks = (nc + block - 1) // block
         self.vertex_blocks = (n + block - 1) // block
         self.energy_partials = zeros(self.constraint_blocks + self.vertex_blocks, t.Real)
@@ -101,7 +103,6 @@ class _Buffers:
         self.history_capacity = history_capacity
         self.energy_history = zeros(history_capacity, t.Real)
         self.gradient_history = zeros(history_capacity, t.Real)
-        g = kernel_module("global_step", model.precision)
         self.sched = zeros(g.SCHED_SIZE, t.Real)
         self.params = zeros(g.PARAM_SIZE, t.Real)
         self.running = zeros(1, wp.int32)
@@ -217,21 +218,19 @@ class PDSolver:
         self.graphs.clear()  # captured against the old buffers
 
     # -- kernels of one iteration ---------------------------------------------------------
-    def _contact_arguments(self, q_start: wp.array, dt: float) -> tuple[list, list]:
-        """Inputs after the iterates and the outputs of the contact kernels."""
+    def _contact_arguments(self, q_start: wp.array, dt: float) -> list:
+        """The contact kernels' arguments after the iterates."""
         m, b = self.model, self.buffers
         if self._colliders is None:  # the model's collider arrays: allocated once, poses set in place
             self._colliders = self.contact_kernels.Colliders()
             for name in ("kinds", "positions", "rotations", "sizes", "velocities", "frictions", "meshes"):
                 setattr(self._colliders, name, getattr(m, f"collider_{name}"))
-        return ([q_start, m.pinned, m.types.Real(dt), self._colliders, m.contact_offset, b.contact_force],
-                [b.contact_state, b.contact_target, b.contact_normal, b.contact_friction])
+        return [q_start, m.pinned, m.types.Real(dt), self._colliders, m.contact_offset, b.contacts]
 
     def _contact(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float) -> None:
         if self.model.collider_count:
-            inputs, outputs = self._contact_arguments(q_start, dt)
             self.launches.launch("contact", self.contact_kernels.resolve_contacts, self.model.particle_count,
-                                 inputs=[q, q_previous, *inputs], outputs=outputs)
+                                 inputs=[q, q_previous, *self._contact_arguments(q_start, dt)], outputs=[])
 
     def _combine(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float, step: GlobalStep) -> None:
         """The Chebyshev combine into q_previous, with the contact of that new iterate in the same
@@ -239,9 +238,8 @@ class PDSolver:
         m, b = self.model, self.buffers
         combine = [q_previous, q, b.jacobi_increment, b.best, b.sched, int(step.relaxed)]
         if m.collider_count:
-            inputs, outputs = self._contact_arguments(q_start, dt)
             self.launches.launch("combine and contact", self.contact_kernels.combine_and_resolve, m.particle_count,
-                                 inputs=[*combine, *inputs], outputs=outputs)
+                                 inputs=[*combine, *self._contact_arguments(q_start, dt)], outputs=[])
         else:
             self.launches.launch("combine", self.kernels.combine, m.particle_count, inputs=combine, outputs=[])
 
@@ -252,10 +250,9 @@ class PDSolver:
         self.local_step.run(q, control)
         self.launches.launch("residual", self.kernels.residual, m.particle_count,
                              inputs=[q, b.prediction, q_start, m.mass, m.types.Real(1.0 / (dt * dt)),
-                                     m.types.Real(dt), m.pinned, control.pin_targets, b.contact_state,
-                                     b.contact_target, b.contact_normal, b.contact_friction, m.collider_velocities,
-                                     m.inc_offsets, m.inc_slot, b.slots, m.diagonal],
-                             outputs=[b.rhs, b.jacobi_increment, b.vertex_energy, b.residual_sq, b.contact_force])
+                                     m.types.Real(dt), m.pinned, control.pin_targets, b.contacts,
+                                     m.collider_velocities, m.inc_offsets, m.inc_slot, b.slots, m.diagonal],
+                             outputs=[b.rhs, b.jacobi_increment, b.vertex_energy, b.residual_sq])
 
     def _lanes(self) -> int:
         # threads per tile: a CUDA block shares the reduction; on the CPU one thread sums the tile
@@ -291,19 +288,16 @@ class PDSolver:
             gap = m.types.Real(RESTING_GAP * dt * dt * float(np.linalg.norm(m.gravity)))
             self.launches.launch("held shift", g.held_shift, m.component_count,
                                  inputs=[m.component_offsets, m.component_vertices, b.prediction, state_in.q,
-                                         b.contact_state, b.contact_normal, cur,
-                                         m.types.Vec3(*(np.asarray(m.gravity) * dt * dt)), gap],
+                                         b.contacts, cur, m.types.Vec3(*(np.asarray(m.gravity) * dt * dt)), gap],
                                  outputs=[b.component_shift, b.component_lift])
             self.launches.launch("shifted start", g.shifted_start, m.particle_count,
-                                 inputs=[b.prediction, m.pinned, b.contact_state, b.contact_target,
-                                         b.contact_normal, m.vertex_component, b.component_shift,
+                                 inputs=[b.prediction, m.pinned, b.contacts, m.vertex_component, b.component_shift,
                                          b.component_lift, m.types.Real(self._squash_depth), cur],
                                  outputs=[b.shifted_start])
             self._evaluate(b.shifted_start, state_in.q, control, dt)
             self._objective_into(g.SCHED_SHIFTED_ENERGY)
             self.launches.launch("pick start", g.pick_start, m.particle_count,
-                                 inputs=[b.shifted_start, b.sched, b.contact_target, b.contact_normal],
-                                 outputs=[cur, prev, b.contact_state])
+                                 inputs=[b.shifted_start, b.sched, b.contacts], outputs=[cur, prev])
         self._evaluate(cur, state_in.q, control, dt)
 
     def _check(self, q: wp.array) -> None:
@@ -330,16 +324,16 @@ class PDSolver:
             nonlocal cur, prev
             t0 = clock()
             if run.coarse:
-                self.coarse_correction.apply(cur, b.jacobi_increment, b.contact_state, dt)
+                self.coarse_correction.apply(cur, b.jacobi_increment, b.contacts.state, dt)
             # Anderson mixes the plain iterates in place of the Chebyshev weights (kernels/anderson.py)
             chebyshev = step.chebyshev and anderson is None
             self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(chebyshev)],
                                  outputs=[b.sched])
-            step.solve(b.rhs, b.jacobi_increment, b.contact_state)
+            step.solve(b.rhs, b.jacobi_increment, b.contacts.state)
             self._combine(cur, prev, state_in.q, dt, step)
             cur, prev = prev, cur
             if anderson is not None:
-                anderson.mix(prev, cur, b.jacobi_increment, b.contact_state, b.sched)
+                anderson.mix(prev, cur, b.jacobi_increment, b.contacts.state, b.sched)
             t1 = clock()
             self._evaluate(cur, state_in.q, control, dt)
             if anderson is not None:
@@ -352,7 +346,7 @@ class PDSolver:
         wp.launch(g.predict, m.particle_count, device=m.device,
                   inputs=[state_in.q, state_in.v, m.pinned, control.pin_targets, m.types.Vec3(*m.gravity),
                           m.types.Real(dt)],
-                  outputs=[b.prediction, cur, prev, b.contact_state])
+                  outputs=[b.prediction, cur, prev, b.contacts.state])
         self._contact(cur, prev, state_in.q, dt)
         wp.launch(g.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
         self._first_iterate(state_in, control, dt)
