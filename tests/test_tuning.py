@@ -207,3 +207,21 @@ def test_tuned_rho_is_within_1_3x_of_the_best_hand_picked(cache, monkeypatch, yo
                for j in np.arange(0, 3.75, 0.25))
     assert best < 400
     assert iterations_to(model, deformed, auto.rho, auto.gamma, e_star) <= 1.3 * best
+
+
+def test_the_direct_steps_decay_rate_ignores_the_rounding_floor():
+    """ρ of direct+chebyshev is the direct step's gradient decay rate: measured before the probe's
+    gradient norm reaches its rounding floor (a tail at the floor gave ρ = 0.9999 on spot at
+    s = 1e6 and 112 iterations to a 1e-4 energy gap instead of 17)."""
+    k = np.arange(400)
+    clean = 0.93 ** k
+    assert tuning_rules.decay_rate(clean) == pytest.approx(0.93, rel=1e-12)
+    floored = np.maximum(clean, 2e-5) * (1 + 0.3 * np.random.default_rng(0).uniform(size=k.size) * (clean < 2e-5))
+    assert tuning_rules.decay_rate(floored) == pytest.approx(0.93, rel=1e-9)
+    # a slow start and a faster tail: the rate of the last span before the floor
+    two_phase = np.where(k < 50, 0.99 ** k, 0.99**50 * 0.8 ** (k - 50))
+    assert tuning_rules.decay_rate(two_phase) == pytest.approx(0.8, rel=1e-9)
+    assert tuning_rules.decay_rate(np.array([1.0, np.nan, 0.5])) == 0.9
+    chosen = tuning_rules.tune("direct", lambda r, g, m: (np.zeros(1), floored), lambda: (0, 1), "auto", "auto",
+                               64, 1e9, False)
+    assert chosen.rho == pytest.approx(0.93, rel=1e-9) and chosen.rule == "spectral"

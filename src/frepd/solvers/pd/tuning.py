@@ -35,6 +35,9 @@ HORIZON = 10.0  # (1 − ρ) · iterations² of a Chebyshev sequence that pays o
 # 0.15 (1 − ρ_lin)^0.62; the scale is √2 × 0.15: an E/ν box (s = 1e6) wants more damping, and the
 # iteration count rises more slowly on that side of the optimum
 SPECTRAL_SCALE, SPECTRAL_POWER = 0.21, 0.62
+# the direct step's ρ is its probe's gradient decay rate (decay_rate) over DECAY_SPAN iterations
+# before the gradient norm falls below DECAY_FLOOR of its start or DECAY_NOISE × its lowest
+DECAY_SPAN, DECAY_FLOOR, DECAY_NOISE = 10, 1e-4, 10.0
 
 
 @dataclass
@@ -85,6 +88,21 @@ def probe_cost(constraints: int, iterations: int) -> float:
     return float(constraints + PROBE_ITERATION_OVERHEAD) * iterations
 
 
+def decay_rate(gradient: np.ndarray, span: int = DECAY_SPAN) -> float:
+    """Gradient-norm decay per iteration of a probe run: over the ``span`` iterations before the
+    norm first falls below DECAY_FLOOR of its start or DECAY_NOISE × its lowest value (past
+    that the run sits at its rounding floor: float32 spot reached 1.5–2e-5 and stayed, a tail
+    ratio of 1.00–1.01 that made the direct step's ρ 0.9999). 0.9 without a usable history."""
+    g = np.asarray(gradient, dtype=np.float64)
+    if g.size < 2 or not np.isfinite(g).all() or g[0] <= 0 or g.min() <= 0:
+        return 0.9
+    relative = g / g[0]
+    below = np.flatnonzero(relative < max(DECAY_FLOOR, DECAY_NOISE * relative.min()))
+    end = int(below[0]) if below.size else len(g) - 1
+    start = max(end - span, 0)
+    return float((g[end] / g[start]) ** (1.0 / (end - start))) if end > start else 0.9
+
+
 def spectral_rho(rho_lin: float) -> float:
     """ρ of the purely spectral rule (module docstring) for the linear optimum ρ_lin: the fit, at
     most 1 − √2 (1 − ρ_lin), the second candidate (the nonlinear iteration needs more damping
@@ -109,9 +127,7 @@ def tune(kind: str, probe: Probe, spectrum: Callable[[], tuple[float, float]], r
         gamma = 1.0
         if rho != "auto":
             return Tuning(float(rho), gamma)
-        g = probe(0.0, 1.0, "direct")[1]
-        tail = g[-10:]
-        ratio = (tail[-1] / tail[0]) ** (1.0 / (len(tail) - 1)) if tail[0] > 0 and tail[-1] > 0 else 0.9
+        ratio = decay_rate(probe(0.0, 1.0, "direct")[1])
         candidates = params.rho_candidates(float(np.clip(ratio, 0.0, 0.9999)), 5)
         fallback = candidates[0]  # the direct solver's own gradient decay rate
         method = "direct+chebyshev"
