@@ -14,6 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from frepd.cli import app
+from frepd.errors import FrepdInputError
 from frepd.io.export import load_states
 from frepd.io.frep_format import load_frep
 from frepd.run import run_scene
@@ -224,9 +225,30 @@ def test_killed_run_resumes_bitwise(tmp_path, reference):
     assert np.array_equal(states(out), reference)
 
 
-def test_resume_refuses_another_scene(tmp_path):
+@pytest.mark.parametrize("checkpoint_every", [1, 0])
+def test_resume_refuses_another_scene_and_leaves_the_run_as_it_was(tmp_path, checkpoint_every):
+    """With or without a checkpoint: a run of another scene is never continued or replaced."""
     out = tmp_path / "run"
-    run_scene(load_scene("beam-twist", {**TINY, "output.checkpoint_every": 1}), out, frames=2)
+    run_scene(load_scene("beam-twist", {**TINY, "output.checkpoint_every": checkpoint_every}), out, frames=2)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     result = runner.invoke(app, ["run", "beam-twist", "--out", str(out), "--resume", "--quiet",
-                                 "--set", "objects.0.material.density=500"])
+                                 "--set", f"output.checkpoint_every={checkpoint_every}",
+                                 "--set", "objects.0.material.density=500", *[
+                                     arg for key, value in TINY.items() for arg in ("--set", f"{key}={value}")]])
     assert result.exit_code == 2 and "different scene" in result.output
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before  # summary too
+
+
+def test_resume_without_a_checkpoint_starts_over_and_refuses_a_folder_without_a_run(tmp_path):
+    out = tmp_path / "run"
+    scene = {**TINY, "output.checkpoint_every": 0}
+    first = run_scene(load_scene("beam-twist", scene), out, frames=2)
+    again = run_scene(load_scene("beam-twist", scene), out, frames=3, resume=True)
+    assert again["resumed_from"] is None and again["frames"] == 3 and first["frames"] == 2
+    check_run_directory(out, 3)
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(FrepdInputError, match="holds no frepd run"):
+        run_scene(load_scene("beam-twist", scene), other, frames=2, resume=True)
+    assert [p.name for p in other.iterdir()] == ["notes.txt"]

@@ -9,6 +9,7 @@ import textwrap
 
 import numpy as np
 import pytest
+import trimesh
 from typer.testing import CliRunner
 
 from frepd.cli import app
@@ -222,3 +223,34 @@ def test_the_draped_sheets_drawn_surface_stays_outside_the_sphere():
     assert 0.0 < gap.min() < 0.003  # lying on it, not in it
     thickness = sim.scene.objects[0].material.thickness
     assert (np.linalg.norm(q - np.asarray(sphere.center), axis=1) - sphere.radius).min() > 0.5 * thickness - 1e-5
+
+
+def test_export_and_render_take_a_run_directory_and_its_object(tmp_path):
+    """``frepd export RUN`` / ``frepd render RUN``: the run's object (one of several with
+    --object), each frame its own slice of the run's states."""
+    scene = write_scene(tmp_path, VALID.replace("frames = 3", "frames = 2") + """
+[[objects]]
+name = "ball"
+source = "spot"
+transform = { size = 0.2, translate = [0, 0.5, 0] }
+material = { youngs_modulus = 1e5 }
+""")
+    run_dir = tmp_path / "run"
+    assert runner.invoke(app, ["run", str(scene), "--out", str(run_dir)]).exit_code == 0
+    with np.load(run_dir / "states.npz") as data:
+        frames, ranges = data["frames"], data["object_ranges"]
+    refused = runner.invoke(app, ["export", str(run_dir), "-o", str(tmp_path / "x.obj")])
+    assert refused.exit_code == 2 and "holds 2 objects (bar, ball)" in refused.output and "--object" in refused.output
+    for k, name in enumerate(("bar", "ball")):
+        out = tmp_path / f"{name}.obj"
+        result = runner.invoke(app, ["export", str(run_dir), "--object", name, "-o", str(out), "--level", "1"])
+        assert result.exit_code == 0, result.output
+        exported = trimesh.load(out, process=False)
+        own = frames[-1, ranges[k, 0]:ranges[k, 1]]
+        assert np.allclose(exported.vertices.min(axis=0), own.min(axis=0), atol=1e-4)  # level 1: the base mesh
+    picture = tmp_path / "ball.png"
+    result = runner.invoke(app, ["render", str(run_dir), "--object", "ball", "-o", str(picture), "--width", "16",
+                                 "--height", "12", "--device", "cpu"])
+    assert result.exit_code == 0 and picture.is_file(), result.output
+    wrong = runner.invoke(app, ["export", str(run_dir), "--object", "cow", "-o", str(tmp_path / "c.obj")])
+    assert wrong.exit_code == 2 and "no object 'cow'" in wrong.output

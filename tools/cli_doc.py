@@ -1,9 +1,9 @@
 """Write docs/cli.md: the plain-text help of every frepd command, so the CLI reference never
 drifts from the code. Run: .venv/bin/python tools/cli_doc.py"""
 
+import re
 from pathlib import Path
 
-import click
 import typer.main
 
 from frepd.cli import app
@@ -21,23 +21,28 @@ This page is generated from the commands' own help by `python tools/cli_doc.py`.
 """
 
 
-def plain_help(command: click.Command, path: list[str]) -> str:
-    """The help of ``command`` as click formats it (no Rich boxes)."""
-    context = click.Context(command, info_name=" ".join(path), terminal_width=100, max_content_width=100)
+ANSI_STYLE = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def plain_help(command, path: list[str]) -> str:
+    """The help of ``command`` in click's plain format: its usage, help text and options (not
+    Typer's ``format_help``, which draws Rich boxes)."""
+    context = command.context_class(command, info_name=" ".join(path), terminal_width=100, max_content_width=100)
     formatter = context.make_formatter()
-    click.Command.format_usage(command, context, formatter)
+    command.format_usage(context, formatter)
     if command.help:
         formatter.write_paragraph()
-        formatter.write_text(click.unstyle(command.help).replace("\b\n", ""))
-    click.Command.format_options(command, context, formatter)
+        formatter.write_text(ANSI_STYLE.sub("", command.help).replace("\b\n", ""))
+    command.format_options(context, formatter)
     return formatter.getvalue().rstrip()
 
 
-def sections(group: click.Group, path: list[str]) -> list[str]:
+def sections(group, path: list[str]) -> list[str]:
     out = []
-    for name in group.list_commands(click.Context(group)):
-        command = group.get_command(click.Context(group), name)
-        if hasattr(command, "list_commands"):  # a group (Typer vendors its own click classes)
+    context = group.context_class(group)
+    for name in group.list_commands(context):
+        command = group.get_command(context, name)
+        if hasattr(command, "list_commands"):  # a group
             out += sections(command, [*path, name])
         else:
             full = [*path, name]

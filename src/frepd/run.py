@@ -33,9 +33,10 @@ def bundled(name: str) -> Path:
     return Path(str(resources.files("frepd") / "data" / name))
 
 
-def fingerprint(scene: Scene) -> str:
-    """The scene as JSON without the keys a resumed run may change (frame count, device)."""
-    data = scene.model_dump(mode="json")
+def fingerprint(scene: Scene | dict) -> str:
+    """The scene (or its ``model_dump(mode="json")``, as scene.json holds it) as JSON without the
+    keys a resumed run may change (frame count, device)."""
+    data = json.loads(json.dumps(scene if isinstance(scene, dict) else scene.model_dump(mode="json")))
     data["simulation"].pop("frames")
     data["simulation"].pop("device")
     data.pop("description")
@@ -154,6 +155,33 @@ def _latest_checkpoint(out: Path) -> Path | None:
     return found[-1] if found else None
 
 
+def _resume_point(out: Path, scene: Scene) -> Path | None:
+    """The checkpoint ``--resume`` continues from (None: the run starts from its first frame),
+    once ``out`` is known to be empty or to hold a run of this scene; changes nothing."""
+    if not out.exists() or not any(out.iterdir()):
+        return None
+    try:
+        stored = json.loads((out / "scene.json").read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FrepdInputError(f"--resume: {out} holds no frepd run (no scene.json), so there is nothing to "
+                              "continue; choose an empty folder") from None
+    except (OSError, ValueError):
+        raise FrepdInputError(f"--resume: {out}/scene.json cannot be read; replace that run with --overwrite "
+                              "or run into a new folder") from None
+    try:
+        same = fingerprint(stored) == fingerprint(scene)
+    except (KeyError, TypeError, AttributeError):  # not a scene frepd wrote
+        same = False
+    if not same:
+        raise _different_scene(out)
+    return _latest_checkpoint(out)
+
+
+def _different_scene(out: Path) -> FrepdInputError:
+    return FrepdInputError(f"--resume: {out} was run with a different scene; run into a new folder or give the "
+                           "scene it was made with")
+
+
 def _remove_leftovers(out: Path) -> None:
     """Temporary files of a run that was killed while writing (they never became real files)."""
     for tmp in out.rglob(".*.part*"):
@@ -200,8 +228,7 @@ class _Run:
     def resume(self, checkpoint: Path) -> None:
         with np.load(checkpoint) as data:
             if str(data["fingerprint"]) != fingerprint(self.scene):
-                raise FrepdInputError(f"--resume: {self.out} was run with a different scene; run into a new folder "
-                                      "or give the scene it was made with")
+                raise _different_scene(self.out)
             self.sim.restore(data)
             self.history = list(data["history"])
         lines = (self.out / "stats.jsonl").read_text().splitlines() if (self.out / "stats.jsonl").exists() else []
@@ -357,7 +384,8 @@ def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, d
               status: Callable[[str], None] | None = None, overwrite: bool = False) -> dict:
     """Simulate ``scene`` for ``frames`` frames (default: the scene's, the initial state
     included) on ``device`` (default: the scene's; "auto" picks CUDA when present) and write the
-    run directory ``out_dir`` as it goes. ``resume`` continues from its last checkpoint;
+    run directory ``out_dir`` as it goes. ``resume`` continues from its last checkpoint (from the
+    first frame where it has none; a folder holding another scene's run, or no run, is refused);
     ``overwrite`` replaces an earlier run there (only a folder with a run's scene.json).
 
     ``progress(done, total)`` is called after each frame, ``status(text)`` with a line to show
@@ -368,7 +396,7 @@ def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, d
     total = scene.simulation.frames if frames is None else int(frames)
     if total < 1:
         raise FrepdInputError(f"--frames must be at least 1, got {total}")
-    checkpoint = _latest_checkpoint(out) if resume else None
+    checkpoint = _resume_point(out, scene) if resume else None
     if not resume and out.exists() and any(out.iterdir()):
         if not overwrite:
             raise FrepdInputError(f"--out {out} already holds files; continue that run with --resume, replace it "
@@ -380,13 +408,13 @@ def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, d
     say("building the scene")
     sim = SceneSim(scene, resolve_device(device or scene.simulation.device))
     run = _Run(scene, out, sim, total)
+    if checkpoint is not None:
+        run.resume(checkpoint)  # before any file changes: a refused resume leaves the run as it was
     if overwrite and not resume:
         _remove_run(out)
     out.mkdir(parents=True, exist_ok=True)
     _remove_leftovers(out)
     (out / "summary.json").unlink(missing_ok=True)
-    if checkpoint is not None:
-        run.resume(checkpoint)
     run.write_static()
     state, reason = "finished", None
     try:

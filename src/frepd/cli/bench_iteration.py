@@ -12,7 +12,7 @@ from frepd.cli.app import bench_app, console, guard, resolve_device
 
 @bench_app.command("iteration")
 def bench_iteration(
-    mesh: Path = typer.Option(Path("src/frepd/data/spot_tets.vtk"), help="Tet mesh or closed surface."),
+    mesh: Path | None = typer.Option(None, help="Tet mesh or closed surface (default: frepd's bundled spot_tets.vtk)."),
     iterations: int = typer.Option(64, min=1, help="Chebyshev iterations per timed step."),
     repeats: int = typer.Option(5, min=1, help="Timed rounds; the variants take turns in each."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
@@ -22,12 +22,14 @@ def bench_iteration(
     """ms per iteration and µs per tet-iteration of the Chebyshev step, check every 8 / 1, coarse on / off."""
     from frepd.bench.iteration import run_iteration_bench
     from frepd.io.atomic import check_output_path, write_json_atomic
+    from frepd.run import bundled
 
     def action():
         check_output_path(json_path, (".json",), option="--json")
-        result = run_iteration_bench(mesh, iterations, repeats, resolve_device(device), mesher=mesher)
+        source = bundled("spot_tets.vtk") if mesh is None else mesh
+        result = run_iteration_bench(source, iterations, repeats, resolve_device(device), mesher=mesher)
         write_json_atomic(json_path, result)
-        console.print(f"{mesh.name}: {result['tets']} tets, {result['vertices']} vertices, {iterations} iterations, "
+        console.print(f"{source.name}: {result['tets']} tets, {result['vertices']} vertices, {iterations} iterations, "
                       f"{result['device']}, {result['clock']} time, load {result['load_average']:.1f}", highlight=False)
         for r in result["rows"]:
             console.print(f"  check every {r['check_every']}, coarse {'on ' if r['coarse'] else 'off'}: "

@@ -61,23 +61,61 @@ def make(
     guard(action)
 
 
-def _states_for(source: Path | None, vertex_count: int):
+def _run_object(run: Path, name: str | None) -> tuple[str, slice, Path]:
+    """Object ``name`` of run directory ``run`` (default: its only one): (name, its particle
+    range in the run's states, the states file)."""
+    import numpy as np
+
+    states = run / "states.npz"
+    if not states.is_file():
+        raise FrepdInputError(f"'{run}' is not a run directory (it has no states.npz); give a run directory "
+                              "that `frepd run` wrote, or an OBJECT.frep")
+    try:
+        with np.load(states) as data:
+            names = [str(n) for n in data["object_names"]]
+            ranges = np.asarray(data["object_ranges"], dtype=np.int64).reshape(-1, 2)
+    except Exception as exc:  # numpy raises many types for bad files
+        raise FrepdInputError(f"'{states}' is not a run's state file (no object names and ranges): "
+                              f"{type(exc).__name__}") from None
+    if name is None and len(names) != 1:
+        raise FrepdInputError(f"run '{run}' holds {len(names)} objects ({', '.join(names)}); choose one with "
+                              "--object NAME")
+    name = names[0] if name is None else name
+    if name not in names or len(ranges) != len(names):
+        raise FrepdInputError(f"run '{run}' has no object '{name}'; its objects: {', '.join(names)}")
+    start, stop = ranges[names.index(name)]
+    return name, slice(int(start), int(stop)), states
+
+
+def _states_for(source: Path | None, vertex_count: int, name: str | None):
+    """Frames (F×N×3) from a state file or a run directory (object ``name``), or None."""
     from frepd.io.export import load_states
 
     if source is None:
         return None
-    return load_states(source / "states.npz" if source.is_dir() else source, vertex_count)
+    if not source.is_dir():
+        return load_states(source, vertex_count)
+    _, part, states = _run_object(source, name)
+    if part.stop - part.start != vertex_count:
+        raise FrepdInputError(f"the run's object in '{source}' has {part.stop - part.start} vertices, the object "
+                              f"{vertex_count}; give the run's own object or choose another with --object NAME")
+    return load_states(states, None)[:, part]
 
 
-def _object_and_states(target: Path, state: Path | None):
-    """A .frep file (optionally with a state file) or a run directory → (object, frames or None)."""
+def _object_and_states(target: Path, state: Path | None, name: str | None):
+    """A .frep file (optionally with a state file or run directory) or a run directory (its object
+    ``name``, default its only one) → (object, frames or None)."""
     from frepd.io.frep_format import load_frep
 
     if target.is_dir():
-        obj, _, _ = load_frep(target / "object.frep")
-        return obj, _states_for(target if state is None else state, len(obj.vertices))
+        name = _run_object(target, name)[0]
+        obj, _, _ = load_frep(target / "objects" / f"{name}.frep")
+        return obj, _states_for(target if state is None else state, len(obj.vertices), name)
     obj, _, _ = load_frep(target)
-    return obj, _states_for(state, len(obj.vertices))
+    return obj, _states_for(state, len(obj.vertices), name)
+
+
+OBJECT_OPTION = typer.Option(None, "--object", help="The object of a run with several (its name in the scene).")
 
 
 @app.command("export")
@@ -87,6 +125,7 @@ def export_cmd(
     state: Path | None = typer.Option(None, help="State file (.npz with q or frames) or run directory."),
     level: int = typer.Option(4, help="Tessellation level L (L² triangles per patch), 1 to 64."),
     frame: int = typer.Option(-1, help="Frame to export to OBJ/PLY/glTF (default: the last)."),
+    object_name: str | None = OBJECT_OPTION,
 ) -> None:
     """Tessellate the (deformed) free-form surface and write it; USD gets every frame, time-sampled."""
     from frepd.geometry.field import PatchField
@@ -97,7 +136,7 @@ def export_cmd(
     def action():
         check_output_path(output, MESH_SUFFIXES + USD_SUFFIXES)
         resolve_device("cpu")  # quiet Warp: tessellation runs on the CPU in float64
-        obj, frames = _object_and_states(target, state)
+        obj, frames = _object_and_states(target, state, object_name)
         positions = [None] if frames is None else list(frames)
         usd = output.suffix.lower() in USD_SUFFIXES
         if not usd and not -len(positions) <= frame < len(positions):
@@ -125,6 +164,7 @@ def render(
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
     mesh_level: int | None = typer.Option(None, help="Ray cast the level-L tessellation instead of the exact surface."),
     fps: float = typer.Option(30.0, help="Video frame rate (MP4 up to 240, GIF up to 50)."),
+    object_name: str | None = OBJECT_OPTION,
 ) -> None:
     """Ray cast the free-form surface (exactly, or its tessellation) to an image or a video."""
     import numpy as np
@@ -152,7 +192,7 @@ def render(
         check_image_size(width, height)
         cam = Camera.parse(camera) if camera else None
         dev = resolve_device(device if device == "auto" else check_device(device))
-        obj, frames = _object_and_states(target, state)
+        obj, frames = _object_and_states(target, state, object_name)
         field = PatchField(obj, dev)
         positions = [obj.vertices] if frames is None else list(frames)
         ground = float(np.min([p[:, 1].min() for p in positions])) - 1e-3

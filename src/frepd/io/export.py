@@ -74,9 +74,9 @@ def write_usd_animation(path: str | Path, frames: list[np.ndarray], faces: np.nd
         del stage  # release the layer before the file is renamed
 
 
-def load_states(path: str | Path, vertex_count: int) -> np.ndarray:
-    """Positions from a state file: an .npz with ``q`` (N×3) or ``frames`` (F×N×3), in m.
-    Returns F×N×3."""
+def load_states(path: str | Path, vertex_count: int | None) -> np.ndarray:
+    """Positions from a state file: an .npz with ``q`` (N×3) or ``frames`` (F×N×3), in m, N =
+    ``vertex_count`` (None: any). Returns F×N×3."""
     path = existing_file(path, "state file")
     try:
         with np.load(path) as data:
@@ -86,7 +86,7 @@ def load_states(path: str | Path, vertex_count: int) -> np.ndarray:
                               f"{type(exc).__name__}") from None
     if q.ndim == 2:
         q = q[None]
-    if q.ndim != 3 or q.shape[1:] != (vertex_count, 3):
+    if q.ndim != 3 or q.shape[2] != 3 or (vertex_count is not None and q.shape[1] != vertex_count):
         raise FrepdInputError(f"'{path}' holds positions of shape {q.shape[1:]}, the object has ({vertex_count}, 3)")
     bad = np.flatnonzero(~np.isfinite(q).all(axis=(1, 2)))
     if bad.size:
