@@ -79,7 +79,8 @@ def check_device(device: str) -> str:
         return device
     init_warp()
     if not wp.is_cuda_available():
-        raise FrepdInputError(f"device '{device}' needs a CUDA GPU, and none is usable here; use device='cpu'")
+        raise FrepdInputError(f"device '{device}' needs a CUDA GPU, and none is usable here (`frepd info` says why); "
+                              "run on the CPU: device 'cpu' (--device cpu)")
     count = wp.get_cuda_device_count()
     if ":" in device and int(device.split(":")[1]) >= count:
         raise FrepdInputError(f"device '{device}' does not exist: this machine has {count} CUDA device(s), "

@@ -404,9 +404,10 @@ def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, d
         if not (out / "scene.json").is_file():
             raise FrepdInputError(f"--overwrite: {out} holds no frepd run (no scene.json), so nothing is replaced; "
                                   "choose an empty folder")
+    where = resolve_device(device or scene.simulation.device)
     say = status or (lambda text: None)
     say("building the scene")
-    sim = SceneSim(scene, resolve_device(device or scene.simulation.device))
+    sim = SceneSim(scene, where)
     run = _Run(scene, out, sim, total)
     if checkpoint is not None:
         run.resume(checkpoint)  # before any file changes: a refused resume leaves the run as it was

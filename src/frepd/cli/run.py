@@ -56,17 +56,27 @@ def run_command(source: str, out: Path, frames: int | None, device: str | None, 
             return run_scene(scene, out, frames=frames, device=device, resume=resume, overwrite=overwrite)
         columns = [SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("frames"), Fps(), TimeRemainingColumn()]
-        with Progress(*columns, console=console, transient=False) as bar:
-            task = bar.add_task("starting", total=frames or scene.simulation.frames)
+        # the bar starts with the run's first status line, after the checks that refuse bad input
+        bar = Progress(*columns, console=console, transient=False)
+        task = bar.add_task("starting", total=frames or scene.simulation.frames)
 
-            def status(text: str) -> None:
-                bar.update(task, description=text or "simulating")
+        def shown() -> Progress:
+            if not bar.live.is_started:
+                bar.start()
+            return bar
 
-            def progress(done: int, total: int) -> None:
-                bar.update(task, completed=done, total=total)
+        def status(text: str) -> None:
+            shown().update(task, description=text or "simulating")
 
+        def progress(done: int, total: int) -> None:
+            shown().update(task, completed=done, total=total)
+
+        try:
             return run_scene(scene, out, frames=frames, device=device, resume=resume, progress=progress,
                              status=status, overwrite=overwrite)
+        finally:
+            if bar.live.is_started:
+                bar.stop()
 
     summary = guard(action)
     if summary["status"] == "failed":
