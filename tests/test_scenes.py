@@ -45,6 +45,15 @@ BAD = {
                          ["objects.0.pins.0", "'left end'", "holds no vertex"]),
     "negative anderson window": ("frames = 3", "frames = 3\n[solver]\nanderson = -2",
                                  ["solver.anderson", "greater than or equal to 0"]),
+    "amplitude too large": ("transform = {", "perturbations = { per_patch = 1, amplitude = 50 }\ntransform = {",
+                            ["objects.0.perturbations.amplitude", "less than or equal to 10", "got 50"]),
+    "too many per patch": ("transform = {", "perturbations = { per_patch = 100 }\ntransform = {",
+                           ["objects.0.perturbations.per_patch", "less than or equal to 64"]),
+    "too many in all": ("transform = {", "perturbations = { count = 10000000 }\ntransform = {",
+                        ["objects.0.perturbations.count", "more than 64 per patch", "give at most"]),
+    "source is a folder": ('source = "beam"', 'source = "."', ["objects.0.source", "is a folder"]),
+    "collider is not a mesh": ("frames = 3", 'frames = 3\n[[colliders]]\nkind = "mesh"\nsource = "scene.toml"',
+                               ["colliders.0.source", "is not a surface mesh file", "'.toml'"]),
 }
 
 

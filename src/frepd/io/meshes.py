@@ -82,6 +82,9 @@ def _read_surface(p: Path):
     try:
         import trimesh
 
+        if p.suffix.lower().lstrip(".") not in trimesh.available_formats():
+            raise FrepdInputError(f"'{p}' is not a surface mesh file (its suffix is '{p.suffix}'); use OBJ, PLY, "
+                                  "STL, OFF or glTF")
         return trimesh.load(p, force="mesh", process=False)
     except ModuleNotFoundError as exc:
         raise missing_dependency(exc, f"reading the surface '{p}'") from None
@@ -91,6 +94,8 @@ def _read_surface(p: Path):
             raise FrepdInputError(f"'{p}' has a face that refers to a vertex that does not exist; "
                                   "fix the mesh's indices") from None
         raise FrepdInputError(f"'{p}' {problem}; fix the mesh's indices") from None
+    except FrepdInputError:
+        raise
     except Exception as exc:  # trimesh raises many types for unreadable files
         raise FrepdInputError(f"'{p}' could not be read as a surface mesh ({type(exc).__name__}: "
                               f"{str(exc)[:100]}); use OBJ, PLY or STL") from None

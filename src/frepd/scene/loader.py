@@ -103,6 +103,9 @@ def _check_source(source: str, base: Path, where: str, key: str, bundled: bool) 
     if bundled and source in BUNDLED_OBJECTS:
         return
     p = Path(source) if Path(source).is_absolute() else base / source
+    if p.is_dir():
+        raise FrepdInputError(f"{where}: {key}: '{source}' is a folder (paths are relative to {base}); give a mesh "
+                              "or .frep file")
     if not p.is_file():
         also = f", nor a bundled object ({', '.join(BUNDLED_OBJECTS)})" if bundled else ""
         raise FrepdInputError(f"{where}: {key}: file '{source}' does not exist (paths are relative to {base}){also}")

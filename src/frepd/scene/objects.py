@@ -4,6 +4,7 @@ the vertex regions that pins and handles hold."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
@@ -11,7 +12,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from frepd.errors import FrepdInputError
-from frepd.geometry.generate import grid_shell, object_from_mesh, paper_test_object, random_perturbations, solid_object
+from frepd.geometry.generate import (
+    MAX_PER_PATCH,
+    grid_shell,
+    object_from_mesh,
+    paper_test_object,
+    random_perturbations,
+    solid_object,
+)
 from frepd.geometry.patches import PatchObject
 
 
@@ -108,6 +116,15 @@ def _uniform_factor(old: np.ndarray, new: np.ndarray) -> float:
     return factor if np.allclose(b, factor * a, rtol=1e-9, atol=1e-12 * b.max()) else float("nan")
 
 
+@contextmanager
+def named_source(where: str, key: str):
+    """Errors reading a file the scene names start with the scene file and its key."""
+    try:
+        yield
+    except FrepdInputError as exc:
+        raise FrepdInputError(f"{where}: {key}: {exc}") from None
+
+
 def build_object(spec, base_dir: Path, where: str, key: str) -> PatchObject:
     """The world-space PatchObject of a scene ``[[objects]]`` entry (``key`` = its key path)."""
     source = spec.source
@@ -121,15 +138,16 @@ def build_object(spec, base_dir: Path, where: str, key: str) -> PatchObject:
         obj = make(kind)
     else:
         path = Path(source) if Path(source).is_absolute() else base_dir / source
-        if path.suffix.lower() == ".frep":
-            from frepd.io.frep_format import load_frep
+        with named_source(where, f"{key}.source"):
+            if path.suffix.lower() == ".frep":
+                from frepd.io.frep_format import load_frep
 
-            obj, _, _ = load_frep(path)
-            carries = True
-            if spec.kind is not None and spec.kind != obj.kind:
-                raise FrepdInputError(f"{where}: {key}.kind: '{source}' holds a {obj.kind}, not a {spec.kind}")
-        else:
-            obj = object_from_mesh(path, spec.kind or "solid")
+                obj, _, _ = load_frep(path)
+                carries = True
+            else:
+                obj = object_from_mesh(path, spec.kind or "solid")
+        if carries and spec.kind is not None and spec.kind != obj.kind:
+            raise FrepdInputError(f"{where}: {key}.kind: '{source}' holds a {obj.kind}, not a {spec.kind}")
     obj.name = spec.name
     if carries and spec.perturbations is not None:
         raise FrepdInputError(f"{where}: {key}.perturbations: '{source}' already carries its perturbations; "
@@ -147,6 +165,10 @@ def build_object(spec, base_dir: Path, where: str, key: str) -> PatchObject:
     obj.vertices = V
     if spec.perturbations is not None:
         p = spec.perturbations
+        if p.count is not None and p.count > MAX_PER_PATCH * obj.patch_count:
+            raise FrepdInputError(f"{where}: {key}.perturbations.count: {p.count} is more than {MAX_PER_PATCH} per "
+                                  f"patch; give at most {MAX_PER_PATCH * obj.patch_count} for its {obj.patch_count} "
+                                  "patches")
         obj.perturbations = random_perturbations(obj, p.count, p.per_patch, p.amplitude, p.seed)
     obj.validate()
     return obj

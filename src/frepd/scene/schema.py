@@ -11,6 +11,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_core import PydanticCustomError
 
+from frepd.geometry.generate import MAX_AMPLITUDE, MAX_PER_PATCH
 from frepd.solvers.pd import METHODS
 
 Vec3 = tuple[float, float, float]
@@ -80,10 +81,12 @@ class Solver(Section):
 
 
 class Perturbations(Section):
-    per_patch: int | None = Field(None, ge=0, description="Perturbations on every patch.")
-    count: int | None = Field(None, ge=0, description="Total perturbations, spread evenly over the patches.")
-    amplitude: NonNegative = Field(0.3, description="Amplitude relative to a perturbation's in-plane radius.")
-    seed: int = Field(0, description="Random seed (the same seed gives the same object).")
+    per_patch: int | None = Field(None, ge=0, le=MAX_PER_PATCH, description="Perturbations on every patch.")
+    count: int | None = Field(None, ge=0, description=f"Total perturbations, spread evenly over the patches (at most "
+                                                      f"{MAX_PER_PATCH} per patch).")
+    amplitude: float = Field(0.3, ge=0, le=MAX_AMPLITUDE,
+                             description="Amplitude relative to a perturbation's in-plane radius.")
+    seed: int = Field(0, ge=0, lt=2**63, description="Random seed (the same seed gives the same object).")
 
     @model_validator(mode="after")
     def _one_count(self):

@@ -12,7 +12,7 @@ from frepd.errors import FrepdInputError
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
 from frepd.render.camera import Camera
-from frepd.scene.objects import build_object, region_vertices, rotation_matrix, transformed
+from frepd.scene.objects import build_object, named_source, region_vertices, rotation_matrix, transformed
 from frepd.scene.schema import Scene
 from frepd.solvers.pd import PDSolver, StepStats
 
@@ -116,8 +116,8 @@ class SceneSim:
         self.grab_slots = builder.add_attachment(np.zeros(grab_slots, np.int64), 1.0) if grab_slots else range(0)
         self.colliders = scene.colliders
         self.ground = None
-        for collider in scene.colliders:
-            self._add_collider(builder, collider, base)
+        for i, collider in enumerate(scene.colliders):
+            self._add_collider(builder, collider, base, where, f"colliders.{i}")
         self.model = builder.finalize(device=self.device, precision=sim.precision)
         self.solver = self._make_solver()
         g = self.model.group("attachment")
@@ -135,7 +135,7 @@ class SceneSim:
         self.reset()
 
     # -- building -------------------------------------------------------------------------
-    def _add_collider(self, builder: ModelBuilder, c, base) -> None:
+    def _add_collider(self, builder: ModelBuilder, c, base, where: str, key: str) -> None:
         if c.kind == "ground":
             builder.add_ground(c.height, c.normal, c.friction)
             if self.ground is None and np.allclose(np.asarray(c.normal) / np.linalg.norm(c.normal), (0, 1, 0)):
@@ -150,7 +150,8 @@ class SceneSim:
             from frepd.io.meshes import load_surface
 
             path = Path(c.source) if Path(c.source).is_absolute() else base / c.source
-            V, F = load_surface(path)
+            with named_source(where, f"{key}.source"):
+                V, F = load_surface(path)
             V = transformed(V, c.transform)
             builder.add_mesh_collider(V, F, c.friction, query_radius=float(np.ptp(V, axis=0).max()))
 
