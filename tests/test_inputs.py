@@ -148,10 +148,12 @@ def test_numpy_scalars_are_numbers_and_strings_are_not():
 @pytest.mark.parametrize("offset, match", [
     (-0.01, "contact_offset must be finite and >= 0"), (float("nan"), "contact_offset must be finite"),
     (np.r_[np.zeros(26), -1.0], "at vertex 26"), (np.zeros(5), "27 \\(one per vertex\\)"),
-    ("thick", "a number of metres"),
+    ("thick", "a number of metres"), ("0.01", "a number of metres"), (True, "a number of metres"),
 ])
 def test_bad_contact_offsets_are_named(offset, match):
     rest, tets = box_tets(2)
+    builder = frepd.ModelBuilder()
     with pytest.raises(FrepdInputError, match=match) as e:
-        frepd.ModelBuilder().add_solid(rest, tets, SOFT, name="box", contact_offset=offset)
+        builder.add_solid(rest, tets, SOFT, name="box", contact_offset=offset)
     assert one_sentence(e).startswith("box contact_offset")
+    assert builder.particle_count == 0  # the refused body is not left behind

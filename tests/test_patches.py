@@ -323,3 +323,13 @@ def test_surface_reach_is_the_peak_of_a_single_bump():
     centroids = obj.vertices[obj.triangles].mean(axis=1)
     heights = PatchField(obj, "cpu", "float64").surface_heights(centroids, np.arange(P))
     assert np.allclose(np.abs(heights), peak, atol=1e-12)
+
+
+def test_surface_reach_stays_close_with_many_steep_bumps_per_patch():
+    """64 overlapping bumps per patch: the bound still holds and stays within 1.3× of the
+    highest sampled point (one Lipschitz constant per patch once gave 6–8×)."""
+    obj = grid_shell((6, 4), cell_size=0.1)
+    obj.perturbations = random_perturbations(obj, per_patch=64, amplitude=1.0, seed=3)
+    heights, reach = lattice_heights(obj, level=32), obj.surface_reach()
+    assert (reach[:, 1] >= heights.max(axis=1) - 1e-12).all() and (reach[:, 0] >= -heights.min(axis=1) - 1e-12).all()
+    assert reach[:, 1].max() <= 1.3 * heights.max()

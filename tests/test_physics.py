@@ -113,6 +113,21 @@ def test_static_mesh_collider():
     assert q[:, 1].min() < 0.12
 
 
+def test_a_contact_offset_beyond_a_mesh_colliders_query_radius_only_reaches_that_far():
+    """A vertex far from a small mesh collider falls freely, whatever its offset (a miss of the
+    mesh query once counted as inside the mesh grown by an offset larger than the radius)."""
+    import trimesh
+
+    cube = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
+    far = falling_box(lambda b: (b.add_mesh_collider(cube.vertices + [5.0, 0.0, 0.0], cube.faces,
+                                                     query_radius=0.02)), steps=5, contact_offset=0.05)
+    free = falling_box(lambda b: None, steps=5)
+    assert np.abs(far - free).max() < 1e-6  # no collider reaches it
+    near = falling_box(lambda b: b.add_mesh_collider(cube.vertices * 40, cube.faces, query_radius=0.05),
+                       steps=25, contact_offset=0.05)
+    assert near[:, 1].min() >= 0.4 + 0.05 - 1e-4  # the slab top (y = 0.4) grown by the offset, beyond the radius
+
+
 def test_free_flight_conserves_linear_momentum():
     rest, tets = box_tets(2)
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))

@@ -263,3 +263,11 @@ material = { youngs_modulus = 1e5 }
     assert result.exit_code == 0 and picture.is_file(), result.output
     wrong = runner.invoke(app, ["export", str(run_dir), "--object", "cow", "-o", str(tmp_path / "c.obj")])
     assert wrong.exit_code == 2 and "no object 'cow'" in wrong.output
+    bar = str(run_dir / "objects" / "bar.frep")
+    alone = runner.invoke(app, ["export", bar, "--object", "bar", "-o", str(tmp_path / "a.obj")])
+    assert alone.exit_code == 2 and "--object picks an object of a run directory" in alone.output
+    other = runner.invoke(app, ["export", bar, "--state", str(run_dir), "--object", "ball",
+                                "-o", str(tmp_path / "b.obj")])
+    assert other.exit_code == 2 and "choose another with --object" in " ".join(other.output.split())
+    own = runner.invoke(app, ["export", bar, "--state", str(run_dir), "--object", "bar", "-o", str(tmp_path / "o.obj")])
+    assert own.exit_code == 0, own.output

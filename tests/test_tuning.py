@@ -221,6 +221,9 @@ def test_the_direct_steps_decay_rate_ignores_the_rounding_floor():
     # a slow start and a faster tail: the rate of the last span before the floor
     two_phase = np.where(k < 50, 0.99 ** k, 0.99**50 * 0.8 ** (k - 50))
     assert tuning_rules.decay_rate(two_phase) == pytest.approx(0.8, rel=1e-9)
+    for slow in (0.995, 0.999):  # never near a floor in 400 iterations: the last span's rate
+        assert tuning_rules.decay_rate(slow**k) == pytest.approx(slow, rel=1e-12)
+    assert tuning_rules.decay_rate(np.r_[1.0, 0.1, 0.0, 0.0]) == 0.0
     assert tuning_rules.decay_rate(np.array([1.0, np.nan, 0.5])) == 0.9
     chosen = tuning_rules.tune("direct", lambda r, g, m: (np.zeros(1), floored), lambda: (0, 1), "auto", "auto",
                                64, 1e9, False)

@@ -81,7 +81,10 @@ def _run_object(run: Path, name: str | None) -> tuple[str, slice, Path]:
         raise FrepdInputError(f"run '{run}' holds {len(names)} objects ({', '.join(names)}); choose one with "
                               "--object NAME")
     name = names[0] if name is None else name
-    if name not in names or len(ranges) != len(names):
+    if len(ranges) != len(names):
+        raise FrepdInputError(f"'{states}' names {len(names)} objects but holds {len(ranges)} particle ranges; "
+                              "it is not a state file frepd run wrote")
+    if name not in names:
         raise FrepdInputError(f"run '{run}' has no object '{name}'; its objects: {', '.join(names)}")
     start, stop = ranges[names.index(name)]
     return name, slice(int(start), int(stop)), states
@@ -111,6 +114,9 @@ def _object_and_states(target: Path, state: Path | None, name: str | None):
         name = _run_object(target, name)[0]
         obj, _, _ = load_frep(target / "objects" / f"{name}.frep")
         return obj, _states_for(target if state is None else state, len(obj.vertices), name)
+    if name is not None and (state is None or not state.is_dir()):
+        raise FrepdInputError("--object picks an object of a run directory: give the run directory (as the "
+                              "target or as --state), or leave --object out")
     obj, _, _ = load_frep(target)
     return obj, _states_for(state, len(obj.vertices), name)
 

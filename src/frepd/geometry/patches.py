@@ -17,10 +17,11 @@ from frepd.errors import FrepdInputError
 PERTURBATION_FIELDS = ("patch", "barycentric", "height", "radii", "angle", "amplitude")
 # Supports must clear the prism's side planes by this fraction of the patch's inradius.
 SUPPORT_CLEARANCE = 1e-9
-# grid cells of surface_reach's bound on each patch's height range: the bound exceeds the true
-# reach by at most a few cells of Σ|f_i|/REACH_CELLS
+# grid cells of surface_reach's search of each patch's height range
 REACH_CELLS = 512
-REACH_CHUNK = 4096  # patches per pass of that bound (its grids take 8·REACH_CELLS bytes per patch)
+# at most this many patches and perturbations per pass of that search: a few arrays of
+# REACH_CHUNK × REACH_CELLS float64 (17 MB each)
+REACH_CHUNK = 4096
 # Heights, radii and amplitudes larger than this many times the object's size are refused: they
 # are unit mix-ups, and float32 kernels lose the object's detail under them.
 MAX_RELATIVE_SIZE = 10.0
@@ -101,43 +102,57 @@ class PatchObject:
 
     def surface_reach(self) -> np.ndarray:
         """Upper bounds (P×2, m) on how far each patch's surface reaches below (dents, column 0)
-        and above (bumps, column 1) its base triangle, both >= 0, within a few REACH_CELLS⁻¹ of
-        the patch's Σ|f_i|. The height h over a base point solves h = Σ f_i R_i(P + h n), and R_i
-        at height h is at most its value on the perturbation's centre column, g_i(h) = (1 - ((h -
-        height_i)/r3_i)²)³₊; so a bump's h satisfies h <= G(h) = Σ_{f_i > 0} f_i g_i(h), which
-        (G Lipschitz: |g_i'| <= 1.72/r3_i) is ruled out cell by cell on a grid of [0, Σ f_i]."""
+        and above (bumps, column 1) its base triangle, both >= 0, within about two grid cells
+        (1/REACH_CELLS of the searched range) of the largest height the argument allows. The
+        height h over a base point solves h = Σ f_i R_i(P + h n), and R_i at height h is at most
+        its value on the perturbation's centre column, g_i(h) = (1 - ((h - height_i)/r3_i)²)³₊
+        (its ellipsoid's other axes lie in the patch's plane); so a bump's h satisfies h <= G(h) =
+        Σ_{f_i > 0} f_i g_i(h), and lies below min(Σ f_i, the highest support top height_i + r3_i).
+        That range is searched on a grid, a cell ruled out where h - G(h) at its ends exceeds what
+        its Lipschitz constant there allows (1 + 1.72 Σ f_i/r3_i over the supports meeting it)."""
         order, offsets = self.sorted_perturbations()
         reach = np.zeros((self.patch_count, 2))
-        for start in range(0, self.patch_count, REACH_CHUNK):  # bounded memory on large objects
-            stop = min(start + REACH_CHUNK, self.patch_count)
+        start = 0
+        while start < self.patch_count:  # chunks of at most REACH_CHUNK patches and perturbations
+            stop = int(np.searchsorted(offsets, offsets[start] + REACH_CHUNK, side="right")) - 1
+            stop = min(max(stop, start + 1), start + REACH_CHUNK, self.patch_count)
             chunk = order[offsets[start]:offsets[stop]]
             for side, sign in ((0, -1.0), (1, 1.0)):
                 reach[start:stop, side] = self._reach_bound(chunk, sign, start, stop - start)
+            start = stop
         return reach
 
     def _reach_bound(self, perturbations: np.ndarray, sign: float, first_patch: int, patches: int) -> np.ndarray:
         """surface_reach's bound on one side (``sign`` 1: bumps, -1: dents) of the ``patches``
-        patches from ``first_patch``, whose perturbations are ``perturbations`` (indices)."""
+        patches from ``first_patch``, whose perturbations are ``perturbations`` (sorted by patch)."""
         pert = self.perturbations
         these = perturbations[sign * pert["amplitude"][perturbations] > 0]
+        reach = np.zeros(patches)
+        if these.size == 0:
+            return reach
         patch, f = pert["patch"][these] - first_patch, np.abs(pert["amplitude"][these])
         centre, radius = sign * pert["height"][these], pert["radii"][these, 2]
-        top, lipschitz = np.zeros(patches), np.ones(patches)
-        np.add.at(top, patch, f)
-        np.add.at(lipschitz, patch, 1.72 * f / radius)  # of h - G(h)
-        heights = top[:, None] * np.linspace(0.0, 1.0, REACH_CELLS + 1)
-        excess = heights.copy()
-        columns = np.clip(1.0 - ((heights[patch] - centre[:, None]) / radius[:, None]) ** 2, 0.0, None)
-        np.subtract.at(excess, patch, f[:, None] * columns**3)
-        # a cell may hold a surface point unless its ends' excess rules it out
-        possible = excess[:, :-1] + excess[:, 1:] <= (lipschitz * top / REACH_CELLS)[:, None]
+        groups = np.flatnonzero(np.r_[True, patch[1:] != patch[:-1]])  # first perturbation of each patch
+        owners = patch[groups]
+        top = np.minimum(np.add.reduceat(f, groups), np.maximum.reduceat(centre + radius, groups)).clip(0.0)
+        heights = top[:, None] * np.linspace(0.0, 1.0, REACH_CELLS + 1)  # per patch with perturbations
+        rows = np.repeat(np.arange(len(groups)), np.diff(np.r_[groups, len(these)]))
+        h = heights[rows]
+        excess = heights - np.add.reduceat(
+            f[:, None] * np.clip(1.0 - ((h - centre[:, None]) / radius[:, None]) ** 2, 0.0, None) ** 3, groups)
+        # 1.72 >= max of 6u(1 - u²)² (at u = 1/√5), the slope of (1 - u²)³ in u
+        meets = (centre[:, None] - radius[:, None] < h[:, 1:]) & (centre[:, None] + radius[:, None] > h[:, :-1])
+        lipschitz = 1.0 + np.add.reduceat(1.72 * (f / radius)[:, None] * meets, groups)
+        possible = excess[:, :-1] + excess[:, 1:] <= lipschitz * (top / REACH_CELLS)[:, None]
         highest = REACH_CELLS - 1 - np.argmax(possible[:, ::-1], axis=1)
-        return heights[np.arange(patches), highest + 1]
+        reach[owners] = heights[np.arange(len(groups)), highest + 1]
+        return reach
 
     def vertex_clearance(self) -> np.ndarray:
         """Per base vertex (N,, m): the largest :meth:`surface_reach` of the patches around it,
         outward for a solid (its bumps), either side for a shell. Contact that keeps each vertex
-        this far from a flat collider keeps the surface between the vertices out of it."""
+        this far from a flat collider keeps the rest-shape surface between the vertices out of it
+        (stretching a patch scales its heights; a curved collider adds the triangles' sagitta)."""
         reach = self.surface_reach()
         per_patch = reach[:, 1] if self.kind == "solid" else reach.max(axis=1)
         clearance = np.zeros(len(self.vertices))

@@ -86,8 +86,9 @@ def load_states(path: str | Path, vertex_count: int | None) -> np.ndarray:
                               f"{type(exc).__name__}") from None
     if q.ndim == 2:
         q = q[None]
+    expected = f"({vertex_count}, 3)" if vertex_count is not None else "(N, 3)"
     if q.ndim != 3 or q.shape[2] != 3 or (vertex_count is not None and q.shape[1] != vertex_count):
-        raise FrepdInputError(f"'{path}' holds positions of shape {q.shape[1:]}, the object has ({vertex_count}, 3)")
+        raise FrepdInputError(f"'{path}' holds positions of shape {q.shape[1:]}, where {expected} is needed")
     bad = np.flatnonzero(~np.isfinite(q).all(axis=(1, 2)))
     if bad.size:
         raise FrepdInputError(f"'{path}' frame {int(bad[0])} holds NaN or inf positions; simulate it again")

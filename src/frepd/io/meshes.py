@@ -98,7 +98,7 @@ def _read_surface(p: Path):
         raise
     except Exception as exc:  # trimesh raises many types for unreadable files
         raise FrepdInputError(f"'{p}' could not be read as a surface mesh ({type(exc).__name__}: "
-                              f"{str(exc)[:100]}); use OBJ, PLY or STL") from None
+                              f"{str(exc)[:100]}); use OBJ, PLY, STL, OFF or glTF") from None
 
 
 def load_surface(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

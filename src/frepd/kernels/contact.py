@@ -1,6 +1,6 @@
 """Contact applied after the global step of every iteration, the same for every global step: a
 vertex entering a collider moves to its surface (kept its ``contact_offset`` outside it: half a
-shell's thickness, and the height of the free-form surface between the vertices) with
+shell's thickness, and the rest height of the free-form surface between the vertices) with
 velocity-level Coulomb friction, and is held on it while the collider pushes it, sliding when
 the tangential force leaves the friction cone (static and kinetic friction, relative to the
 collider's velocity; the friction disc itself is ``friction_point`` in the global_step module,
@@ -57,21 +57,23 @@ def box_distance(p: Vec3, half: Vec3):
 
 
 @wp.func
-def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, mesh: wp.uint64, x: Vec3):
-    """Signed distance (negative inside) and outward unit normal of one collider at x."""
+def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, mesh: wp.uint64, x: Vec3,
+                      offset: Real):
+    """Signed distance (negative inside) and outward unit normal at x of one collider grown by
+    ``offset`` (m)."""
     if kind == PLANE:
-        return wp.dot(x - position, size), size
+        return wp.dot(x - position, size) - offset, size
     if kind == SPHERE:
         r = x - position
         length = wp.length(r)
         n = Vec3(Real(0.0), Real(1.0), Real(0.0))
         if length > Real(0.0):
             n = r / length
-        return length - size[0], n
+        return length - size[0] - offset, n
     local = wp.transpose(rotation) * (x - position)
     if kind == BOX:
         dist, n = box_distance(local, size)
-        return dist, rotation * n
+        return dist - offset, rotation * n
     if kind == CAPSULE:
         axis_point = Vec3(Real(0.0), wp.clamp(local[1], -size[1], size[1]), Real(0.0))
         r = local - axis_point
@@ -79,10 +81,11 @@ def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, me
         n = Vec3(Real(1.0), Real(0.0), Real(0.0))
         if length > Real(0.0):
             n = r / length
-        return length - size[0], rotation * n
-    # Triangle mesh (float32 Warp mesh, built in world space, moved by its pose); size[0] is the query radius.
+        return length - size[0] - offset, rotation * n
+    # Triangle mesh (float32 Warp mesh, built in world space, moved by its pose); size[0] is the query
+    # radius, searched beyond the offset too: a miss is then outside the grown mesh (distance > 0)
     xf = wp.vec3f(float(local[0]), float(local[1]), float(local[2]))
-    query = wp.mesh_query_point_sign_normal(mesh, xf, float(size[0]))
+    query = wp.mesh_query_point_sign_normal(mesh, xf, float(size[0] + offset))
     if not query.result:
         return size[0], Vec3(Real(0.0), Real(1.0), Real(0.0))
     closest = wp.mesh_eval_position(mesh, query.face, query.u, query.v)
@@ -91,26 +94,25 @@ def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, me
     nf = wp.mesh_eval_face_normal(mesh, query.face)
     if gap > 1.0e-9:
         nf = delta / gap * query.sign
-    return Real(gap * query.sign), rotation * Vec3(Real(nf[0]), Real(nf[1]), Real(nf[2]))
+    return Real(gap * query.sign) - offset, rotation * Vec3(Real(nf[0]), Real(nf[1]), Real(nf[2]))
 
 
 @wp.func
-def distance_to(colliders: Colliders, c: int, x: Vec3):
-    """:func:`collider_distance` of collider c."""
+def distance_to(colliders: Colliders, c: int, x: Vec3, offset: Real):
+    """:func:`collider_distance` of collider c grown by ``offset``."""
     return collider_distance(colliders.kinds[c], colliders.positions[c], colliders.rotations[c], colliders.sizes[c],
-                             colliders.meshes[c], x)
+                             colliders.meshes[c], x, offset)
 
 
 @wp.func
 def deepest(colliders: Colliders, x: Vec3, offset: Real):
-    """Index, signed distance less ``offset`` (m) and normal of the collider x lies deepest in
-    once every collider is grown by ``offset`` (-1 if none)."""
+    """Index, signed distance and normal of the collider x lies deepest in once every collider
+    is grown by ``offset`` (m) (-1 if none)."""
     best = int(-1)
     best_dist = Real(0.0)
     best_n = Vec3()
     for c in range(colliders.kinds.shape[0]):
-        dist, n = distance_to(colliders, c, x)
-        dist = dist - offset
+        dist, n = distance_to(colliders, c, x, offset)
         if dist < best_dist:
             best = c
             best_dist = dist
@@ -157,8 +159,8 @@ def resolve_contact(
             contacts.state[i] = -1
             return
         x = q[i]
-        dist, n = distance_to(colliders, c, x)
-        x = x - n * (dist - contact_offset[i])
+        dist, n = distance_to(colliders, c, x, contact_offset[i])
+        x = x - n * dist
         p = q_previous[i]
         q_previous[i] = p + n * wp.dot(x - p, n)
         contacts.normal[i] = n

@@ -147,21 +147,14 @@ class ModelBuilder:
         return X, start
 
     def _set_contact_offset(self, name: str, offset) -> None:
-        """The contact offsets (m) of the body just added: one number, or one per vertex."""
+        """The contact offsets (m) of the body just added: one number, or one per vertex. A refused
+        offset removes that body again, so the builder stays as it was."""
         try:
-            values = np.asarray(offset, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise FrepdInputError(f"{name} contact_offset must be a number of metres, got {offset!r}") from None
-        count = len(self.contact_offsets[-1])
-        if values.ndim > 1 or (values.ndim == 1 and len(values) != count):
-            raise FrepdInputError(f"{name} contact_offset must be one number or {count} (one per vertex), "
-                                  f"got shape {values.shape}")
-        flat = values.reshape(-1)
-        bad = np.flatnonzero(~np.isfinite(flat) | (flat < 0))
-        if bad.size:
-            where = f" at vertex {int(bad[0])}" if values.ndim else ""
-            raise FrepdInputError(f"{name} contact_offset must be finite and >= 0 (m), got {float(flat[bad[0]])!r}"
-                                  f"{where}")
+            values = _contact_offsets(name, offset, len(self.contact_offsets[-1]))
+        except FrepdInputError:
+            for per_body in (self.positions, self.masses, self.contact_offsets):
+                per_body.pop()
+            raise
         self.contact_offsets[-1][:] = values
 
     def _add_group(self, kind: str, vertices, coefficients, weights, **data) -> None:
@@ -389,6 +382,26 @@ class ModelBuilder:
             g.vertices, g.coefficients, g.weights = g.vertices[e], g.coefficients[e], g.weights[e]
             g.data = {name: values[e] for name, values in g.data.items()}
         return order
+
+
+def _contact_offsets(name: str, offset, count: int) -> np.ndarray:
+    """``offset`` (m: one number, or ``count``, one per vertex) as checked float64 values."""
+    if isinstance(offset, str | bytes | bool | np.bool_):
+        raise FrepdInputError(f"{name} contact_offset must be a number of metres, got {offset!r}")
+    try:
+        values = np.asarray(offset, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise FrepdInputError(f"{name} contact_offset must be a number of metres, got {offset!r}") from None
+    if values.ndim > 1 or (values.ndim == 1 and len(values) != count):
+        raise FrepdInputError(f"{name} contact_offset must be one number or {count} (one per vertex), "
+                              f"got shape {values.shape}")
+    flat = values.reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(flat) | (flat < 0))
+    if bad.size:
+        where = f" at vertex {int(bad[0])}" if values.ndim else ""
+        raise FrepdInputError(f"{name} contact_offset must be finite and >= 0 (m), got {float(flat[bad[0]])!r}"
+                              f"{where}")
+    return values
 
 
 def _require_positive(name: str, value: float) -> None:

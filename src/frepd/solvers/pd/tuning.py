@@ -90,17 +90,23 @@ def probe_cost(constraints: int, iterations: int) -> float:
 
 def decay_rate(gradient: np.ndarray, span: int = DECAY_SPAN) -> float:
     """Gradient-norm decay per iteration of a probe run: over the ``span`` iterations before the
-    norm first falls below DECAY_FLOOR of its start or DECAY_NOISE × its lowest value (past
-    that the run sits at its rounding floor: float32 spot reached 1.5–2e-5 and stayed, a tail
-    ratio of 1.00–1.01 that made the direct step's ρ 0.9999). 0.9 without a usable history."""
+    norm first falls below DECAY_FLOOR of its start or, once it has fallen 1/DECAY_NOISE of the
+    way, below DECAY_NOISE × its lowest value (past that the run sits at its rounding floor:
+    float32 spot reached 1.5–2e-5 and stayed, a tail ratio of 1.00–1.01 that made the direct
+    step's ρ 0.9999); a run that never gets there gives its last span's rate. 0 for a gradient
+    that vanishes, 0.9 without a usable history."""
     g = np.asarray(gradient, dtype=np.float64)
-    if g.size < 2 or not np.isfinite(g).all() or g[0] <= 0 or g.min() <= 0:
+    if g.size < 2 or not np.isfinite(g).all() or g[0] <= 0:
         return 0.9
     relative = g / g[0]
-    below = np.flatnonzero(relative < max(DECAY_FLOOR, DECAY_NOISE * relative.min()))
+    floor = DECAY_NOISE * relative.min()
+    cutoff = max(DECAY_FLOOR, floor) if floor < 1.0 else DECAY_FLOOR
+    below = np.flatnonzero(relative[1:] < cutoff) + 1
     end = int(below[0]) if below.size else len(g) - 1
+    if g[end] <= 0:
+        return 0.0
     start = max(end - span, 0)
-    return float((g[end] / g[start]) ** (1.0 / (end - start))) if end > start else 0.9
+    return float((g[end] / g[start]) ** (1.0 / (end - start)))
 
 
 def spectral_rho(rho_lin: float) -> float:

@@ -53,8 +53,8 @@ def model_digest(model: Model) -> str:
     """SHA-256 (hex) of everything about ``model`` a tuning depends on (module docstring)."""
     digest = hashlib.sha256()
     digest.update(f"{model.precision}|{model.device.alias}|{model.device.name}|{model.damping!r}".encode())
-    for value in (model.vertex_order, model.rest_positions, model.tets, model.masses, model.pinned_mask,
-                  model.gravity, model.attachment_targets_at(0.0)):
+    for value in (model.vertex_order, model.rest_positions, model.tets, model.masses, model.contact_offsets,
+                  model.pinned_mask, model.gravity, model.attachment_targets_at(0.0)):
         _update(digest, value)
     for group in model.groups:
         digest.update(group.kind.encode())
