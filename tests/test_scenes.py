@@ -52,6 +52,7 @@ BAD = {
     "too many in all": ("transform = {", "perturbations = { count = 10000000 }\ntransform = {",
                         ["objects.0.perturbations.count", "more than 64 per patch", "give at most"]),
     "source is a folder": ('source = "beam"', 'source = "."', ["objects.0.source", "is a folder"]),
+    "name is a path": ('name = "bar"', 'name = "../bar"', ["objects.0.name", "should match pattern"]),
     "collider is not a mesh": ("frames = 3", 'frames = 3\n[[colliders]]\nkind = "mesh"\nsource = "scene.toml"',
                                ["colliders.0.source", "is not a surface mesh file", "'.toml'"]),
 }

@@ -170,7 +170,9 @@ class Handle(Section):
 
 
 class Object(Section):
-    name: str | None = Field(None, description="Name (default: objectN).")
+    name: str | None = Field(None, pattern=r"^[A-Za-z0-9_][A-Za-z0-9_. -]*$", max_length=64,
+                             description="Name (default: objectN); letters, digits, '_', '-', '.' and spaces: it "
+                                         "names the run's objects/NAME.frep.")
     source: str = Field(description="A .frep, a surface mesh, a tet mesh (paths relative to the scene file), or a "
                                     "bundled object name.")
     kind: Literal["solid", "shell"] | None = Field(None, description="solid or shell (default: the .frep's kind, "
