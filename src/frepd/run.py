@@ -404,10 +404,10 @@ def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, d
         if not (out / "scene.json").is_file():
             raise FrepdInputError(f"--overwrite: {out} holds no frepd run (no scene.json), so nothing is replaced; "
                                   "choose an empty folder")
-    where = resolve_device(device or scene.simulation.device)
+    device_name = resolve_device(device or scene.simulation.device)  # refused before anything is built
     say = status or (lambda text: None)
     say("building the scene")
-    sim = SceneSim(scene, where)
+    sim = SceneSim(scene, device_name)
     run = _Run(scene, out, sim, total)
     if checkpoint is not None:
         run.resume(checkpoint)  # before any file changes: a refused resume leaves the run as it was

@@ -82,9 +82,6 @@ def _read_surface(p: Path):
     try:
         import trimesh
 
-        if p.suffix.lower().lstrip(".") not in trimesh.available_formats():
-            raise FrepdInputError(f"'{p}' is not a surface mesh file (its suffix is '{p.suffix}'); use OBJ, PLY, "
-                                  "STL, OFF or glTF")
         return trimesh.load(p, force="mesh", process=False)
     except ModuleNotFoundError as exc:
         raise missing_dependency(exc, f"reading the surface '{p}'") from None
@@ -94,8 +91,6 @@ def _read_surface(p: Path):
             raise FrepdInputError(f"'{p}' has a face that refers to a vertex that does not exist; "
                                   "fix the mesh's indices") from None
         raise FrepdInputError(f"'{p}' {problem}; fix the mesh's indices") from None
-    except FrepdInputError:
-        raise
     except Exception as exc:  # trimesh raises many types for unreadable files
         raise FrepdInputError(f"'{p}' could not be read as a surface mesh ({type(exc).__name__}: "
                               f"{str(exc)[:100]}); use OBJ, PLY, STL, OFF or glTF") from None
@@ -108,6 +103,9 @@ def load_surface(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
     p = existing_file(path)
+    if p.suffix.lower().lstrip(".") not in trimesh.available_formats():
+        raise FrepdInputError(f"'{p}' is not a surface mesh file (its suffix is '{p.suffix}'); use OBJ, PLY, STL, "
+                              "OFF or glTF")
     mesh = _read_surface(p)
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise FrepdInputError(f"'{p}' holds no triangles; give a triangle surface mesh")

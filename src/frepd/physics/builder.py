@@ -135,27 +135,19 @@ class ModelBuilder:
     def particle_count(self) -> int:
         return sum(len(p) for p in self.positions)
 
-    def _add_particles(self, vertices, name: str) -> tuple[np.ndarray, int]:
+    def _add_particles(self, vertices, name: str, contact_offset) -> tuple[np.ndarray, int]:
+        """A body's particles (vertices N×3, m) with their contact offsets (m: one number or N),
+        both checked before anything is added."""
         X = np.asarray(vertices, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != 3 or len(X) == 0:
             raise FrepdInputError(f"{name} vertices must be a non-empty array of shape (N, 3), got {X.shape}")
         _finite(f"{name} vertex", X)
+        offsets = np.broadcast_to(_contact_offsets(name, contact_offset, len(X)), len(X)).copy()
         start = self.particle_count
         self.positions.append(X)
         self.masses.append(np.zeros(len(X)))
-        self.contact_offsets.append(np.zeros(len(X)))
+        self.contact_offsets.append(offsets)
         return X, start
-
-    def _set_contact_offset(self, name: str, offset) -> None:
-        """The contact offsets (m) of the body just added: one number, or one per vertex. A refused
-        offset removes that body again, so the builder stays as it was."""
-        try:
-            values = _contact_offsets(name, offset, len(self.contact_offsets[-1]))
-        except FrepdInputError:
-            for per_body in (self.positions, self.masses, self.contact_offsets):
-                per_body.pop()
-            raise
-        self.contact_offsets[-1][:] = values
 
     def _add_group(self, kind: str, vertices, coefficients, weights, **data) -> None:
         self._groups.setdefault(kind, []).append(
@@ -168,8 +160,7 @@ class ModelBuilder:
         ``contact_offset`` (m, one number or one per vertex): the clearance contact keeps between
         each vertex and the colliders (a surface drawn beyond the vertices, e.g. a free-form
         patch's bumps). Returns the range of its particle indices."""
-        X, start = self._add_particles(vertices, name)
-        self._set_contact_offset(name, contact_offset)
+        X, start = self._add_particles(vertices, name, contact_offset)
         T = _indices(f"{name} tetrahedron", tets, 4, len(X))
         if len(T) == 0:
             raise FrepdInputError(f"{name} has no tetrahedra")
@@ -203,8 +194,8 @@ class ModelBuilder:
         """Add a shell: vertices (N×3, m), triangles (M×3); membrane strain + hinge bending.
         ``contact_offset`` (m, one number or one per vertex) as for :meth:`add_solid`; default
         half the material's thickness, so the mid-surface stays that far from the colliders."""
-        X, start = self._add_particles(vertices, name)
-        self._set_contact_offset(name, 0.5 * material.thickness if contact_offset is None else contact_offset)
+        X, start = self._add_particles(vertices, name,
+                                       0.5 * material.thickness if contact_offset is None else contact_offset)
         F = _indices(f"{name} triangle", triangles, 3, len(X))
         if len(F) == 0:
             raise FrepdInputError(f"{name} has no triangles")
