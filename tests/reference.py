@@ -30,7 +30,7 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 def free_form(obj, X: np.ndarray, patch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """F' and ∇F' of a PatchObject at points X (K×3) of the given patches, straight from the
-    definition in DESIGN §1 (float64): local frames → ellipsoids → Σ f Q³."""
+    definition in docs/design.md, "Free-form patches" (float64): local frames → ellipsoids → Σ f Q³."""
     V, F = obj.vertices, obj.triangles
     pert = obj.perturbations
     values, grads = np.empty(len(X)), np.empty((len(X), 3))

@@ -1,7 +1,7 @@
 """The divergence guard catches a divergence that sets in late (issue 9) and stays silent on
 healthy runs.
 
-Late: spot (E = 1e5, ν = 0.3, DESIGN §5 step) with ρ = 0.99978, a little above what a long budget
+Late: spot (E = 1e5, ν = 0.3, standard-test step) with ρ = 0.99978, a little above what a long budget
 tolerates (the automatic ρ for 1536 iterations is 0.99907), converges to its best check at
 iteration 320 (float64) or 472 (float32) and then climbs by orders of magnitude, long before its
 objective reaches the lost-progress threshold. (Where it turns is a matter of rounding: before the
@@ -33,7 +33,7 @@ def spot_model(spot_tets, precision, material=None):
 
 @pytest.fixture(scope="module")
 def spot_reference(spot_tets):
-    """The DESIGN §5 start and the objective ε* of its converged float64 direct step."""
+    """The standard test's start and the objective ε* of its converged float64 direct step."""
     model = spot_model(spot_tets, "float64")
     deformed = stretch_and_twist(normalize(spot_tets[0]))
     stats = frepd.PDSolver(model, "direct", iterations=400, tolerance=1e-9, max_iterations=3000).step(

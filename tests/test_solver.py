@@ -1,5 +1,5 @@
-"""Global steps against the direct solver's fixed point (float64), the DESIGN §5 reference numbers,
-failure handling, caches, convergence checks and the tolerance stop."""
+"""Global steps against the direct solver's fixed point (float64), the reference numbers of the
+standard convergence test, failure handling, caches, convergence checks and the tolerance stop."""
 
 import numpy as np
 import pytest
@@ -60,8 +60,8 @@ def spot_model(spot_tets, stiffness, precision):
 
 
 def test_design_reference_numbers_float64(spot_tets):
-    """DESIGN §5 at s = 1e5 on the bundled spot_tets.vtk: ε₀, ε*, and linear-ρ Chebyshev needs
-    99 / 130 / 174 iterations to a relative energy gap of 1e-2 / 1e-3 / 1e-4."""
+    """The standard convergence test (docs/design.md) at s = 1e5 on the bundled spot_tets.vtk: ε₀,
+    ε*, and linear-ρ Chebyshev needs 99 / 130 / 174 iterations to a relative energy gap of 1e-2 / 1e-3 / 1e-4."""
     model = spot_model(spot_tets, 1e5, "float64")
     deformed = stretch_and_twist(normalize(spot_tets[0]))
     direct = frepd.PDSolver(model, "direct", iterations=80, history=True, check_every=1).step(

@@ -192,7 +192,7 @@ def iterations_to(model, deformed, rho, gamma, e_star, tol=1e-3, iterations=400)
 @pytest.mark.parametrize("rule", ["probes", "spectral"])
 @pytest.mark.parametrize("youngs_modulus", [None, 1e5])
 def test_tuned_rho_is_within_1_3x_of_the_best_hand_picked(cache, monkeypatch, youngs_modulus, rule):
-    """Iterations to a 1e-3 energy gap (DESIGN §5 case, 400-iteration budget, float64): the
+    """Iterations to a 1e-3 energy gap (standard convergence test, 400-iteration budget, float64): the
     automatic ρ/γ (probe runs, or the spectral rule that large models take) against the best of
     15 hand-picked ρ = 1 − 2^j (1 − ρ_lin), j = 0 … 3.5."""
     model, rest = box_model(stiffness=1e5, n=4, precision="float64", youngs_modulus=youngs_modulus)

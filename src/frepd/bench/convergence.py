@@ -1,4 +1,4 @@
-"""``frepd bench convergence``: the standard convergence test of DESIGN §5.
+"""``frepd bench convergence``: the standard convergence test of docs/design.md, "Convergence test".
 
 The object is centred on its bounding box and scaled so its longest side is 1 m; its x
 coordinates are multiplied by 1.3 and it is twisted about the y axis by an angle growing

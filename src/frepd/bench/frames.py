@@ -1,4 +1,4 @@
-"""``frepd bench frames``: the paper's per-frame table for its tests 1–3 (DESIGN §6).
+"""``frepd bench frames``: the paper's per-frame table for its tests 1–3 (docs/design.md, "Reference numbers").
 
 Each bundled object ``paper_test{1,2,3}.frep`` is a flat shell (y = 0) pinned along its edge
 of lowest x and hanging under gravity: Young's modulus 100 kPa, Poisson ratio 0.3, 1 cm thick,

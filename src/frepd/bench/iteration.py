@@ -17,7 +17,7 @@ from frepd.precision import init_warp
 
 CHECK_EVERY = (8, 1)
 COARSE = (True, False)
-STIFFNESS = 1e5  # Pa, DESIGN §5's middle stiffness
+STIFFNESS = 1e5  # Pa, the standard convergence test's middle stiffness
 DT = 1 / 30  # s
 
 

@@ -1,4 +1,4 @@
-"""``frepd bench peers``: one stretched-and-twisted step (DESIGN §5) solved by frepd's solvers
+"""``frepd bench peers``: one stretched-and-twisted step (docs/design.md, "Convergence test") solved by frepd's solvers
 with and without Anderson acceleration (``frepd:<method>+anderson``: ``PDSolver(anderson=m)``,
 the same ρ/γ as the plain solver) and by NVIDIA Newton's VBD and XPBD solvers (the
 ``frepd[peers]`` extra installs ``newton``).

@@ -1,7 +1,7 @@
 """``frepd bench scale``: cost of one local/global iteration from ~1K tets up.
 
 Boxes of n³ cubes (6 tets each, Kuhn subdivision, side 1 m) stretched and twisted as in the
-convergence test (DESIGN §5), no gravity, no contact, h = 1/30 s, float32, Chebyshev with
+convergence test (docs/design.md, "Convergence test"), no gravity, no contact, h = 1/30 s, float32, Chebyshev with
 fixed ρ = 0.99, γ = 0.9 (the step's parameters do not change its cost). Each row is one
 material (raw strain stiffness, or E/ν with a strain and a volume constraint per tet) and one
 vertex order (ORDERS: the mesh as built, shuffled, or shuffled then reordered by

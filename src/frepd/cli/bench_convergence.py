@@ -44,7 +44,7 @@ def bench_convergence(
         None, help="Also drop the object on the ground: iterations and ms per step with fixed K and with this "
                    "relative gradient tolerance (K is then the limit)."),
 ) -> None:
-    """The standard stretched-and-twisted one-step test (DESIGN §5)."""
+    """The standard stretched-and-twisted one-step test (docs/design.md, "Convergence test")."""
     from frepd.bench.convergence import DROP_STEPS, plot_convergence, run_convergence
     from frepd.solvers.pd import METHODS
 

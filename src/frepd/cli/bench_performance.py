@@ -142,7 +142,7 @@ def bench_peers(
     json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
     plot: Path | None = typer.Option(None, help="Where to write a PNG of the position errors."),
 ) -> None:
-    """One stretched-and-twisted step (DESIGN §5, E/ν) by frepd (with and without Anderson acceleration) and
+    """One stretched-and-twisted step (the standard test, E/ν) by frepd (with and without Anderson acceleration) and
     by NVIDIA Newton's VBD and XPBD."""
     from frepd.bench.peers import plot_peers, run_peers
 

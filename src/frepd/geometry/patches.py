@@ -4,7 +4,7 @@ validation of the support rule, and the arrays the patch kernels read.
 A perturbation lives in its patch's frame: origin X1, e1 along X1→X2, n the outward unit
 normal, e2 = n × e1. Its centre is ``Σ b_k X_k + height·n`` (barycentric b, height in m), its
 ellipsoid has radii (r1, r2) in the plane, rotated by ``angle`` (rad) from e1, and r3 along n;
-``amplitude`` (m) is signed: positive makes a bump, negative a dent (DESIGN §1)."""
+``amplitude`` (m) is signed: positive makes a bump, negative a dent (docs/design.md, "Free-form patches")."""
 
 from __future__ import annotations
 

@@ -82,7 +82,7 @@ PARAM_RISE_FLOOR = wp.constant(11)
 PARAM_SIZE = 12
 
 # The guard restarts only when a rise has undone this fraction of the sequence's progress:
-# Chebyshev's own ripple (measured on spot, DESIGN §5 case) stays below a tenth of it.
+# Chebyshev's own ripple (measured on spot, standard convergence test) stays below a tenth of it.
 GUARD_LOST_FRACTION = 0.15
 REDUCTION_BLOCK = 256  # entries per block of the tile reductions
 

@@ -1,4 +1,4 @@
-"""Free-form patches (DESIGN §1-§2): evaluation of F' and ∇F', the surface height over a point
+"""Free-form patches (docs/design.md, "Free-form patches"): evaluation of F' and ∇F', the surface height over a point
 of a patch by 1-D root finding, the 4-point affine frames of deformed patches, and the
 tessellation of the deformed surface.
 

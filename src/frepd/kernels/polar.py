@@ -1,7 +1,7 @@
 """Rotations and projections of deformation gradients (Warp functions, no kernels).
 
 The rotation of a 3x3 deformation gradient ``G`` comes from the principal invariants of its
-stretch ``U = sqrt(GᵀG)`` (DESIGN §3): closed-form (trigonometric) eigenvalues of ``C = GᵀG``,
+stretch ``U = sqrt(GᵀG)`` (docs/design.md, "Local step"): closed-form (trigonometric) eigenvalues of ``C = GᵀG``,
 ``U⁻¹ = (i·C + iii·I)⁻¹ (C + ii·I)`` by Cayley-Hamilton and ``R = G U⁻¹``. Inverted,
 degenerate or badly conditioned gradients fall back to an SVD whose smallest singular value
 takes the sign of ``det G``, so ``R`` is always a proper rotation.

@@ -1,5 +1,5 @@
 """Model (static, on a device), State (positions, velocities) and Control (time-varying
-targets): the Newton / warp.sim separation (DESIGN §7)."""
+targets): the Newton / warp.sim separation (docs/design.md, "Architecture")."""
 
 from __future__ import annotations
 

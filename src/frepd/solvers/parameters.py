@@ -91,7 +91,7 @@ def linear_optimum(mu_min: float, mu_max: float) -> tuple[float, float]:
 
 def rho_candidates(rho: float, count: int = 8, step: float = 0.5) -> list[float]:
     """ρ_j = 1 - 2^(j·step) (1 - ρ), j < count: the linear optimum and smaller values, which damp
-    the nonlinearity of stiff materials better (DESIGN §5)."""
+    the nonlinearity of stiff materials better (docs/design.md, "Convergence test")."""
     return [max(1.0 - 2.0 ** (j * step) * (1.0 - rho), 0.0) for j in range(count)]
 
 

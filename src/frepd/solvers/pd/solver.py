@@ -32,7 +32,7 @@ SLACK = 1e-2
 # the guard's late-divergence test (kernels/global_step.rose_late) compares a rise with the checks
 # of this many iterations before the sequence minimum; the rise must exceed LATE_RISE_FLOOR of
 # the objective, or SLACK where colliders make the objective wander. Largest such rises of
-# healthy float32 runs (auto ρ, guard off): 6e-7 (spot, boxes, DESIGN §5 step, 1536 iterations),
+# healthy float32 runs (auto ρ, guard off): 6e-7 (spot, boxes, standard-test step, 1536 iterations),
 # 8e-5 (paper test 1 at 1024 iterations: ε creeps up once converged), 2e-4 with colliders
 # (sheet-drape); late divergences on spot (E = 1e5) are caught at the same check with 1e-5 or 1e-3
 GUARD_BACK = 64

@@ -1,4 +1,4 @@
-"""Automatic ρ and γ of a global step (DESIGN §5): γ from the spectrum of D⁻¹A, ρ from the
+"""Automatic ρ and γ of a global step (docs/design.md, "Convergence test"): γ from the spectrum of D⁻¹A, ρ from the
 spectrum too, refined by short probe runs on a generic deformation where they pay.
 
 Budget: a probe run costs :func:`probe_cost` constraint-iterations (constraints plus the
@@ -31,7 +31,7 @@ PROBE_WORK = 4e6  # constraint-iterations all probe runs of one tuning may take
 PROBE_ITERATION_OVERHEAD = 2000
 HORIZON = 10.0  # (1 − ρ) · iterations² of a Chebyshev sequence that pays off (see horizon_cap)
 # best ρ for a 1e-3 energy gap in 400 iterations on spot (strain s = 1e4, 1e5, 1e6, float32,
-# DESIGN §5 case): 1 − ρ = 3.6e-3, 1.11e-3, 2.7e-4 at 1 − ρ_lin = 2.6e-3, 3.9e-4, 4.1e-5, fit by
+# standard convergence test): 1 − ρ = 3.6e-3, 1.11e-3, 2.7e-4 at 1 − ρ_lin = 2.6e-3, 3.9e-4, 4.1e-5, fit by
 # 0.15 (1 − ρ_lin)^0.62; the scale is √2 × 0.15: an E/ν box (s = 1e6) wants more damping, and the
 # iteration count rises more slowly on that side of the optimum
 SPECTRAL_SCALE, SPECTRAL_POWER = 0.21, 0.62
