@@ -19,8 +19,8 @@ from frepd.io.export import load_states
 from frepd.io.frep_format import load_frep
 from frepd.run import run_scene
 from frepd.scene import bundled_scenes, load_scene
+from frepd.scene.motion import motion_at
 from frepd.scene.objects import rotation_matrix
-from frepd.scene.sim import motion_at
 
 runner = CliRunner()
 TINY = {"render.width": 32, "render.height": 24}

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from frepd.cli import app
 from frepd.errors import FrepdInputError
 from frepd.scene import SceneSim, bundled_scenes, load_scene
-from frepd.scene.sim import motion_at
+from frepd.scene.motion import motion_at
 
 runner = CliRunner()
 
@@ -164,9 +164,9 @@ keys = [{ t = 1.0, translate = [0.0, 0.1, 0.0], rotate_deg = [90, 0, 0] }]
     assert pinned.sum() == 9 and np.all(X[pinned, 0] < -0.24)
     handle = sim.handles[0]
     sim._update_controls(0.0, 0.5)
-    targets = sim.control.attachment_targets.numpy()[handle["slots"].start:handle["slots"].stop]
-    rel = targets - handle["centroid"] - (0, 0.05, 0)
-    rest = handle["rest"] - handle["centroid"]
+    targets = sim.control.attachment_targets.numpy()[handle.slots.start:handle.slots.stop]
+    rel = targets - handle.centroid - (0, 0.05, 0)
+    rest = handle.rest - handle.centroid
     c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
     assert np.allclose(rel, rest @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T, atol=1e-6)
 

@@ -21,9 +21,10 @@ import numpy as np
 from frepd.errors import FrepdInputError
 from frepd.io.atomic import atomic_path, check_output_path, write_json_atomic, write_text_atomic
 from frepd.precision import resolve_device
-from frepd.scene.objects import rotation_matrix
+from frepd.render.pictures import Pictures, merge
+from frepd.scene.drawing import scene_pictures
 from frepd.scene.schema import Scene
-from frepd.scene.sim import SceneSim, StepFailed, motion_at
+from frepd.scene.sim import SceneSim, StepFailed
 
 CHECKPOINTS = "checkpoints"
 
@@ -50,103 +51,6 @@ def inverted_elements(model, q: np.ndarray) -> int:
     x = q[model.tets]
     det = np.linalg.det(np.stack([x[:, k] - x[:, 0] for k in (1, 2, 3)], axis=2))
     return int(np.count_nonzero(det < 0))
-
-
-# -- pictures -----------------------------------------------------------------------------
-def collider_mesh(c) -> tuple[np.ndarray, np.ndarray] | None:
-    """A triangle mesh of a sphere, box or capsule collider in its own frame (for pictures)."""
-    import trimesh
-
-    if c.kind == "sphere":
-        m = trimesh.creation.icosphere(subdivisions=3, radius=c.radius)
-    elif c.kind == "box":
-        m = trimesh.creation.box(extents=2 * np.asarray(c.half_extents))
-        m.unmerge_vertices()  # flat faces: no normals shared across the edges
-    elif c.kind == "capsule":
-        m = trimesh.creation.capsule(height=2 * c.half_height, radius=c.radius, count=[24, 24])
-        m.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))  # z axis → y axis
-    else:
-        return None
-    return np.asarray(m.vertices), np.asarray(m.faces)
-
-
-def merge(meshes: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One mesh (vertices, faces, normals) of several."""
-    offsets = np.cumsum([0] + [len(m[0]) for m in meshes])[:-1]
-    return (np.concatenate([m[0] for m in meshes]), np.concatenate([m[1] + o for m, o in zip(meshes, offsets,
-                                                                                             strict=True)]),
-            np.concatenate([m[2] for m in meshes]))
-
-
-class Pictures:
-    """Renders a SceneSim's frames: the objects exactly (or tessellated), with the sphere, box
-    and capsule colliders drawn as meshes and merged by depth."""
-
-    def __init__(self, sim: SceneSim, render):
-        from frepd.geometry.field import PatchField
-        from frepd.geometry.tessellate import Tessellator
-        from frepd.render.renderer import MeshRenderer, PatchRenderer
-
-        self.sim, self.settings = sim, render
-        device = str(sim.model.device)
-        self.fields = [PatchField(o, device, "float32") for o in sim.objects]
-        if render.mode == "exact":
-            self.renderer = PatchRenderer(self.fields, ground=sim.ground)
-        else:
-            self.tessellators = [Tessellator(f, render.level) for f in self.fields]
-            V, F, N = self._meshes(sim.positions())
-            self.renderer = MeshRenderer(V, F, N, device=device, ground=sim.ground)
-        self.tools = [(i, c, collider_mesh(c)) for i, c in enumerate(sim.colliders)]
-        self.tools = [(i, c, m) for i, c, m in self.tools if m is not None]
-        self.tool_renderer = None
-        if self.tools:
-            V, F = self._tool_mesh(0.0)
-            self.tool_renderer = MeshRenderer(V, F, device=device, color=(0.6, 0.62, 0.66), shadows=False)
-        self.last_ms = 0.0
-        self._tessellators: dict[int, list] = {}
-
-    def _meshes(self, q: np.ndarray):
-        return merge([t.mesh(q[r.start:r.stop]) for t, r in zip(self.tessellators, self.sim.object_ranges,
-                                                                 strict=True)])
-
-    def _tool_mesh(self, t: float):
-        Vs, Fs, offset = [], [], 0
-        for _, c, (V, F) in self.tools:
-            move, turn = motion_at(c.keys, t)
-            R = rotation_matrix(turn) @ rotation_matrix(c.rotate_deg)
-            Vs.append(V @ R.T + np.asarray(c.center) + move)
-            Fs.append(F + offset)
-            offset += len(V)
-        return np.concatenate(Vs), np.concatenate(Fs)
-
-    def render(self, q: np.ndarray, t: float) -> np.ndarray:
-        """The picture (H×W×3 uint8) of positions ``q`` (N×3) at time ``t`` (s)."""
-        start = time.perf_counter()
-        w, h, camera = self.settings.width, self.settings.height, self.sim.camera
-        if self.settings.mode == "exact":
-            for f, r in zip(self.fields, self.sim.object_ranges, strict=True):
-                f.update_frames(np.ascontiguousarray(q[r.start:r.stop]))
-        else:
-            V, _, N = self._meshes(q)
-            self.renderer.update(V, N)
-        image, depth = self.renderer.render(w, h, camera)
-        if self.tool_renderer is not None:
-            self.tool_renderer.update(self._tool_mesh(t)[0])
-            tool_image, tool_depth = self.tool_renderer.render(w, h, camera)
-            front = tool_depth < depth
-            image = image.copy()
-            image[front] = tool_image[front]
-        self.last_ms = 1e3 * (time.perf_counter() - start)
-        return image
-
-    def surfaces(self, q: np.ndarray, level: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Tessellated (vertices, faces, normals) of every object at positions ``q``."""
-        from frepd.geometry.tessellate import Tessellator
-
-        if level not in self._tessellators:
-            self._tessellators[level] = [Tessellator(f, level) for f in self.fields]
-        return [t.mesh(q[r.start:r.stop]) for t, r in zip(self._tessellators[level], self.sim.object_ranges,
-                                                          strict=True)]
 
 
 # -- the run ------------------------------------------------------------------------------
@@ -199,8 +103,9 @@ def _remove_run(out: Path) -> None:
             shutil.rmtree(out / folder)
 
 
-class _Run:
-    """The bookkeeping of one run directory."""
+class RunDirectory:
+    """One run directory being written: the frames recorded so far, their stats, pictures,
+    meshes and checkpoints, and the summary at the end."""
 
     def __init__(self, scene: Scene, out: Path, sim: SceneSim, total: int):
         self.scene, self.out, self.sim, self.total = scene, out, sim, total
@@ -213,7 +118,7 @@ class _Run:
         self.gradient_ratios: list[float] = []
         self.unconverged = 0
         self.last_stats = None
-        self.pictures = Pictures(sim, scene.render) if self.output.video or self.output.frames else None
+        self.pictures = self._pictures() if self.output.video or self.output.frames else None
         self.video = None
         self.resumed_from = None
 
@@ -259,7 +164,7 @@ class _Run:
         render_ms = None
         if self.pictures is not None:
             draw_video = self.video is not None and frame % self.scene.render.every == 0
-            draw_png = self.output.frames and frame % self.output.frames == 0
+            draw_png = self.output.frames and (frame % self.output.frames == 0 or frame == self.total - 1)
             if draw_video or draw_png:
                 image = self.pictures.render(q, sim.time)
                 render_ms = self.pictures.last_ms
@@ -300,9 +205,13 @@ class _Run:
             with atomic_path(self.out / "meshes" / f"frame_{frame:04d}_{obj.name}.{meshes.format}") as tmp:
                 write_mesh(tmp, V, F, N)
 
+    def _pictures(self) -> Pictures:
+        sim = self.sim
+        return scene_pictures(self.scene, sim.objects, sim.object_ranges, sim.camera, sim.ground, str(sim.model.device))
+
     def pictures_or_fields(self) -> Pictures:
         if self.pictures is None:
-            self.pictures = Pictures(self.sim, self.scene.render)
+            self.pictures = self._pictures()
         return self.pictures
 
     def write_states(self) -> None:
@@ -408,7 +317,7 @@ def run_scene(scene: Scene, out_dir: str | Path, *, frames: int | None = None, d
     say = status or (lambda text: None)
     say("building the scene")
     sim = SceneSim(scene, device_name)
-    run = _Run(scene, out, sim, total)
+    run = RunDirectory(scene, out, sim, total)
     if checkpoint is not None:
         run.resume(checkpoint)  # before any file changes: a refused resume leaves the run as it was
     if overwrite and not resume:
