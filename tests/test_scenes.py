@@ -236,8 +236,8 @@ def test_the_draped_sheets_drawn_surface_stays_outside_the_sphere():
 
 
 def test_export_and_render_take_a_run_directory_and_its_object(tmp_path):
-    """``frepd export RUN`` / ``frepd render RUN``: the run's object (one of several with
-    --object), each frame its own slice of the run's states."""
+    """``frepd export RUN`` / ``frepd render RUN``: every object of the run, or one of several
+    with --object, each frame its own slice of the run's states."""
     scene = write_scene(tmp_path, VALID.replace("frames = 3", "frames = 2") + """
 [[objects]]
 name = "ball"
@@ -249,8 +249,10 @@ material = { youngs_modulus = 1e5 }
     assert runner.invoke(app, ["run", str(scene), "--out", str(run_dir)]).exit_code == 0
     with np.load(run_dir / "states.npz") as data:
         frames, ranges = data["frames"], data["object_ranges"]
-    refused = runner.invoke(app, ["export", str(run_dir), "-o", str(tmp_path / "x.obj")])
-    assert refused.exit_code == 2 and "holds 2 objects (bar, ball)" in refused.output and "--object" in refused.output
+    both = tmp_path / "both.obj"
+    result = runner.invoke(app, ["export", str(run_dir), "-o", str(both), "--level", "1"])
+    assert result.exit_code == 0, result.output  # every object of the run, as its scene.usda holds them
+    assert np.allclose(trimesh.load(both, process=False).vertices.min(axis=0), frames[-1].min(axis=0), atol=1e-4)
     for k, name in enumerate(("bar", "ball")):
         out = tmp_path / f"{name}.obj"
         result = runner.invoke(app, ["export", str(run_dir), "--object", name, "-o", str(out), "--level", "1"])

@@ -5,12 +5,19 @@ atomically, so a refused or failed command leaves nothing behind."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import numpy as np
 import typer
 
 from frepd.cli.app import app, console, guard, resolve_device
 from frepd.errors import FrepdInputError
+from frepd.render.renderer import DEFAULT_SUPERSAMPLE, MAX_SUPERSAMPLE
+
+if TYPE_CHECKING:
+    from frepd.render.camera import Camera
 
 
 @app.command()
@@ -61,67 +68,53 @@ def make(
     guard(action)
 
 
-def _run_object(run: Path, name: str | None) -> tuple[str, slice, Path]:
-    """Object ``name`` of run directory ``run`` (default: its only one): (name, its particle
-    range in the run's states, the states file)."""
-    import numpy as np
+def _one_object(run: Path, name: str | None) -> int:
+    """Index of object ``name`` of run directory ``run`` (default: its only one)."""
+    from frepd.scene.stored import open_run
 
-    states = run / "states.npz"
-    if not states.is_file():
-        raise FrepdInputError(f"'{run}' is not a run directory (it has no states.npz); give a run directory "
-                              "that `frepd run` wrote, or an OBJECT.frep")
-    try:
-        with np.load(states) as data:
-            names = [str(n) for n in data["object_names"]]
-            ranges = np.asarray(data["object_ranges"], dtype=np.int64).reshape(-1, 2)
-    except Exception as exc:  # numpy raises many types for bad files
-        raise FrepdInputError(f"'{states}' is not a run's state file (no object names and ranges): "
-                              f"{type(exc).__name__}") from None
-    if name is None and len(names) != 1:
-        raise FrepdInputError(f"run '{run}' holds {len(names)} objects ({', '.join(names)}); choose one with "
-                              "--object NAME")
-    name = names[0] if name is None else name
-    if len(ranges) != len(names):
-        raise FrepdInputError(f"'{states}' names {len(names)} objects but holds {len(ranges)} particle ranges; "
-                              "it is not a state file frepd run wrote")
-    if name not in names:
-        raise FrepdInputError(f"run '{run}' has no object '{name}'; its objects: {', '.join(names)}")
-    start, stop = ranges[names.index(name)]
-    return name, slice(int(start), int(stop)), states
+    stored = open_run(run)
+    if name is None and len(stored.names) != 1:
+        raise FrepdInputError(f"run '{run}' holds {len(stored.names)} objects ({', '.join(stored.names)}); choose "
+                              "one with --object NAME")
+    return 0 if name is None else stored.object_index(name)
 
 
-def _states_for(source: Path | None, vertex_count: int, name: str | None):
-    """Frames (F×N×3) from a state file or a run directory (object ``name``), or None."""
+def _objects_and_states(target: Path, state: Path | None, name: str | None):
+    """A .frep file (optionally with a state file or run directory, its object ``name``) or a run
+    directory (object ``name``, default every one) → [(object, its frames F×N×3 or None)]."""
     from frepd.io.export import load_states
-
-    if source is None:
-        return None
-    if not source.is_dir():
-        return load_states(source, vertex_count)
-    _, part, states = _run_object(source, name)
-    if part.stop - part.start != vertex_count:
-        raise FrepdInputError(f"the run's object in '{source}' has {part.stop - part.start} vertices, the object "
-                              f"{vertex_count}; give the run's own object or choose another with --object NAME")
-    return load_states(states, None)[:, part]
-
-
-def _object_and_states(target: Path, state: Path | None, name: str | None):
-    """A .frep file (optionally with a state file or run directory) or a run directory (its object
-    ``name``, default its only one) → (object, frames or None)."""
     from frepd.io.frep_format import load_frep
+    from frepd.scene.stored import open_run
 
     if target.is_dir():
-        name = _run_object(target, name)[0]
-        obj, _, _ = load_frep(target / "objects" / f"{name}.frep")
-        return obj, _states_for(target if state is None else state, len(obj.vertices), name)
+        stored = open_run(target)
+        frames = stored.frames(state)
+        picks = range(len(stored.names)) if name is None else [stored.object_index(name)]
+        return [(stored.load_object(i), frames[:, stored.ranges[i].start:stored.ranges[i].stop]) for i in picks]
     if name is not None and (state is None or not state.is_dir()):
         raise FrepdInputError("--object picks an object of a run directory: give the run directory (as the "
                               "target or as --state), or leave --object out")
     obj, _, _ = load_frep(target)
-    return obj, _states_for(state, len(obj.vertices), name)
+    if state is None:
+        return [(obj, None)]
+    if not state.is_dir():
+        return [(obj, load_states(state, len(obj.vertices)))]
+    stored = open_run(state)
+    part = stored.ranges[_one_object(state, name)]
+    if len(part) != len(obj.vertices):
+        raise FrepdInputError(f"the run's object in '{state}' has {len(part)} vertices, the object "
+                              f"{len(obj.vertices)}; give the run's own object or choose another with --object NAME")
+    return [(obj, stored.frames()[:, part.start:part.stop])]
 
 
-OBJECT_OPTION = typer.Option(None, "--object", help="The object of a run with several (its name in the scene).")
+OBJECT_OPTION = typer.Option(None, "--object", help="The object of a run to draw or export alone (its name in "
+                                                    "the scene; default: every object of the run).")
+
+
+def _check_frame(frame: int, count: int) -> None:
+    if not -count <= frame < count:
+        raise FrepdInputError(f"--frame {frame} is outside the {count} frame(s); give 0 to {count - 1}, or -1 for "
+                              "the last")
 
 
 @app.command("export")
@@ -133,50 +126,150 @@ def export_cmd(
     frame: int = typer.Option(-1, help="Frame to export to OBJ/PLY/glTF (default: the last)."),
     object_name: str | None = OBJECT_OPTION,
 ) -> None:
-    """Tessellate the (deformed) free-form surface and write it; USD gets every frame, time-sampled."""
+    """Tessellate the (deformed) free-form surface and write it; USD gets every frame, time-sampled.
+    A run directory gives all its objects in one mesh, as its scene.usda holds them."""
     from frepd.geometry.field import PatchField
     from frepd.geometry.tessellate import Tessellator
     from frepd.io.atomic import check_output_path
     from frepd.io.export import MESH_SUFFIXES, USD_SUFFIXES, write_mesh, write_usd_animation
+    from frepd.render.pictures import merge
 
     def action():
         check_output_path(output, MESH_SUFFIXES + USD_SUFFIXES)
         resolve_device("cpu")  # quiet Warp: tessellation runs on the CPU in float64
-        obj, frames = _object_and_states(target, state, object_name)
-        positions = [None] if frames is None else list(frames)
+        parts = _objects_and_states(target, state, object_name)
+        count = 1 if parts[0][1] is None else len(parts[0][1])
         usd = output.suffix.lower() in USD_SUFFIXES
-        if not usd and not -len(positions) <= frame < len(positions):
-            raise FrepdInputError(f"--frame {frame} is outside the {len(positions)} frame(s); give 0 to "
-                                  f"{len(positions) - 1}, or -1 for the last")
-        tess = Tessellator(PatchField(obj, "cpu", "float64"), level)
+        if not usd:
+            _check_frame(frame, count)
+        tessellators = [Tessellator(PatchField(obj, "cpu", "float64"), level) for obj, _ in parts]
+
+        def mesh(k: int):
+            return merge([t.mesh(None if frames is None else frames[k])
+                          for t, (_, frames) in zip(tessellators, parts, strict=True)])
         if usd:
-            meshes = [tess.mesh(q) for q in positions]
-            write_usd_animation(output, [m[0] for m in meshes], tess.faces, [m[2] for m in meshes])
+            meshes = [mesh(k) for k in range(count)]
+            write_usd_animation(output, [m[0] for m in meshes], meshes[0][1], [m[2] for m in meshes])
         else:
-            V, F, N = tess.mesh(positions[frame])
+            V, F, N = mesh(frame % count)
             write_mesh(output, V, F, N)
-        console.print(f"wrote {output}: {len(tess.faces)} triangles × {len(positions) if usd else 1} frame(s)")
+        triangles = sum(len(t.faces) for t in tessellators)
+        console.print(f"wrote {output}: {triangles} triangles × {count if usd else 1} frame(s)")
 
     guard(action)
+
+
+@dataclass(frozen=True)
+class _Look:
+    """How ``frepd render`` draws, as given on the command line (None: the run's, or the default)."""
+
+    width: int | None
+    height: int | None
+    camera: Camera | None
+    ground: float | str | None  # "auto", None (no ground) or a height (m)
+    supersample: int
+    mesh_level: int | None
+    device: str
+
+
+def _ground_option(text: str) -> float | str | None:
+    """``--ground``: "auto", None for "none", or a height (m)."""
+    import math
+
+    word = text.strip().lower()
+    if word in ("auto", "none"):
+        return "auto" if word == "auto" else None
+    try:
+        height = float(word)
+    except ValueError:
+        height = math.nan
+    if not math.isfinite(height):
+        raise FrepdInputError(f"--ground {text!r}: give auto, none or the height of the ground plane in metres "
+                              "(e.g. --ground -0.05)")
+    return height
+
+
+def _frames_drawn(count: int, frame: int | None, video: bool) -> list[int]:
+    """Indices of the frames a picture (``frame``, default the last) or a video (all) draws."""
+    if video:
+        if frame is not None:
+            raise FrepdInputError("--frame picks the frame of a picture; a video draws every frame, so leave it out")
+        return list(range(count))
+    frame = -1 if frame is None else frame
+    _check_frame(frame, count)
+    return [frame % count]
+
+
+def _run_pictures(run: Path, state: Path | None, name: str | None, look: _Look, frame: int | None, video: bool):
+    """The pictures of run directory ``run`` as the run drew them (unless ``look`` overrides):
+    (Pictures, [(positions, time s)] to draw, the run's fps)."""
+    from frepd.render.pictures import Pictures, PictureSettings
+    from frepd.scene.build import ground_height
+    from frepd.scene.drawing import scene_camera, scene_tools
+    from frepd.scene.handles import scene_handles
+    from frepd.scene.stored import open_run
+
+    stored = open_run(run)
+    picks = range(len(stored.names)) if name is None else [stored.object_index(name)]
+    scene = stored.scene()
+    frames = stored.frames(state)
+    drawn = _frames_drawn(len(frames), frame, video)
+    objects = [stored.load_object(i) for i in range(len(stored.names))]
+    own_ground = ground_height(scene.colliders)
+    camera = look.camera or scene_camera(scene, objects, scene_handles(scene, objects), own_ground)
+    r, fps = scene.render, scene.simulation.fps
+    settings = PictureSettings(look.width or r.width, look.height or r.height,
+                               "exact" if look.mesh_level is None and r.mode == "exact" else "mesh",
+                               look.mesh_level or r.level, look.supersample,
+                               own_ground if look.ground == "auto" else look.ground)
+    pictures = Pictures([objects[i] for i in picks], [stored.ranges[i] for i in picks], camera, settings,
+                        scene_tools(scene.colliders), look.device)
+    return pictures, [(frames[k], k / fps) for k in drawn], fps
+
+
+def _object_pictures(target: Path, state: Path | None, name: str | None, look: _Look, frame: int | None,
+                     video: bool):
+    """The pictures of the object ``target`` (a .frep) at its rest shape or ``state``'s frames,
+    framed on it, over a ground plane below its lowest reach: as :func:`_run_pictures`."""
+    from frepd.render.framing import lowest_reach
+    from frepd.render.pictures import Pictures, PictureSettings
+
+    [(obj, frames)] = _objects_and_states(target, state, name)
+    positions = [obj.vertices] if frames is None else list(frames)
+    drawn = [positions[k] for k in _frames_drawn(len(positions), frame, video)]
+    ground = look.ground
+    if ground == "auto":  # the whole surface stays above it: a floor under the vertices cut the dents
+        size = float(np.linalg.norm(np.ptp(obj.vertices, axis=0)))
+        ground = lowest_reach(obj, drawn, look.device) - 1e-4 * size
+    settings = PictureSettings(look.width or 640, look.height or 480, "exact" if look.mesh_level is None else "mesh",
+                               look.mesh_level or 3, look.supersample, ground)
+    pictures = Pictures([obj], [range(len(obj.vertices))], look.camera, settings, [], look.device)
+    return pictures, [(q, 0.0) for q in drawn], None
 
 
 @app.command()
 def render(
     target: Path = typer.Argument(..., help="OBJECT.frep or a run directory."),
     output: Path = typer.Option(..., "-o", "--output", help="OUT.png, .mp4 or .gif."),
-    width: int = typer.Option(640), height: int = typer.Option(480),
-    camera: str | None = typer.Option(None, help="'ex,ey,ez:tx,ty,tz[:fov]'; default: framed on the object."),
+    width: int | None = typer.Option(None, help="Image width in pixels (default: the run's, else 640)."),
+    height: int | None = typer.Option(None, help="Image height in pixels (default: the run's, else 480)."),
+    camera: str | None = typer.Option(None, help="'ex,ey,ez:tx,ty,tz[:fov]'; default: the run's camera, or framed "
+                                                 "on the object."),
     state: Path | None = typer.Option(None, help="State file or run directory (positions to render)."),
+    frame: int | None = typer.Option(None, help="Frame to draw into a PNG (default: the last; -1 is the last)."),
+    ground: str = typer.Option("auto", help="Ground plane: auto (the run's; under an object, below the lowest "
+                                            "reach of its surface), none, or a height in metres."),
+    supersample: int = typer.Option(DEFAULT_SUPERSAMPLE, help=f"Rays per pixel side for anti-aliasing, 1 (off) to "
+                                                             f"{MAX_SUPERSAMPLE}."),
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
     mesh_level: int | None = typer.Option(None, help="Ray cast the level-L tessellation instead of the exact surface."),
-    fps: float = typer.Option(30.0, help="Video frame rate (MP4 up to 240, GIF up to 50)."),
+    fps: float | None = typer.Option(None, help="Video frame rate (default: the run's, else 30; MP4 up to 240, GIF "
+                                                "up to 50)."),
     object_name: str | None = OBJECT_OPTION,
 ) -> None:
-    """Ray cast the free-form surface (exactly, or its tessellation) to an image or a video."""
-    import numpy as np
-
-    from frepd.geometry.field import PatchField
-    from frepd.geometry.tessellate import Tessellator
+    """Ray cast the free-form surface (exactly, or its tessellation) to an image or a video. A run
+    directory is drawn as the run drew it: its objects, colliders, ground plane, camera and image
+    size, unless an option overrides one."""
     from frepd.io.atomic import check_output_path
     from frepd.precision import check_device
     from frepd.render.camera import Camera
@@ -188,42 +281,26 @@ def render(
         check_image_size,
         write_image,
     )
-    from frepd.render.renderer import MeshRenderer, PatchRenderer
 
     def action():
         check_output_path(output, IMAGE_SUFFIXES + VIDEO_SUFFIXES)
         video = output.suffix.lower() in VIDEO_SUFFIXES
-        if video:
+        if video and fps is not None:
             check_fps(fps, output.suffix.lower())
-        check_image_size(width, height)
-        cam = Camera.parse(camera) if camera else None
-        dev = resolve_device(device if device == "auto" else check_device(device))
-        obj, frames = _object_and_states(target, state, object_name)
-        field = PatchField(obj, dev)
-        positions = [obj.vertices] if frames is None else list(frames)
-        ground = float(np.min([p[:, 1].min() for p in positions])) - 1e-3
-        if mesh_level is not None:
-            tess = Tessellator(field, mesh_level)
-            V, F, N = tess.mesh()
-            renderer = MeshRenderer(V, F, N, device=dev, ground=ground)
-
-            def draw(q):
-                V, _, N = tess.mesh(q)
-                renderer.update(V, N)
-                return renderer.render(width, height, cam)[0]
-        else:
-            renderer = PatchRenderer([field], ground=ground)
-
-            def draw(q):
-                field.update_frames(q)
-                return renderer.render(width, height, cam)[0]
+        check_image_size(1 if width is None else width, 1 if height is None else height)
+        if not 1 <= supersample <= MAX_SUPERSAMPLE:
+            raise FrepdInputError(f"--supersample {supersample}: give the rays per pixel side as a whole number "
+                                  f"from 1 (no anti-aliasing) to {MAX_SUPERSAMPLE}")
+        look = _Look(width, height, Camera.parse(camera) if camera else None, _ground_option(ground), supersample,
+                     mesh_level, resolve_device(device if device == "auto" else check_device(device)))
+        make = _run_pictures if target.is_dir() else _object_pictures
+        pictures, drawn, own_fps = make(target, state, object_name, look, frame, video)
         if video:
-            with VideoWriter(output, fps) as writer:
-                for q in positions:
-                    writer.append(draw(q))
+            with VideoWriter(output, check_fps(fps or own_fps or 30.0, output.suffix.lower())) as writer:
+                for q, t in drawn:
+                    writer.append(pictures.render(q, t))
         else:
-            write_image(output, draw(positions[-1]))
-        console.print(f"wrote {output} ({len(positions) if video else 1} frame(s), {renderer.last_ms:.1f} ms "
-                      "for the last)")
+            write_image(output, pictures.render(*drawn[0]))
+        console.print(f"wrote {output} ({len(drawn)} frame(s), {pictures.last_ms:.1f} ms for the last)")
 
     guard(action)

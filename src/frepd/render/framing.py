@@ -35,3 +35,25 @@ def framed_camera(points: np.ndarray, tools=(), ground: float | None = None, fov
     if ground is not None:
         lo[1] = max(ground, lo[1] - 0.5 * (hi - lo).max())
     return Camera.framing(lo, hi, fov=fov, direction=direction)
+
+
+def lowest_reach(obj, positions: list[np.ndarray], device: str = "cpu") -> float:
+    """The lowest height y (m) that the free-form surface of ``obj`` (a PatchObject) can reach at
+    any of ``positions`` (each N×3, m): the lowest corner of each patch's prism from the depth of
+    its dents to the height of its bumps (:meth:`~frepd.geometry.patches.PatchObject.surface_reach`),
+    carried by that frame's affine patch deformation."""
+    from frepd.geometry.field import PatchField
+
+    reach = obj.surface_reach()
+    _, _, normal = obj.frames()
+    rest = obj.vertices[obj.triangles]  # P×3×3
+    corners = np.concatenate([rest - reach[:, None, :1] * normal[:, None], rest + reach[:, None, 1:] * normal[:, None]],
+                             axis=1)  # P×6×3: the prism's corners
+    field = PatchField(obj, device)
+    lowest = np.inf
+    for q in positions:
+        field.update_frames(np.ascontiguousarray(q))
+        origin, gradient = field.frames()  # Φ_p(X) = x₁ + G (X - X₁)
+        world = origin[:, None] + np.einsum("pij,pkj->pki", gradient, corners - rest[:, :1])
+        lowest = min(lowest, float(world[..., 1].min()))
+    return lowest

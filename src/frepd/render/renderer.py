@@ -19,13 +19,15 @@ PALETTE = np.array([[0.85, 0.45, 0.30], [0.30, 0.55, 0.85], [0.45, 0.75, 0.40], 
 
 # Anti-aliasing of pictures by default: a 2×2 grid of rays per pixel.
 DEFAULT_SUPERSAMPLE = 2
+MAX_SUPERSAMPLE = 8  # rays per pixel side
 
 
 def _check_image(width: int, height: int, supersample: int) -> None:
     if not (isinstance(width, int) and isinstance(height, int) and 1 <= width <= 8192 and 1 <= height <= 8192):
         raise FrepdInputError(f"image size must be 1..8192 pixels each way, got {width}×{height}")
-    if not (isinstance(supersample, int) and 1 <= supersample <= 8):
-        raise FrepdInputError(f"supersample must be an integer in [1, 8] (rays per pixel side), got {supersample!r}")
+    if not (isinstance(supersample, int) and 1 <= supersample <= MAX_SUPERSAMPLE):
+        raise FrepdInputError(f"supersample must be an integer in [1, {MAX_SUPERSAMPLE}] (rays per pixel side), "
+                              f"got {supersample!r}")
 
 
 class _Renderer:

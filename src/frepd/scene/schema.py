@@ -262,7 +262,7 @@ class MeshOutput(Section):
 
 class Output(Section):
     video: bool = Field(True, description="Write video.mp4.")
-    frames: int = Field(0, ge=0, description="Write frames/frame_XXXX.png every N-th frame (0 = none).")
+    frames: int = Field(0, ge=0, description="Write frames/frame_XXXX.png every N-th frame and the last (0 = none).")
     meshes: MeshOutput | None = Field(None, description="Write meshes/frame_XXXX_NAME.EXT.")
     usd: bool = Field(False, description="Write scene.usda, every frame time-sampled.")
     usd_level: int = Field(2, ge=1, le=16, description="Tessellation level of the USD.")
