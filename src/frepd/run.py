@@ -4,9 +4,10 @@ that a later run resumes from bit for bit.
 A run directory (docs/scenes.md) holds ``scene.json`` (the validated scene), ``objects/NAME.frep``,
 ``stats.jsonl`` (one line per frame), ``states.npz`` (``frames`` F×N×3 positions in m, every
 particle of every object; ``object_ranges`` K×2; ``fps``), ``video.mp4``, optional
-``frames/frame_XXXX.png`` (every N-th frame and the last), ``meshes/``, ``scene.usda``, ``checkpoints/frame_XXXX.npz`` and, at
-the end, ``summary.json`` with ``status`` "finished", "failed" or "interrupted". Every file is
-written to a temporary name and renamed, so each one is complete or absent."""
+``frames/frame_XXXX.png`` (every N-th frame and the last), ``meshes/``, ``scene.usda``,
+``checkpoints/frame_XXXX.npz`` and, at the end, ``summary.json`` with ``status`` "finished",
+"failed" or "interrupted". Every file is written to a temporary name and renamed, so each one is
+complete or absent."""
 
 from __future__ import annotations
 
