@@ -160,7 +160,7 @@ def export_cmd(
 
 
 @dataclass(frozen=True)
-class _Look:
+class _RenderOptions:
     """How ``frepd render`` draws, as given on the command line (None: the run's, or the default)."""
 
     width: int | None
@@ -200,7 +200,8 @@ def _frames_drawn(count: int, frame: int | None, video: bool) -> list[int]:
     return [frame % count]
 
 
-def _run_pictures(run: Path, state: Path | None, name: str | None, look: _Look, frame: int | None, video: bool):
+def _run_pictures(run: Path, state: Path | None, name: str | None, look: _RenderOptions, frame: int | None,
+                  video: bool):
     """The pictures of run directory ``run`` as the run drew them (unless ``look`` overrides):
     (Pictures, [(positions, time s)] to draw, the run's fps)."""
     from frepd.render.pictures import Pictures, PictureSettings
@@ -227,7 +228,7 @@ def _run_pictures(run: Path, state: Path | None, name: str | None, look: _Look, 
     return pictures, [(frames[k], k / fps) for k in drawn], fps
 
 
-def _object_pictures(target: Path, state: Path | None, name: str | None, look: _Look, frame: int | None,
+def _object_pictures(target: Path, state: Path | None, name: str | None, look: _RenderOptions, frame: int | None,
                      video: bool):
     """The pictures of the object ``target`` (a .frep) at its rest shape or ``state``'s frames,
     framed on it, over a ground plane below its lowest reach: as :func:`_run_pictures`."""
@@ -238,7 +239,7 @@ def _object_pictures(target: Path, state: Path | None, name: str | None, look: _
     positions = [obj.vertices] if frames is None else list(frames)
     drawn = [positions[k] for k in _frames_drawn(len(positions), frame, video)]
     ground = look.ground
-    if ground == "auto":  # the whole surface stays above it: a floor under the vertices cut the dents
+    if ground == "auto":  # under the dents too, which reach below the vertices
         size = float(np.linalg.norm(np.ptp(obj.vertices, axis=0)))
         ground = lowest_reach(obj, drawn, look.device) - 1e-4 * size
     settings = PictureSettings(look.width or 640, look.height or 480, "exact" if look.mesh_level is None else "mesh",
@@ -291,8 +292,9 @@ def render(
         if not 1 <= supersample <= MAX_SUPERSAMPLE:
             raise FrepdInputError(f"--supersample {supersample}: give the rays per pixel side as a whole number "
                                   f"from 1 (no anti-aliasing) to {MAX_SUPERSAMPLE}")
-        look = _Look(width, height, Camera.parse(camera) if camera else None, _ground_option(ground), supersample,
-                     mesh_level, resolve_device(device if device == "auto" else check_device(device)))
+        where = resolve_device(device if device == "auto" else check_device(device))
+        look = _RenderOptions(width, height, Camera.parse(camera) if camera else None, _ground_option(ground),
+                              supersample, mesh_level, where)
         make = _run_pictures if target.is_dir() else _object_pictures
         pictures, drawn, own_fps = make(target, state, object_name, look, frame, video)
         if video:
