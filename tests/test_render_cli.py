@@ -58,6 +58,20 @@ def test_render_of_a_run_draws_the_runs_own_picture(sheet_run, tmp_path, frame):
     assert np.abs(drawn - own).mean() < 2.0
 
 
+def test_render_of_a_run_draws_its_moving_tool(tmp_path):
+    """organ-poke: the camera framed on the handle's keys and the capsule tool, drawn where it
+    was at that frame's time."""
+    out = tmp_path / "poke"
+    result, text = invoke("run", "organ-poke", "--out", out, "--frames", 6, "--device", "cpu", "--quiet",
+                          "--set", "render.width=80", "--set", "render.height=60", "--set", "output.frames=5",
+                          "--set", "output.video=false")
+    assert result.exit_code == 0, text
+    for frame in (0, 5):
+        result, text = invoke("render", out, "-o", tmp_path / "p.png", "--frame", frame, "--device", "cpu")
+        assert result.exit_code == 0, text
+        assert np.abs(picture(tmp_path / "p.png") - picture(out / "frames" / f"frame_{frame:04d}.png")).mean() < 2.0
+
+
 def test_render_of_a_run_takes_overrides(sheet_run, tmp_path):
     """--width/--height, --camera and --ground none override the run's; --object draws one object."""
     own = picture(sheet_run / "frames" / "frame_0008.png")
