@@ -27,8 +27,10 @@ class SceneSim:
     """A scene, simulated. Attributes: ``model``, ``solver``, ``state``, ``control``, ``objects``
     (world-space PatchObjects), ``object_ranges`` (particle range per object), ``handles``
     (:class:`~frepd.scene.handles.Handle`), ``time`` (s), ``frame``, ``dt`` (s per PD step),
-    ``camera``, ``ground`` (height of a ground plane, or None). ``grab_slots`` soft attachments
-    are reserved for :meth:`grab`."""
+    ``camera``, ``ground`` (height of a ground plane, or None), ``attachments``
+    (:class:`~frepd.scene.grabs.Attachments`, the host copy of the soft attachments) and
+    ``grabs`` (:class:`~frepd.scene.grabs.Grabs`). The attachment slots ``grab_slots`` (a range)
+    are reserved for :meth:`grab` and :meth:`grab_point`."""
 
     def __init__(self, scene: Scene, device: str | None = None, grab_slots: int = 0):
         self.scene = scene
