@@ -15,7 +15,7 @@ from frepd.errors import FrepdInputError
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
 from frepd.physics.model import Control, Model, State
-from frepd.solvers.pd import METHODS, PDSolver, StepStats
+from frepd.solvers.pd import METHODS, PDSolver, SolverOptions, StepStats
 
 __version__ = "0.1.0"
 
@@ -27,6 +27,7 @@ __all__ = [
     "Model",
     "ModelBuilder",
     "PDSolver",
+    "SolverOptions",
     "State",
     "StepStats",
     "__version__",

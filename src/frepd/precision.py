@@ -1,9 +1,10 @@
 """One Warp kernel source, compiled once per floating-point precision.
 
-Every file in ``frepd/kernels`` is written against the aliases returned by
-:func:`scalar_types` (``Real``, ``Vec3``, ``Mat33`` ...). :func:`kernel_module` executes
-that file under the name ``frepd.kernels.<name>_<precision>``, so float32 and float64
-become two ordinary Warp modules: both compile ahead of time for CUDA without overloads.
+Every kernel source (the shared ones in ``frepd/kernels``, the PD solver's own in
+``frepd/solvers/pd/kernels``) is written against the aliases returned by :func:`scalar_types`
+(``Real``, ``Vec3``, ``Mat33`` ...). :func:`kernel_module` executes that file under the name
+``frepd.<package>.<name>_<precision>``, so float32 and float64 become two ordinary Warp
+modules: both compile ahead of time for CUDA without overloads.
 """
 
 from __future__ import annotations
@@ -21,9 +22,16 @@ import warp as wp
 from frepd.errors import FrepdInputError
 
 PRECISIONS = ("float32", "float64")
-KERNEL_DIR = Path(__file__).parent / "kernels"
-# Modules with kernels (polar.py holds Warp functions only, compiled into constraints).
-KERNEL_MODULES = ("constraints", "global_step", "contact", "patches", "render", "coarse", "spectrum", "anderson")
+SOURCE_ROOT = Path(__file__).parent
+SOLVER_KERNELS = "solvers.pd.kernels"  # the PD solver's kernel package, relative to frepd
+# Modules with kernels, by their kernel_module names (polar.py holds Warp functions only, compiled
+# into constraints; the solver's layout.py and reductions' functions compile into their users).
+KERNEL_MODULES = (
+    "constraints", "patches", "render",
+    *(f"{SOLVER_KERNELS}.{name}" for name in (
+        "prediction", "contact", "first_iterate", "residual", "combine", "reductions", "convergence", "finish",
+        "anderson", "coarse", "spectrum")),
+)
 
 _TYPES = {
     "float32": SimpleNamespace(
@@ -118,12 +126,14 @@ def types_of(precision: str) -> SimpleNamespace:
 
 
 def kernel_module(name: str, precision: str) -> ModuleType:
-    """Import kernel source ``frepd/kernels/<name>.py`` compiled for ``precision``."""
+    """Import a kernel source compiled for ``precision``: ``name`` is a file of ``frepd/kernels``
+    ("constraints"), or a dotted path relative to ``frepd`` ("solvers.pd.kernels.combine")."""
     check_precision(precision)
-    key = f"frepd.kernels.{name}_{precision}"
+    path = name if "." in name else f"kernels.{name}"
+    key = f"frepd.{path}_{precision}"
     module = sys.modules.get(key)
     if module is None:
-        spec = importlib.util.spec_from_file_location(key, KERNEL_DIR / f"{name}.py")
+        spec = importlib.util.spec_from_file_location(key, SOURCE_ROOT.joinpath(*path.split(".")).with_suffix(".py"))
         module = importlib.util.module_from_spec(spec)
         sys.modules[key] = module
         spec.loader.exec_module(module)

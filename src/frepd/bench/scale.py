@@ -106,7 +106,7 @@ def copy_bandwidth(device: str, precision: str, repeats: int = 5) -> float:
     """Bytes per second (read + write) of Warp's copy kernel on ``device``, median of repeats."""
     import warp as wp
 
-    g = kernel_module("global_step", precision)
+    g = kernel_module("solvers.pd.kernels.combine", precision)
     vec3 = wp.vec3f if precision == "float32" else wp.vec3d
     src = wp.ones(COPY_ELEMENTS, dtype=vec3, device=device)
     dst = wp.zeros_like(src)

@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_core import PydanticCustomError
 
 from frepd.geometry.generate import MAX_AMPLITUDE, MAX_PER_PATCH
-from frepd.solvers.pd import METHODS
+from frepd.solvers.pd import METHODS, SolverOptions
 
 Vec3 = tuple[float, float, float]
 Positive = Annotated[float, Field(gt=0)]
@@ -78,6 +78,10 @@ class Solver(Section):
     check_every: int = Field(8, gt=0, description="Iterations between convergence checks.")
     cg_iterations: int = Field(10, gt=0, description="CG iterations per global step of the cg method.")
     anderson: int = Field(0, ge=0, description="Window m of Anderson acceleration (0: off; see PDSolver).")
+
+    def options(self) -> SolverOptions:
+        """These settings as the solver's options (the fields not in a scene keep their defaults)."""
+        return SolverOptions(**self.model_dump())
 
 
 class Perturbations(Section):

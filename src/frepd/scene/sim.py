@@ -156,10 +156,7 @@ class SceneSim:
             builder.add_mesh_collider(V, F, c.friction, query_radius=float(np.ptp(V, axis=0).max()))
 
     def _make_solver(self) -> PDSolver:
-        s = self.scene.solver
-        return PDSolver(self.model, s.method, s.iterations, rho=s.rho, gamma=s.gamma, delay=s.delay, guard=s.guard,
-                        tolerance=s.tolerance, max_iterations=s.max_iterations, check_every=s.check_every,
-                        cg_iterations=s.cg_iterations, anderson=s.anderson)
+        return PDSolver(self.model, self.scene.solver.options())
 
     def _camera(self) -> Camera:
         c = self.scene.camera

@@ -44,7 +44,7 @@ def jacobi_spectrum(A: sp.spmatrix, device: str = "cpu", tolerance: float = LANC
     if n <= DENSE_SIZE:
         w = np.linalg.eigvalsh(sp.coo_matrix((values, (C.row, C.col)), shape=A.shape).toarray())
         return float(w[0]), float(w[-1])
-    k = kernel_module("spectrum", "float64")
+    k = kernel_module("solvers.pd.kernels.spectrum", "float64")
     B = wsp.bsr_from_triplets(n, n, wp.array(C.row.astype(np.int32), device=device),
                               wp.array(C.col.astype(np.int32), device=device),
                               wp.array(values, dtype=wp.float64, device=device))

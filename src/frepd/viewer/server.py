@@ -9,6 +9,7 @@ commands."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import socket
 import threading
@@ -58,6 +59,12 @@ def check_host(host: str) -> None:
     except OSError as exc:
         raise FrepdInputError(f"--host {host}: cannot listen on this address ({exc.strerror or exc}); use 127.0.0.1, "
                               "0.0.0.0 or an address of this machine") from None
+
+
+def switch_method(sim, method: str) -> None:
+    """Give ``sim`` (a SceneSim) a solver with the global step ``method`` and every other setting
+    of its current solver (what the viewer's "Global step" control does)."""
+    sim.solver = PDSolver(sim.model, dataclasses.replace(sim.solver.options, method=method))
 
 
 def _wxyz(rotation: np.ndarray) -> np.ndarray:
@@ -448,7 +455,7 @@ class Viewer:
         @method.on_update
         def _(_event) -> None:
             def switch():
-                sim.solver = PDSolver(sim.model, method.value, iterations=sim.solver.iterations)
+                switch_method(sim, method.value)
                 apply_parameters()
             self._report(loop.call(switch))
 

@@ -4,9 +4,10 @@
 
 Modules: ``solver`` (the step loop), ``steps`` (one module per global step), ``local_step``
 (constraint projections from the table of kinds), ``tuning`` (automatic ρ, γ), ``stats``
-(StepStats), ``launches`` (recorded launches, graph cache), ``options`` (argument checks)."""
+(StepStats), ``launches`` (recorded launches, graph cache), ``options`` (SolverOptions, the settings)."""
 
-from frepd.solvers.pd.solver import METHODS, PDSolver
+from frepd.solvers.pd.options import METHODS, SolverOptions
+from frepd.solvers.pd.solver import PDSolver
 from frepd.solvers.pd.stats import StepStats
 
-__all__ = ["METHODS", "PDSolver", "StepStats"]
+__all__ = ["METHODS", "PDSolver", "SolverOptions", "StepStats"]

@@ -1,6 +1,6 @@
 """Anderson acceleration of the local/global loop (Peng et al. 2018, "Anderson acceleration for
 geometry optimization and physics simulation", TOG 37(4)): the launches of one accelerated
-iteration (kernels/anderson.py) and their buffers. All work is device launches in a fixed order
+iteration (solvers/pd/kernels/anderson.py) and their buffers. All work is device launches in a fixed order
 (the safeguard's fallback a ``wp.capture_if`` branch), so a captured CUDA graph still holds the
 whole step."""
 
@@ -12,7 +12,7 @@ import numpy as np
 import warp as wp
 
 from frepd.physics.model import Model
-from frepd.precision import kernel_module
+from frepd.solvers.pd.kernels import load
 from frepd.solvers.pd.launches import RecordedLaunches
 
 # added to the unit diagonal of the scaled Gram matrix: it bounds θ where the differences are
@@ -31,9 +31,11 @@ class Anderson:
     def __init__(self, model: Model, launches: RecordedLaunches, window: int, relaxed: bool):
         t, dev = model.types, model.device
         self.model, self.launches, self.window, self.relaxed = model, launches, window, bool(relaxed)
-        self.kernels = kernel_module("anderson", model.precision)
-        self.step_kernels = kernel_module("global_step", model.precision)
-        block = self.kernels.REDUCTION_BLOCK
+        self.kernels = load("anderson", model.precision)
+        self.reductions = load("reductions", model.precision)
+        self.layout = load("layout", model.precision)
+        self.combine_kernels = load("combine", model.precision)
+        block = self.reductions.REDUCTION_BLOCK
         n = model.particle_count
         self.blocks_per_column = (n + block - 1) // block
         self.stride = self.blocks_per_column * block  # padded length of one product column
@@ -65,7 +67,7 @@ class Anderson:
 
     def _lanes(self) -> int:
         # threads per tile: a CUDA block shares the reduction; on the CPU one thread sums the tile
-        return self.kernels.REDUCTION_BLOCK if self.model.device.is_cuda else 1
+        return self.reductions.REDUCTION_BLOCK if self.model.device.is_cuda else 1
 
     def _keep_energies(self, constraint_energy: wp.array, vertex_energy: wp.array, always: bool) -> None:
         threads = self.constraint_stride + self.model.particle_count
@@ -86,14 +88,15 @@ class Anderson:
         safeguard. ``sched``: the step's schedule (γ; an iteration the divergence guard sent back to
         the best iterate restarts the history)."""
         a, m, lanes = self.kernels, self.model, self._lanes()
-        hold = int(self.step_kernels.SCHED_HOLD)
+        hold = int(self.layout.SCHED_HOLD)
         self.launches.launch("anderson differences", a.differences, self.stride,
                              inputs=[x, g_x, increment, m.pinned, contact_state, sched, hold, int(self.relaxed),
                                      self.state, self.window, self.stride],
                              outputs=[self.f_previous, self.move_previous, self.x_previous, self.g_plain, self.df,
                                       self.dg, self.products])
-        self.launches.launch("anderson sums", a.column_sums, (2 * self.window * self.blocks_per_column, lanes),
-                             block_dim=lanes, inputs=[self.products, self.blocks_per_column, self.column_stride],
+        self.launches.launch("anderson sums", self.reductions.column_sums,
+                             (2 * self.window * self.blocks_per_column, lanes), block_dim=lanes,
+                             inputs=[self.products, self.blocks_per_column, self.column_stride],
                              outputs=[self.partials])
         self.launches.launch("anderson solve", a.solve, (1, lanes), block_dim=lanes,
                              inputs=[self.partials, self.column_stride, self.window, sched, hold,
@@ -114,7 +117,8 @@ class Anderson:
         self.launches.launch("anderson change", a.energy_change, self.change.shape[0],
                              inputs=[constraint_energy, vertex_energy, self.accepted_constraint,
                                      self.accepted_vertex, self.constraint_stride], outputs=[self.change])
-        self.launches.launch("anderson change sums", a.column_sums, (self.change_blocks, lanes), block_dim=lanes,
+        self.launches.launch("anderson change sums", self.reductions.column_sums, (self.change_blocks, lanes),
+                             block_dim=lanes,
                              inputs=[self.change, self.change_blocks, self.change_partials.shape[0]],
                              outputs=[self.change_partials])
         self.launches.launch("anderson accept", a.accept, (1, lanes), block_dim=lanes,
@@ -122,7 +126,7 @@ class Anderson:
         self._keep_energies(constraint_energy, vertex_energy, False)
 
         def plain() -> None:
-            self.launches.launch("anderson plain", self.step_kernels.copy_vec3, self.model.particle_count,
+            self.launches.launch("anderson plain", self.combine_kernels.copy_vec3, self.model.particle_count,
                                  inputs=[self.g_plain], outputs=[q])
             evaluate(q)
             self._keep_energies(constraint_energy, vertex_energy, True)

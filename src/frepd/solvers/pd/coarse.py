@@ -1,4 +1,4 @@
-"""The affine coarse-space correction of the Jacobi-type global steps (kernels/coarse.py): per
+"""The affine coarse-space correction of the Jacobi-type global steps (solvers/pd/kernels/coarse.py): per
 connected object, the iterate moves by the Galerkin solution of the global step over the object's
 12 affine modes, which Jacobi-type iterations converge only over many element rings."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import warp as wp
 
 from frepd.physics.model import Model
-from frepd.precision import kernel_module
+from frepd.solvers.pd.kernels import load
 from frepd.solvers.pd.launches import RecordedLaunches
 
 
@@ -19,7 +19,7 @@ class CoarseCorrection:
     def __init__(self, model: Model, launches: RecordedLaunches):
         self.model = model
         self.launches = launches
-        self.kernels = kernel_module("coarse", model.precision)
+        self.kernels = load("coarse", model.precision)
         self._version: int | None = None
 
     def prepare(self) -> None:

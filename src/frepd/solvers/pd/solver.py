@@ -4,6 +4,7 @@ iterate kept, and the step's statistics read back in one small transfer."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -13,18 +14,18 @@ import warp as wp
 
 from frepd.errors import FrepdInputError
 from frepd.physics.model import Control, Model, State
-from frepd.precision import kernel_module
 from frepd.solvers import parameters as params
 from frepd.solvers.pd import options, tuning_cache
 from frepd.solvers.pd.anderson import Anderson
 from frepd.solvers.pd.coarse import CoarseCorrection
+from frepd.solvers.pd.kernels import load, step_kernels
 from frepd.solvers.pd.launches import GraphCache, RecordedLaunches
 from frepd.solvers.pd.local_step import LocalStep
+from frepd.solvers.pd.options import SolverOptions
 from frepd.solvers.pd.stats import StepStats
 from frepd.solvers.pd.steps import GLOBAL_STEPS, GlobalStep
-from frepd.solvers.pd.tuning import Tuning, probe_cost, tune
+from frepd.solvers.pd.tuning import Tuning, probe_cost, tune, tuning_inputs
 
-METHODS = tuple(GLOBAL_STEPS)
 CONVERGED_RATIO = 1e-2  # relative gradient norm that counts as converged when no tolerance is set
 MAX_RESTARTS = 32
 # "ended above its best" (and a rise the guard counts) must exceed this fraction of the objective
@@ -78,7 +79,7 @@ class _Buffers:
     def __init__(self, model: Model, history_capacity: int):
         t, dev = model.types, model.device
         n, nc = model.particle_count, max(model.constraint_count, 1)
-        block = kernel_module("global_step", model.precision).REDUCTION_BLOCK
+        block = load("reductions", model.precision).REDUCTION_BLOCK
 
         def zeros(count, dtype):
             return wp.zeros(count, dtype=dtype, device=dev)
@@ -91,8 +92,8 @@ class _Buffers:
         self.component_lift = zeros(n, wp.int32)
         self.slots, self.constraint_energy = zeros(max(model.slot_count, 1), t.Vec3), zeros(nc, t.Real)
         self.vertex_energy, self.residual_sq = zeros(n, t.Real), zeros(n, t.Real)
-        g = kernel_module("global_step", model.precision)
-        self.contacts = g.Contacts()
+        g = step_kernels(model.precision)
+        self.contacts = g.layout.Contacts()
         self.contacts.state, self.contacts.target = zeros(n, wp.int32), zeros(n, t.Vec3)
         self.contacts.normal, self.contacts.force = zeros(n, t.Vec3), zeros(n, t.Vec3)
         self.contacts.friction = zeros(n, t.Real)
@@ -103,8 +104,8 @@ class _Buffers:
         self.history_capacity = history_capacity
         self.energy_history = zeros(history_capacity, t.Real)
         self.gradient_history = zeros(history_capacity, t.Real)
-        self.sched = zeros(g.SCHED_SIZE, t.Real)
-        self.params = zeros(g.PARAM_SIZE, t.Real)
+        self.sched = zeros(g.layout.SCHED_SIZE, t.Real)
+        self.params = zeros(g.layout.PARAM_SIZE, t.Real)
         self.running = zeros(1, wp.int32)
 
 
@@ -150,34 +151,17 @@ class PDSolver:
     modes it must see in the differences of the map's values are below the float32 rounding of
     the local step, so use float64 (or ``direct``) with AA for tighter tolerances."""
 
-    def __init__(self, model: Model, method: str = "chebyshev", iterations: int = 64, *,
-                 rho="auto", gamma="auto", delay: int = 10, guard: bool = True, guard_window: int = 12,
-                 cg_iterations: int = 10, tune_iterations: int | None = None, use_graph: bool = True,
-                 check_every: int = 8, tolerance: float | None = None, max_iterations: int | None = None,
-                 history: bool = False, coarse: bool = True, anderson: int = 0):
-        if method not in GLOBAL_STEPS:
-            raise FrepdInputError(f"unknown global step '{method}'; choose one of {', '.join(METHODS)}")
+    def __init__(self, model: Model, options: SolverOptions | str | None = None, iterations: int | None = None,
+                 **settings):
+        if isinstance(options, SolverOptions):
+            given = {"iterations": iterations, **settings} if iterations is not None else settings
+            options = dataclasses.replace(options, **given) if given else options
+        else:
+            options = SolverOptions.build(options, iterations, **settings)
         self.model = model
-        self.method = method
-        self.iterations = options.positive_int("iterations", iterations)
-        self.delay = options.positive_int("delay", delay, minimum=0)
-        self.guard = bool(guard)
-        self.guard_window = options.positive_int("guard_window", guard_window)
-        self.cg_iterations = options.positive_int("cg_iterations", cg_iterations)
-        self.check_every = options.positive_int("check_every", check_every)
-        self.tolerance = options.tolerance(tolerance)
-        self._max_iterations = None if max_iterations is None else options.positive_int(
-            "max_iterations", max_iterations)
-        self.tune_iterations = (max(self.iterations, 200) if tune_iterations is None
-                                else options.positive_int("tune_iterations", tune_iterations))
-        self.rho = options.parameter("rho", rho)
-        self.gamma = options.parameter("gamma", gamma)
-        self.history = bool(history)
-        self.coarse = bool(coarse)
-        self.use_graph = bool(use_graph)
-        self.global_step = GLOBAL_STEPS[method](self.cg_iterations)
-        self.kernels = kernel_module("global_step", model.precision)
-        self.contact_kernels = kernel_module("contact", model.precision)
+        self._options = options
+        self.global_step = options.step_type(options.cg_iterations)
+        self.kernels = step_kernels(model.precision)
         self._colliders = None  # the contact kernels' Colliders struct, built at first use
         self.launches = RecordedLaunches(model.device)
         self.coarse_correction = CoarseCorrection(model, self.launches)
@@ -186,27 +170,63 @@ class PDSolver:
         self._spectra: dict = {}
         self._probe_steps: dict[str, GlobalStep] = {}
         self._control: Control | None = None
+        self._shells = model.group("membrane") is not None
         self._squash_depth = SQUASH_LAYERS * _median_edge_length(model)
         self._weight = float(np.linalg.norm(model.masses) * np.linalg.norm(model.gravity))  # ‖(m_i g)‖, N
-        self._allocate(self._checks_needed(self.iterations, 1))
-        window = options.positive_int("anderson", anderson, minimum=0)
-        self.anderson = Anderson(model, self.launches, window, self.global_step.relaxed) if window else None
+        self._allocate(self._checks_needed(options.iterations, 1))
+        self.anderson = (Anderson(model, self.launches, options.anderson, self.global_step.relaxed)
+                         if options.anderson else None)
 
     # -- settings -------------------------------------------------------------------------
     @property
-    def max_iterations(self) -> int:
-        """Iteration limit of a step with a tolerance (``iterations`` unless given)."""
-        return self.iterations if self._max_iterations is None else self._max_iterations
+    def options(self) -> SolverOptions:
+        """The solver's settings (make a solver with other ones to change the method, the CG
+        iterations or Anderson's window)."""
+        return self._options
+
+    def _change(self, **changes) -> None:
+        self._options = dataclasses.replace(self._options, **changes)
+
+    @property
+    def method(self) -> str:
+        """The global step's name."""
+        return self._options.method
+
+    @property
+    def iterations(self) -> int:
+        """Iterations per step (the limit with a tolerance, unless max_iterations was given)."""
+        return self._options.iterations
+
+    @iterations.setter
+    def iterations(self, value: int) -> None:
+        self._change(iterations=value)
+
+    @property
+    def guard(self) -> bool:
+        """Whether the divergence guard is on."""
+        return self._options.guard
+
+    @guard.setter
+    def guard(self, value: bool) -> None:
+        self._change(guard=value)
+
+    @property
+    def use_graph(self) -> bool:
+        """Whether the loop runs as one captured graph."""
+        return self._options.use_graph
+
+    @use_graph.setter
+    def use_graph(self, value: bool) -> None:
+        self._change(use_graph=value)
 
     def set_parameters(self, rho="auto", gamma="auto") -> None:
         """Use these ρ / γ (numbers or "auto") from the next step on; forgets tuned values."""
-        self.rho = options.parameter("rho", rho)
-        self.gamma = options.parameter("gamma", gamma)
+        self._change(rho=rho, gamma=gamma)
         self._tunings.clear()
 
     def set_iterations(self, iterations: int) -> None:
         """Iterations per step (and the limit with a tolerance, unless max_iterations was given)."""
-        self.iterations = options.positive_int("iterations", iterations)
+        self._change(iterations=iterations)
 
     # -- buffers --------------------------------------------------------------------------
     def _checks_needed(self, iterations: int, check_every: int) -> int:
@@ -222,14 +242,14 @@ class PDSolver:
         """The contact kernels' arguments after the iterates."""
         m, b = self.model, self.buffers
         if self._colliders is None:  # the model's collider arrays: allocated once, poses set in place
-            self._colliders = self.contact_kernels.Colliders()
+            self._colliders = self.kernels.contact.Colliders()
             for name in ("kinds", "positions", "rotations", "sizes", "velocities", "frictions", "meshes"):
                 setattr(self._colliders, name, getattr(m, f"collider_{name}"))
         return [q_start, m.pinned, m.types.Real(dt), self._colliders, m.contact_offset, b.contacts]
 
     def _contact(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float) -> None:
         if self.model.collider_count:
-            self.launches.launch("contact", self.contact_kernels.resolve_contacts, self.model.particle_count,
+            self.launches.launch("contact", self.kernels.contact.resolve_contacts, self.model.particle_count,
                                  inputs=[q, q_previous, *self._contact_arguments(q_start, dt)], outputs=[])
 
     def _combine(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float, step: GlobalStep) -> None:
@@ -238,17 +258,17 @@ class PDSolver:
         m, b = self.model, self.buffers
         combine = [q_previous, q, b.jacobi_increment, b.best, b.sched, int(step.relaxed)]
         if m.collider_count:
-            self.launches.launch("combine and contact", self.contact_kernels.combine_and_resolve, m.particle_count,
+            self.launches.launch("combine and contact", self.kernels.contact.combine_and_resolve, m.particle_count,
                                  inputs=[*combine, *self._contact_arguments(q_start, dt)], outputs=[])
         else:
-            self.launches.launch("combine", self.kernels.combine, m.particle_count, inputs=combine, outputs=[])
+            self.launches.launch("combine", self.kernels.combine.combine, m.particle_count, inputs=combine, outputs=[])
 
     def _evaluate(self, q: wp.array, q_start: wp.array, control: Control, dt: float) -> None:
         """Local step and residual at iterate q: residual (the reduced steps' right-hand side), Jacobi
         increment, energy terms."""
         m, b = self.model, self.buffers
         self.local_step.run(q, control)
-        self.launches.launch("residual", self.kernels.residual, m.particle_count,
+        self.launches.launch("residual", self.kernels.residual.residual, m.particle_count,
                              inputs=[q, b.prediction, q_start, m.mass, m.types.Real(1.0 / (dt * dt)),
                                      m.types.Real(dt), m.pinned, control.pin_targets, b.contacts,
                                      m.collider_velocities, m.inc_offsets, m.inc_slot, b.slots, m.diagonal],
@@ -257,14 +277,14 @@ class PDSolver:
     def _lanes(self) -> int:
         # threads per tile: a CUDA block shares the reduction; on the CPU one thread sums the tile
         # (more would each walk it)
-        return self.kernels.REDUCTION_BLOCK if self.model.device.is_cuda else 1
+        return self.kernels.reductions.REDUCTION_BLOCK if self.model.device.is_cuda else 1
 
     def _reduce(self) -> None:
         """Block partials of the latest evaluation's objective and squared gradient norm."""
         g, b, lanes = self.kernels, self.buffers, self._lanes()
-        self.launches.launch("constraint sums", g.block_sums, (b.constraint_blocks, lanes), block_dim=lanes,
+        self.launches.launch("constraint sums", g.reductions.block_sums, (b.constraint_blocks, lanes), block_dim=lanes,
                              inputs=[b.constraint_energy, 0], outputs=[b.energy_partials])
-        self.launches.launch("vertex sums", g.block_sums_pair, (b.vertex_blocks, lanes), block_dim=lanes,
+        self.launches.launch("vertex sums", g.reductions.block_sums_pair, (b.vertex_blocks, lanes), block_dim=lanes,
                              inputs=[b.vertex_energy, b.residual_sq, b.constraint_blocks],
                              outputs=[b.energy_partials, b.residual_partials])
 
@@ -272,7 +292,7 @@ class PDSolver:
         """sched[slot] = objective of the latest evaluation."""
         b, lanes = self.buffers, self._lanes()
         self._reduce()
-        self.launches.launch("objective", self.kernels.energy_total, (1, lanes), block_dim=lanes,
+        self.launches.launch("objective", self.kernels.reductions.energy_total, (1, lanes), block_dim=lanes,
                              inputs=[b.energy_partials, slot], outputs=[b.sched])
 
     def _first_iterate(self, state_in: State, control: Control, dt: float) -> None:
@@ -284,19 +304,19 @@ class PDSolver:
         cur, prev = b.iterates
         if m.collider_count and any(m.gravity):
             self._evaluate(cur, state_in.q, control, dt)
-            self._objective_into(g.SCHED_PREDICTION_ENERGY)
+            self._objective_into(g.layout.SCHED_PREDICTION_ENERGY)
             gap = m.types.Real(RESTING_GAP * dt * dt * float(np.linalg.norm(m.gravity)))
-            self.launches.launch("held shift", g.held_shift, m.component_count,
+            self.launches.launch("held shift", g.first_iterate.held_shift, m.component_count,
                                  inputs=[m.component_offsets, m.component_vertices, b.prediction, state_in.q,
                                          b.contacts, cur, m.types.Vec3(*(np.asarray(m.gravity) * dt * dt)), gap],
                                  outputs=[b.component_shift, b.component_lift])
-            self.launches.launch("shifted start", g.shifted_start, m.particle_count,
+            self.launches.launch("shifted start", g.first_iterate.shifted_start, m.particle_count,
                                  inputs=[b.prediction, m.pinned, b.contacts, m.vertex_component, b.component_shift,
                                          b.component_lift, m.types.Real(self._squash_depth), cur],
                                  outputs=[b.shifted_start])
             self._evaluate(b.shifted_start, state_in.q, control, dt)
-            self._objective_into(g.SCHED_SHIFTED_ENERGY)
-            self.launches.launch("pick start", g.pick_start, m.particle_count,
+            self._objective_into(g.layout.SCHED_SHIFTED_ENERGY)
+            self.launches.launch("pick start", g.first_iterate.pick_start, m.particle_count,
                                  inputs=[b.shifted_start, b.sched, b.contacts], outputs=[cur, prev])
         self._evaluate(cur, state_in.q, control, dt)
 
@@ -304,10 +324,10 @@ class PDSolver:
         """Convergence check of iterate q (block reductions, guard, best iterate, stop test)."""
         g, b, n, lanes = self.kernels, self.buffers, self.model.particle_count, self._lanes()
         self._reduce()
-        self.launches.launch("check", g.check, (1, lanes), block_dim=lanes,
+        self.launches.launch("check", g.convergence.check, (1, lanes), block_dim=lanes,
                              inputs=[b.energy_partials, b.residual_partials, b.params],
                              outputs=[b.sched, b.energy_history, b.gradient_history, b.running])
-        self.launches.launch("keep best", g.keep_best, n, inputs=[q, b.sched], outputs=[b.best])
+        self.launches.launch("keep best", g.convergence.keep_best, n, inputs=[q, b.sched], outputs=[b.best])
 
     # -- the loop -------------------------------------------------------------------------
     def _loop(self, state_in: State, state_out: State, control: Control, dt: float, run: _Run,
@@ -327,8 +347,8 @@ class PDSolver:
                 self.coarse_correction.apply(cur, b.jacobi_increment, b.contacts.state, dt)
             # Anderson mixes the plain iterates in place of the Chebyshev weights (kernels/anderson.py)
             chebyshev = step.chebyshev and anderson is None
-            self.launches.launch("schedule", g.chebyshev_schedule, 1, inputs=[self.delay, int(chebyshev)],
-                                 outputs=[b.sched])
+            self.launches.launch("schedule", g.combine.chebyshev_schedule, 1,
+                                 inputs=[self._options.delay, int(chebyshev)], outputs=[b.sched])
             step.solve(b.rhs, b.jacobi_increment, b.contacts.state)
             self._combine(cur, prev, state_in.q, dt, step)
             cur, prev = prev, cur
@@ -343,12 +363,12 @@ class PDSolver:
                 timers["global"] += t1 - t0
                 timers["local"] += clock() - t1
 
-        wp.launch(g.predict, m.particle_count, device=m.device,
+        wp.launch(g.prediction.predict, m.particle_count, device=m.device,
                   inputs=[state_in.q, state_in.v, m.pinned, control.pin_targets, m.types.Vec3(*m.gravity),
                           m.types.Real(dt)],
                   outputs=[b.prediction, cur, prev, b.contacts.state])
         self._contact(cur, prev, state_in.q, dt)
-        wp.launch(g.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
+        wp.launch(g.prediction.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
         self._first_iterate(state_in, control, dt)
         self._check(cur)
         if anderson is not None:
@@ -367,17 +387,17 @@ class PDSolver:
                     iteration()
                 self._check(cur)
                 if (cur, prev) != start:  # odd count: swap contents so the buffers keep their roles
-                    wp.launch(g.swap, m.particle_count, device=m.device, inputs=[cur, prev])
+                    wp.launch(g.combine.swap, m.particle_count, device=m.device, inputs=[cur, prev])
                     cur, prev = start
 
             wp.capture_while(b.running, body)
-        wp.launch(g.finish_step, m.particle_count, device=m.device,
+        wp.launch(g.finish.finish_step, m.particle_count, device=m.device,
                   inputs=[state_in.q, cur, b.best, b.params, b.sched,
                           m.types.Real(math.exp(-m.damping * dt)), m.types.Real(1.0 / dt)],
                   outputs=[state_out.q, state_out.v])
 
     def _run(self, state_in: State, state_out: State, control: Control, dt: float, run: _Run) -> StepStats:
-        m, g, b = self.model, self.kernels, self.buffers
+        m, g, b = self.model, self.kernels.layout, self.buffers
         checks = self._checks_needed(run.iterations, run.check_every)
         if checks > b.history_capacity:
             self._allocate(checks)
@@ -385,7 +405,7 @@ class PDSolver:
         run.step.prepare(m, dt)  # factorise outside the timed region
         if run.coarse:
             self.coarse_correction.prepare()
-        window = -(-self.guard_window // run.check_every)
+        window = -(-self._options.guard_window // run.check_every)
         back = -(-GUARD_BACK // run.check_every)
         floor = SLACK if m.collider_count else LATE_RISE_FLOOR
         limit = run.iterations if run.tolerance is None else checks * run.check_every - run.check_every
@@ -426,7 +446,7 @@ class PDSolver:
         return stats
 
     def _statistics(self, sched: np.ndarray, run: _Run, total_ms: float, timers: dict | None) -> StepStats:
-        g = self.kernels
+        g = self.kernels.layout
         iterations = int(sched[g.SCHED_ITERATION])
         fell_back = bool(sched[g.SCHED_FELL_BACK])
         energy = sched[g.SCHED_BEST_ENERGY] if fell_back else sched[g.SCHED_ENERGY]
@@ -474,15 +494,15 @@ class PDSolver:
             raise FrepdInputError("state_in and state_out must be different State objects")
         control = control if control is not None else self._default_control()
         rho, gamma = self.parameters(dt)
-        limit = self.iterations if self.tolerance is None else self.max_iterations
-        run = _Run(self.global_step, rho, gamma, limit, self.check_every, self.tolerance, self.guard,
-                   self.history, self.use_graph and self.global_step.capturable, self._coarse_for(self.global_step))
+        o = self._options
+        run = _Run(self.global_step, rho, gamma, o.iteration_limit, o.check_every, o.tolerance, o.guard,
+                   o.history, o.use_graph and self.global_step.capturable, self._coarse_for(self.global_step))
         return self._run(state_in, state_out, control, dt, run)
 
     def _coarse_for(self, step: GlobalStep) -> bool:
         """Whether steps of this global step take the coarse correction (the Jacobi-type ones;
         the reduced steps solve the global step exactly or by CG already; not yet for shells)."""
-        return self.coarse and not step.reduced and self.model.group("membrane") is None
+        return self._options.coarse_for(step, self._shells)
 
     def _default_control(self) -> Control:
         if self._control is None:
@@ -513,40 +533,27 @@ class PDSolver:
         """The Tuning behind :meth:`parameters` (rule, spectrum, candidates, scores, time, and
         whether it was read from the disk cache)."""
         dt = options.time_step(dt)
-        budget = self.iterations if self.tolerance is None else self.max_iterations
-        kind = self._tuning_kind()
-        key = (self.model.version, dt, self.method, kind, budget, self.delay, self.guard, self.guard_window,
-               self.check_every, self.tune_iterations, self.rho, self.gamma, self.coarse)
+        o = self._options
+        settings = tuning_inputs(o, dt, self._shells)
+        key = (self.model.version, tuple(sorted(settings.items())))
         if key not in self._tunings:
             self._tunings = {k: v for k, v in self._tunings.items() if k[0] == self.model.version}
-            settings = {"dt": dt, "method": self.method, "kind": kind, "budget": budget, "delay": self.delay,
-                        "guard": self.guard, "guard_window": self.guard_window, "check_every": self.check_every,
-                        "tune_iterations": self.tune_iterations, "cg_iterations": self.cg_iterations,
-                        "rho": self.rho, "gamma": self.gamma, "coarse": self._coarse_for(self.global_step)}
-            probe_work = probe_cost(self.model.constraint_count, self.tune_iterations)
+            probe_work = probe_cost(self.model.constraint_count, o.probe_iterations)
             tuning = tuning_cache.cached(self.model, settings, lambda: tune(
-                kind, lambda r, g, name: self._probe(dt, r, g, name), lambda: self.spectrum(dt),
-                self.rho, self.gamma, budget, probe_work, self.model.collider_count > 0))
+                o.tuning_kind, lambda r, g, name: self._probe(dt, r, g, name), lambda: self.spectrum(dt),
+                o.rho, o.gamma, o.iteration_limit, probe_work, self.model.collider_count > 0))
             if tuning.spectrum is not None:  # a cached tuning spares the Lanczos run too
                 self._spectra.setdefault((self.model.version, dt), tuple(tuning.spectrum))
             self._tunings[key] = tuning
         return self._tunings[key]
 
-    def _tuning_kind(self) -> str:
-        """The global step's tuning kind; with Anderson in place of the Chebyshev weights only γ
-        matters (ρ = 0: "jacobi" instead of "spectrum", "none" instead of "direct")."""
-        kind = self.global_step.tuning
-        if self.anderson is not None and self.global_step.chebyshev:
-            kind = {"spectrum": "jacobi", "direct": "none"}.get(kind, kind)
-        return kind
-
     def _probe(self, dt: float, rho: float, gamma: float, method: str) -> tuple[np.ndarray, np.ndarray]:
         """One step from the probe deformation, every iterate checked: (energy, gradient) histories."""
         m = self.model
         if method not in self._probe_steps:
-            self._probe_steps[method] = GLOBAL_STEPS[method](self.cg_iterations)
+            self._probe_steps[method] = GLOBAL_STEPS[method](self._options.cg_iterations)
         probe_step = self._probe_steps[method]
-        run = _Run(probe_step, rho, gamma, self.tune_iterations, 1, None, False, True, False,
+        run = _Run(probe_step, rho, gamma, self._options.probe_iterations, 1, None, False, True, False,
                    self._coarse_for(probe_step))
         stats = self._run(m.state(params.probe_positions(m.rest_positions)), m.state(), m.control(), dt, run)
         return np.asarray(stats.energy), np.asarray(stats.gradient_norm)

@@ -18,10 +18,14 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from frepd.solvers import parameters as params
+
+if TYPE_CHECKING:
+    from frepd.solvers.pd.options import SolverOptions
 
 # probe(rho, gamma, method) -> (energy history, gradient-norm history) of one probe step
 Probe = Callable[[float, float, str], tuple[np.ndarray, np.ndarray]]
@@ -115,6 +119,27 @@ def spectral_rho(rho_lin: float) -> float:
     than the linear one; measured best on soft boxes: 1 − ρ = 1.4–1.7 (1 − ρ_lin))."""
     gap = max(1.0 - rho_lin, 0.0)
     return min(1.0 - SPECTRAL_SCALE * gap**SPECTRAL_POWER, 1.0 - math.sqrt(2.0) * gap)
+
+
+def tuning_inputs(options: SolverOptions, dt: float, shells: bool) -> dict:
+    """The settings a tuning of a solver with ``options`` reads, for steps of ``dt`` s on a model
+    with (``shells``) or without shells: the key, with the model, of the solver's in-memory and
+    on-disk caches of tuned (ρ, γ). JSON values; a setting :func:`tune` does not read for this
+    kind is left out, so changing it keeps the cached tuning."""
+    kind = options.tuning_kind
+    inputs = {"dt": dt, "kind": kind}
+    if kind == "none":
+        return inputs
+    if kind != "direct":  # the direct steps take γ = 1
+        inputs["gamma"] = options.gamma
+    if kind == "jacobi":  # ρ = 0
+        return inputs
+    inputs["rho"] = options.rho
+    if options.rho == "auto":  # probe runs
+        inputs.update(budget=options.iteration_limit, delay=options.delay, probe_iterations=options.probe_iterations)
+        if kind == "spectrum":  # its probes are Chebyshev steps; the direct ones take no coarse correction
+            inputs["coarse"] = options.coarse and not shells
+    return inputs
 
 
 def tune(kind: str, probe: Probe, spectrum: Callable[[], tuple[float, float]], rho, gamma,

@@ -25,10 +25,12 @@ Jacobi step: 1128 of 2047 accelerated iterates rejected), the sum of small chang
 
 import warp as wp
 
-from frepd.precision import kernel_module, precision_of, scalar_types
+from frepd.precision import precision_of, scalar_types
+from frepd.solvers.pd.kernels import load
 
 T = scalar_types(__name__)
-global_step = kernel_module("global_step", precision_of(__name__))
+combine = load("combine", precision_of(__name__))
+reductions = load("reductions", precision_of(__name__))
 Real, Vec3 = T.Real, T.Vec3
 
 # Layout of the per-step status array ``state``.
@@ -40,8 +42,6 @@ STATE_MIXED = wp.constant(4)  # this iteration's iterate is accelerated (θ may 
 STATE_REJECTIONS = wp.constant(5)  # accelerated iterates the safeguard replaced, this step
 STATE_ACCEPTANCES = wp.constant(6)  # accelerated iterates accepted, this step
 STATE_SIZE = 7
-
-REDUCTION_BLOCK = 256  # entries per block of the tile reductions
 
 
 @wp.kernel
@@ -155,7 +155,7 @@ def differences(
     if i < n:
         move = g_x[i] - x[i]  # held: wherever the pin or the contact put it
         if pinned[i] == 0 and contact_state[i] <= 0:
-            move = increment[i] * global_step.step_scale(sched, relax)
+            move = increment[i] * combine.step_scale(sched, relax)
             f = move
         if have:
             df[col, i] = f - f_previous[i]
@@ -175,16 +175,83 @@ def differences(
         products[(window + j) * stride + i] = right
 
 
-@wp.kernel
-def column_sums(values: wp.array(dtype=Real), blocks_per_column: int, column_stride: int,
-                out: wp.array(dtype=Real)):
-    """Block partials of each product column: column c of ``values`` (blocks_per_column blocks of
-    REDUCTION_BLOCK entries) sums block by block into out[c·column_stride + b], by tile
-    reductions in a fixed order (deterministic). Entries past blocks_per_column stay zero."""
-    b, lane = wp.tid()
-    c = b // blocks_per_column
-    tile = wp.tile_load(values, shape=REDUCTION_BLOCK, offset=b * REDUCTION_BLOCK)
-    wp.tile_store(out, wp.tile_sum(tile), offset=c * column_stride + b - c * blocks_per_column)
+@wp.func
+def push_column(sums: wp.array(dtype=Real), window: int, hold: bool, state: wp.array(dtype=Real),
+                gram: wp.array(dtype=Real)):
+    """Write the new column's Gram row (sums[0:m]) into the Gram matrix ΔFᵀΔF (m×m, row-major) and
+    advance the ring (the history restarts after a return to the best iterate); returns the
+    columns in use."""
+    have = history_continues(state, hold)
+    columns = 0
+    if have:
+        col = int(state[STATE_NEXT])
+        columns = wp.min(int(state[STATE_COLUMNS]) + 1, window)
+        for j in range(columns):
+            gram[col * window + j] = sums[j]
+            gram[j * window + col] = sums[j]
+        state[STATE_NEXT] = Real((col + 1) % window)
+    else:
+        state[STATE_NEXT] = Real(0.0)
+    state[STATE_COLUMNS] = Real(columns)
+    state[STATE_HAVE_PREVIOUS] = Real(0.0)
+    if not hold:
+        state[STATE_HAVE_PREVIOUS] = Real(1.0)
+    return columns
+
+
+@wp.func
+def factorize(columns: int, window: int, regularization: Real, sums: wp.array(dtype=Real),
+              gram: wp.array(dtype=Real), factor: wp.array(dtype=Real)):
+    """The scales s_j = 1/‖ΔF_j‖ (over the consumed Gram row in sums[0:m]) and the Cholesky factor
+    L (lower, row-major) of the scaled, regularised Gram matrix S ΔFᵀΔF S + regularization·I;
+    False when a pivot is not positive."""
+    ok = columns > 0
+    for j in range(columns):
+        d = gram[j * window + j]
+        if d > Real(0.0):
+            sums[j] = Real(1.0) / wp.sqrt(d)
+        else:
+            ok = False
+    for j in range(columns):
+        if ok:
+            s = Real(1.0) + regularization
+            for k in range(j):
+                s -= factor[j * window + k] * factor[j * window + k]
+            if s > Real(0.0) and wp.isfinite(s):
+                pivot = wp.sqrt(s)
+                factor[j * window + j] = pivot
+                for i in range(j + 1, columns):
+                    t = gram[i * window + j] * sums[i] * sums[j]
+                    for k in range(j):
+                        t -= factor[i * window + k] * factor[j * window + k]
+                    factor[i * window + j] = t / pivot
+            else:
+                ok = False
+    return ok
+
+
+@wp.func
+def substitute(columns: int, window: int, sums: wp.array(dtype=Real), factor: wp.array(dtype=Real),
+               theta: wp.array(dtype=Real)):
+    """θ = S z from forward (L y = S ΔFᵀF) and back (Lᵀ z = y) substitution; False when θ is not
+    finite."""
+    for j in range(columns):
+        t = sums[window + j] * sums[j]
+        for k in range(j):
+            t -= factor[j * window + k] * theta[k]
+        theta[j] = t / factor[j * window + j]
+    for jj in range(columns):
+        j = columns - 1 - jj
+        t = theta[j]
+        for k in range(j + 1, columns):
+            t -= factor[k * window + j] * theta[k]
+        theta[j] = t / factor[j * window + j]
+    ok = True
+    for j in range(columns):
+        theta[j] = theta[j] * sums[j]
+        if not wp.isfinite(theta[j]):
+            ok = False
+    return ok
 
 
 @wp.kernel
@@ -202,75 +269,20 @@ def solve(
     theta: wp.array(dtype=Real),
 ):
     """Sum the block partials of the 2m products (fixed order), update the Gram matrix ΔFᵀΔF
-    (m×m, row-major) with the new column, and solve for θ: with s_j = 1/‖ΔF_j‖ the scaled normal
-    equations (S ΔFᵀΔF S + regularization·I) S⁻¹θ = S ΔFᵀF_k by Cholesky (one thread). θ = 0 and
-    the iterate stays plain when a pivot is not positive or θ is not finite. Advances the ring."""
+    with the new column, and solve for θ: with s_j = 1/‖ΔF_j‖ the scaled normal equations
+    (S ΔFᵀΔF S + regularization·I) S⁻¹θ = S ΔFᵀF_k by Cholesky (one thread). θ = 0 and the
+    iterate stays plain when a pivot is not positive or θ is not finite. Advances the ring."""
     block, lane = wp.tid()
     for c in range(2 * window):
-        acc = wp.tile_zeros(shape=1, dtype=Real)
-        for k in range(column_stride // REDUCTION_BLOCK):
-            acc += wp.tile_sum(wp.tile_load(partials, shape=REDUCTION_BLOCK,
-                                            offset=c * column_stride + k * REDUCTION_BLOCK))
+        acc = reductions.sum_of_blocks(partials, c * column_stride, column_stride // reductions.REDUCTION_BLOCK)
         if lane == 0:
             sums[c] = acc[0]
     if lane != 0:
         return
-    hold = sched[hold_slot] != Real(0.0)
-    have = history_continues(state, hold)
-    columns = 0
-    if have:
-        col = int(state[STATE_NEXT])
-        columns = wp.min(int(state[STATE_COLUMNS]) + 1, window)
-        for j in range(columns):
-            gram[col * window + j] = sums[j]
-            gram[j * window + col] = sums[j]
-        state[STATE_NEXT] = Real((col + 1) % window)
-    else:
-        state[STATE_NEXT] = Real(0.0)
-    state[STATE_COLUMNS] = Real(columns)
-    state[STATE_HAVE_PREVIOUS] = Real(0.0)
-    if not hold:
-        state[STATE_HAVE_PREVIOUS] = Real(1.0)
-    ok = columns > 0
-    # the scales 1/‖ΔF_j‖ overwrite the consumed Gram row in sums[0:m]
-    for j in range(columns):
-        d = gram[j * window + j]
-        if d > Real(0.0):
-            sums[j] = Real(1.0) / wp.sqrt(d)
-        else:
-            ok = False
-    # Cholesky factor L (lower, row-major) of the scaled, regularised Gram matrix
-    for j in range(columns):
-        if ok:
-            s = Real(1.0) + regularization
-            for k in range(j):
-                s -= factor[j * window + k] * factor[j * window + k]
-            if s > Real(0.0) and wp.isfinite(s):
-                pivot = wp.sqrt(s)
-                factor[j * window + j] = pivot
-                for i in range(j + 1, columns):
-                    t = gram[i * window + j] * sums[i] * sums[j]
-                    for k in range(j):
-                        t -= factor[i * window + k] * factor[j * window + k]
-                    factor[i * window + j] = t / pivot
-            else:
-                ok = False
-    # forward (L y = S ΔFᵀF) and back (Lᵀ z = y) substitution; θ = S z
-    for j in range(columns):
-        t = sums[window + j] * sums[j]
-        for k in range(j):
-            t -= factor[j * window + k] * theta[k]
-        theta[j] = t / factor[j * window + j]
-    for jj in range(columns):
-        j = columns - 1 - jj
-        t = theta[j]
-        for k in range(j + 1, columns):
-            t -= factor[k * window + j] * theta[k]
-        theta[j] = t / factor[j * window + j]
-    for j in range(columns):
-        theta[j] = theta[j] * sums[j]
-        if not wp.isfinite(theta[j]):
-            ok = False
+    columns = push_column(sums, window, sched[hold_slot] != Real(0.0), state, gram)
+    factored = factorize(columns, window, regularization, sums, gram, factor)
+    finite = substitute(columns, window, sums, factor, theta)
+    ok = factored and finite
     state[STATE_MIXED] = Real(0.0)
     if ok:
         state[STATE_MIXED] = Real(1.0)
@@ -308,9 +320,7 @@ def accept(partials: wp.array(dtype=Real), state: wp.array(dtype=Real), redo: wp
     not negative (or not finite) the iterate is replaced by the plain one (redo = 1; the solver
     evaluates it and keeps its terms) and the history restarts from it."""
     block, lane = wp.tid()
-    acc = wp.tile_zeros(shape=1, dtype=Real)
-    for k in range(partials.shape[0] // REDUCTION_BLOCK):
-        acc += wp.tile_sum(wp.tile_load(partials, shape=REDUCTION_BLOCK, offset=k * REDUCTION_BLOCK))
+    acc = reductions.sum_of_blocks(partials, 0, partials.shape[0] // reductions.REDUCTION_BLOCK)
     if lane != 0:
         return
     change = acc[0]

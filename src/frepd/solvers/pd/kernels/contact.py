@@ -3,23 +3,24 @@ vertex entering a collider moves to its surface (kept its ``contact_offset`` out
 shell's thickness, and the rest height of the free-form surface between the vertices) with
 velocity-level Coulomb friction, and is held on it while the collider pushes it, sliding when
 the tangential force leaves the friction cone (static and kinetic friction, relative to the
-collider's velocity; the friction disc itself is ``friction_point`` in the global_step module,
+collider's velocity; the friction disc itself is ``friction_point`` in the residual module,
 applied where the Jacobi increment is formed)."""
 
 import warp as wp
 
-from frepd.precision import kernel_module, precision_of, scalar_types
+from frepd.physics.colliders import ColliderKind
+from frepd.precision import precision_of, scalar_types
+from frepd.solvers.pd.kernels import load
 
 T = scalar_types(__name__)
-global_step = kernel_module("global_step", precision_of(__name__))
+combine = load("combine", precision_of(__name__))
 Real, Vec3, Mat33 = T.Real, T.Vec3, T.Mat33
-Contacts = global_step.Contacts
+Contacts = load("layout", precision_of(__name__)).Contacts
 
-PLANE = wp.constant(0)
-SPHERE = wp.constant(1)
-BOX = wp.constant(2)
-CAPSULE = wp.constant(3)
-MESH = wp.constant(4)
+PLANE = wp.constant(int(ColliderKind.PLANE))
+SPHERE = wp.constant(int(ColliderKind.SPHERE))
+BOX = wp.constant(int(ColliderKind.BOX))
+CAPSULE = wp.constant(int(ColliderKind.CAPSULE))
 
 
 @wp.struct
@@ -142,7 +143,7 @@ def resolve_contact(
     most μ·depth). The vertex is then held at that target: the direct and CG steps eliminate it
     like a pin (at its friction point) instead of pushing it back in.
 
-    A held vertex moves in the global steps to its ``friction_point`` (global_step module: the
+    A held vertex moves in the global steps to its ``friction_point`` (residual module: the
     friction disc applied to the Jacobi point of its tangential residual), accelerated by the
     combine like every vertex. Here it is released when the collider no longer pushes it (normal
     force λ = -r·n <= 0, r the residual at the last evaluation); otherwise it returns to the
@@ -150,7 +151,7 @@ def resolve_contact(
     momentum only. A vertex released in this step and touching again is only pushed out: its
     friction so far came from the force rule, and a second velocity-level impulse would count it
     twice.
-    ``contacts``: the vertex's contact (global_step.Contacts), updated here but for ``force``."""
+    ``contacts``: the vertex's contact (layout.Contacts), updated here but for ``force``."""
     if pinned[i] != 0:
         return
     if contacts.state[i] > 0:
@@ -220,9 +221,9 @@ def combine_and_resolve(
     contact_offset: wp.array(dtype=Real),
     contacts: Contacts,
 ):
-    """global_step.combine and then resolve_contact of the new iterate, in one pass over the
+    """combine.combine and then resolve_contact of the new iterate, in one pass over the
     vertices: both touch vertex i only. The combine writes q⁺ over q⁻; the contact acts on
     q⁺ with q as its previous iterate (the solver then swaps the two buffers' roles)."""
     i = wp.tid()
-    global_step.combine_vertex(i, q_previous, q, increment, best, sched, relax)
+    combine.combine_vertex(i, q_previous, q, increment, best, sched, relax)
     resolve_contact(i, q_previous, q, q_start, pinned, dt, colliders, contact_offset, contacts)
