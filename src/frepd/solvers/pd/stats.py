@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from frepd.solvers.pd.plan import CONVERGED_RATIO, SLACK, StepPlan
 
 
 @dataclass
@@ -43,3 +48,46 @@ class StepStats:
             d.pop("energy")
             d.pop("gradient_norm")
         return d
+
+
+def step_stats(sched: np.ndarray, layout, plan: StepPlan, method: str, weight: float, total_ms: float,
+               timers: dict | None) -> StepStats:
+    """The StepStats of a step of ``method`` from its ``sched`` array (read back; ``layout``: the
+    solver's layout kernels module), its plan, the weight ‖(m_i g)‖ (N), its time (ms) and the
+    local/global timers (s, None when not timed)."""
+    g = layout
+    iterations = int(sched[g.SCHED_ITERATION])
+    fell_back = bool(sched[g.SCHED_FELL_BACK])
+    energy = sched[g.SCHED_BEST_ENERGY] if fell_back else sched[g.SCHED_ENERGY]
+    gradient = sched[g.SCHED_BEST_GRADIENT] if fell_back else sched[g.SCHED_GRADIENT]
+    g0 = sched[g.SCHED_START_GRADIENT]
+    ratio = float(gradient / g0) if g0 > 0 else 0.0
+    scale = max(g0, weight)
+    settled = gradient <= (plan.tolerance or CONVERGED_RATIO) * scale if scale > 0 else True
+    reason, failed = None, False
+    if sched[g.SCHED_SANITIZED]:
+        reason = "non-finite positions or velocities were replaced by the start of the step (zero velocity)"
+        failed = True
+    elif fell_back:
+        # a broken iteration fails the step; one that only ran past its best iterate (a late
+        # divergence, a last iterate above the best) ends on that best iterate, unconverged
+        best = int(sched[g.SCHED_BEST_ITERATION])
+        if sched[g.SCHED_GAVE_UP]:
+            why, failed = f"the divergence guard gave up after {int(sched[g.SCHED_RESTARTS])} restarts", True
+        elif sched[g.SCHED_FIRST_NONFINITE] >= 0 and not math.isfinite(sched[g.SCHED_ENERGY]):
+            why = f"the objective became non-finite at iteration {int(sched[g.SCHED_FIRST_NONFINITE])}"
+            failed = True
+        elif sched[g.SCHED_RESTART_PENDING]:
+            why = "the objective was diverging when the iterations ran out"
+        else:
+            why = f"the objective ended at {sched[g.SCHED_ENERGY]:.6g} J, above the best by more than {SLACK:g}"
+        reason = f"{why}; kept the best iterate (iteration {best}, objective {energy:.6g} J)"
+    return StepStats(
+        method=method, iterations=iterations, objective=float(energy), gradient_ratio=ratio,
+        rho=float(sched[g.SCHED_RHO]), gamma=float(sched[g.SCHED_GAMMA]),
+        restarts=int(sched[g.SCHED_RESTARTS]),
+        local_ms=None if timers is None else 1e3 * timers["local"],
+        global_ms=None if timers is None else 1e3 * timers["global"],
+        total_ms=total_ms, converged=reason is None and bool(settled),
+        failed=failed, reason=reason,
+    )

@@ -246,7 +246,7 @@ def substitute(columns: int, window: int, sums: wp.array(dtype=Real), factor: wp
         for k in range(j + 1, columns):
             t -= factor[k * window + j] * theta[k]
         theta[j] = t / factor[j * window + j]
-    ok = True
+    ok = bool(True)
     for j in range(columns):
         theta[j] = theta[j] * sums[j]
         if not wp.isfinite(theta[j]):
