@@ -9,12 +9,14 @@ import numpy as np
 
 from frepd import reorder
 from frepd.errors import FrepdInputError
+from frepd.physics.colliders import ColliderKind
+from frepd.physics.constraints import AttachmentTrack, ConstraintGroup
+from frepd.physics.elements import hinge_coefficients, hinges_of, tet_coefficients, triangle_rest_frames
 from frepd.physics.materials import Material
-from frepd.physics.model import AttachmentTrack, ConstraintGroup, Model
+from frepd.physics.model import Model
 from frepd.precision import check_device, check_precision, init_warp
-from frepd.topology import boundary_faces, degenerate_triangles, tet_rest_frames
+from frepd.topology import boundary_faces, tet_rest_frames
 
-COLLIDER_KINDS = {"plane": 0, "sphere": 1, "box": 2, "capsule": 3, "mesh": 4}
 VERTEX_ORDERS = (*reorder.METHODS, "none")  # ModelBuilder.finalize's vertex_order choices
 
 
@@ -33,64 +35,6 @@ def _indices(name: str, elements, width: int, count: int) -> np.ndarray:
     if bad.size:
         raise FrepdInputError(f"{name} element {int(bad[0])} refers to a vertex outside [0, {count})")
     return e.astype(np.int64)
-
-
-def tet_coefficients(dm_inv: np.ndarray) -> np.ndarray:
-    """c_j of G = Σ_j x_j c_jᵀ for a tetrahedron: rows of Dm⁻¹, c_0 = -Σ rows. (M,4,3)."""
-    c = np.empty((len(dm_inv), 4, 3))
-    c[:, 1:] = dm_inv
-    c[:, 0] = -dm_inv.sum(axis=1)
-    return c
-
-
-def triangle_rest_frames(X: np.ndarray, tris: np.ndarray):
-    """Areas (M,) m² and Dm⁻¹ (M,2,2) of triangles in their own 2-D rest frames."""
-    e1 = X[tris[:, 1]] - X[tris[:, 0]]
-    e2 = X[tris[:, 2]] - X[tris[:, 0]]
-    n = np.cross(e1, e2)
-    area = 0.5 * np.linalg.norm(n, axis=1)
-    bad = degenerate_triangles(X, tris)
-    if bad.size:
-        raise FrepdInputError(
-            f"triangle {int(bad[0])} (vertices {tris[bad[0]].tolist()}) has zero area; remove degenerate faces"
-        )
-    u = e1 / np.linalg.norm(e1, axis=1, keepdims=True)
-    w = np.cross(n / (2 * area[:, None]), u)
-    Dm = np.stack(
-        [np.stack([(e1 * u).sum(1), (e2 * u).sum(1)], 1), np.stack([(e1 * w).sum(1), (e2 * w).sum(1)], 1)], 1
-    )
-    return area, np.linalg.inv(Dm)
-
-
-def _cot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a * b).sum(1) / np.maximum(np.linalg.norm(np.cross(a, b), axis=1), 1e-300)
-
-
-def hinges_of(tris: np.ndarray) -> np.ndarray:
-    """Interior edges as hinges (e0, e1, opposite in face A, opposite in face B), (H,4)."""
-    edges = {}
-    hinges = []
-    for f, tri in enumerate(tris):
-        for k in range(3):
-            a, b, o = int(tri[k]), int(tri[(k + 1) % 3]), int(tri[(k + 2) % 3])
-            key = (min(a, b), max(a, b))
-            if key in edges:
-                other_face, other_opposite = edges.pop(key)
-                hinges.append((a, b, o, other_opposite))
-            else:
-                edges[key] = (f, o)
-    return np.asarray(hinges, dtype=np.int64).reshape(-1, 4)
-
-
-def hinge_coefficients(X: np.ndarray, hinges: np.ndarray):
-    """Bergou et al. 2006 cotangent weights K (H,4) of the hinge curvature vector Σ K_j x_j,
-    and the hinge's two triangle areas summed (H,)."""
-    x0, x1, x2, x3 = (X[hinges[:, k]] for k in range(4))
-    e0, e1, e2, e3, e4 = x1 - x0, x2 - x0, x3 - x0, x2 - x1, x3 - x1
-    c01, c02, c03, c04 = _cot(e0, e1), _cot(e0, e2), _cot(-e0, e3), _cot(-e0, e4)
-    K = np.stack([c03 + c04, c01 + c02, -c01 - c03, -c02 - c04], axis=1)
-    areas = 0.5 * (np.linalg.norm(np.cross(e0, e1), axis=1) + np.linalg.norm(np.cross(e0, e2), axis=1))
-    return K, areas
 
 
 class ModelBuilder:
@@ -257,15 +201,16 @@ class ModelBuilder:
         return range(start, start + len(idx))
 
     # -- colliders ------------------------------------------------------------------------
-    def _add_collider(self, kind, position, rotation, size, friction, mesh_index=-1) -> None:
+    def _add_collider(self, kind: ColliderKind, position, rotation, size, friction, mesh_index=-1) -> None:
         if not np.isfinite(friction) or friction < 0:
             raise FrepdInputError(f"collider friction must be a finite number >= 0, got {friction!r}")
         rot = np.eye(3) if rotation is None else np.asarray(rotation, np.float64).reshape(3, 3)
         if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
             raise FrepdInputError("collider rotation must be a proper rotation matrix")
         c = self.colliders
-        c["kinds"].append(COLLIDER_KINDS[kind])
-        c["positions"].append(_finite(f"{kind} position", np.asarray(position, np.float64).reshape(1, 3))[0])
+        c["kinds"].append(int(kind))
+        where = np.asarray(position, np.float64).reshape(1, 3)
+        c["positions"].append(_finite(f"{kind.name.lower()} position", where)[0])
         c["rotations"].append(rot)
         c["sizes"].append(np.asarray(size, np.float64))
         c["frictions"].append(float(friction))
@@ -277,23 +222,23 @@ class ModelBuilder:
         if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) == 0:
             raise FrepdInputError("ground normal must be a non-zero 3-vector")
         n = n / np.linalg.norm(n)
-        self._add_collider("plane", n * height, None, n, friction)
+        self._add_collider(ColliderKind.PLANE, n * height, None, n, friction)
 
     def add_sphere(self, center, radius: float, friction: float = 0.5) -> None:
         _require_positive("sphere radius", radius)
-        self._add_collider("sphere", center, None, (radius, 0, 0), friction)
+        self._add_collider(ColliderKind.SPHERE, center, None, (radius, 0, 0), friction)
 
     def add_box(self, center, half_extents, rotation=None, friction: float = 0.5) -> None:
         h = np.asarray(half_extents, np.float64)
         if h.shape != (3,) or not np.all(np.isfinite(h) & (h > 0)):
             raise FrepdInputError("box half_extents must be 3 positive numbers (m)")
-        self._add_collider("box", center, rotation, h, friction)
+        self._add_collider(ColliderKind.BOX, center, rotation, h, friction)
 
     def add_capsule(self, center, radius: float, half_height: float, rotation=None, friction: float = 0.5) -> None:
         """Capsule around the segment ±half_height along the local y axis."""
         _require_positive("capsule radius", radius)
         _require_positive("capsule half_height", half_height)
-        self._add_collider("capsule", center, rotation, (radius, half_height, 0), friction)
+        self._add_collider(ColliderKind.CAPSULE, center, rotation, (radius, half_height, 0), friction)
 
     def add_mesh_collider(self, vertices, faces, friction: float = 0.5, query_radius: float = 1.0) -> None:
         """Static closed triangle mesh (world space, m); vertices within query_radius are tested."""
@@ -301,7 +246,7 @@ class ModelBuilder:
         F = _indices("mesh collider triangle", faces, 3, len(V))
         _require_positive("mesh collider query_radius", query_radius)
         self.colliders["meshes"].append((V, F))
-        self._add_collider("mesh", (0, 0, 0), None, (query_radius, 0, 0), friction,
+        self._add_collider(ColliderKind.MESH, (0, 0, 0), None, (query_radius, 0, 0), friction,
                            mesh_index=len(self.colliders["meshes"]) - 1)
 
     # -- finalize -------------------------------------------------------------------------

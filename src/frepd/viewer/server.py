@@ -9,7 +9,6 @@ commands."""
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import io
 import socket
 import threading
@@ -18,24 +17,20 @@ from dataclasses import dataclass
 
 import numpy as np
 import viser
-import viser.transforms as vtf
 from viser._messages import RunJavascriptMessage
 
 from frepd.errors import FrepdInputError
-from frepd.physics.builder import COLLIDER_KINDS
-from frepd.solvers.pd import METHODS, PDSolver
+from frepd.viewer.colliders import add_collider_nodes, pose_collider_nodes
+from frepd.viewer.controls import build_controls
 from frepd.viewer.loop import SimulationLoop, SurfaceMesher, start_tessellation
 from frepd.viewer.normals import EXACT_NORMALS_JS, normals_node, surface_node
 from frepd.viewer.picking import first_hit
 
 SURFACE_COLOR = (214, 160, 110)
-COLLIDER_COLOR = (150, 165, 185)
 PIN_COLOR = (220, 40, 40)
 HANDLE_COLOR = (250, 200, 30)
 DISPLAY_HZ = 30.0  # default of the most mesh updates a second that go to the browser
 OVERLAY_HZ = 4.0
-ELASTIC_KINDS = ("strain", "volume", "membrane", "bending")  # what the stiffness control scales
-MAX_LEVEL = 16
 
 
 @dataclass
@@ -61,27 +56,6 @@ def check_host(host: str) -> None:
                               "0.0.0.0 or an address of this machine") from None
 
 
-def switch_method(sim, method: str) -> None:
-    """Give ``sim`` (a SceneSim) a solver with the global step ``method`` and every other setting
-    of its current solver (what the viewer's "Global step" control does)."""
-    sim.solver = PDSolver(sim.model, dataclasses.replace(sim.solver.options, method=method))
-
-
-def _wxyz(rotation: np.ndarray) -> np.ndarray:
-    return vtf.SO3.from_matrix(np.asarray(rotation, np.float64)).wxyz
-
-
-def _plane_wxyz(normal: np.ndarray) -> np.ndarray:
-    """Rotation taking +z (the normal of a viser grid in its "xy" plane) to ``normal``."""
-    z = np.array([0.0, 0.0, 1.0])
-    n = np.asarray(normal, np.float64) / np.linalg.norm(normal)
-    axis = np.cross(z, n)
-    if np.linalg.norm(axis) < 1e-12:
-        return np.array([1.0, 0.0, 0.0, 0.0]) if n[2] > 0 else np.array([0.0, 1.0, 0.0, 0.0])
-    angle = np.arccos(np.clip(z @ n, -1.0, 1.0))
-    return vtf.SO3.exp(axis / np.linalg.norm(axis) * angle).wxyz
-
-
 class Viewer:
     """Serves ``sim`` (the :class:`frepd.scene.SceneSim` interface, built with grab slots) at
     http://host:port. ``level`` is the initial tessellation level, ``realtime`` paces the
@@ -95,7 +69,6 @@ class Viewer:
         self.grabs: dict[int, Grab] = {}
         self.drags: dict[int, Grab] = {}  # client id -> the grab its pointer drag holds
         self._grabs_lock = threading.Lock()
-        self._base_weights = {k: sim.model.group(k).weights.copy() for k in ELASTIC_KINDS if sim.model.group(k)}
         self.display_hz = DISPLAY_HZ
         self._stop = threading.Event()
         self._display_thread: threading.Thread | None = None
@@ -112,7 +85,7 @@ class Viewer:
         self._collider_nodes: list = []
         self._markers: dict = {}
         self.shown_frame = -1  # number of the simulated frame last sent to the browser
-        self._build_gui()
+        self.controls = build_controls(self)  # by name, for scripts and tests
 
     @property
     def url(self) -> str:
@@ -175,46 +148,7 @@ class Viewer:
 
     def _add_colliders(self) -> None:
         """One node per collider of the model, in the model's order, posed from each frame."""
-        model, scene = self.sim.model, self.server.scene
-        kinds = model.collider_kinds.numpy()
-        sizes = model.collider_sizes.numpy().astype(np.float64).reshape(-1, 3)
-        meshes = iter(model._colliders_host["meshes"])
-        lo, hi = self.sim.positions().min(axis=0), self.sim.positions().max(axis=0)
-        extent = 3.0 * float((hi - lo).max())
-        for k, (kind, size) in enumerate(zip(kinds, sizes, strict=True)):
-            name = f"/colliders/{k}"
-            if kind == COLLIDER_KINDS["plane"]:
-                node = scene.add_grid(name, width=extent, height=extent, cell_size=extent / 30,
-                                      section_size=extent / 6, plane_opacity=0.0,
-                                      wxyz=_plane_wxyz(size))
-            elif kind == COLLIDER_KINDS["sphere"]:
-                node = scene.add_icosphere(name, radius=float(size[0]), color=COLLIDER_COLOR, subdivisions=4)
-            elif kind == COLLIDER_KINDS["box"]:
-                node = scene.add_box(name, dimensions=tuple(2.0 * size), color=COLLIDER_COLOR)
-            elif kind == COLLIDER_KINDS["capsule"]:
-                node = scene.add_frame(name, show_axes=False)
-                radius, half = float(size[0]), float(size[1])
-                # viser's cylinder runs along local z; the capsule's axis is local y
-                scene.add_cylinder(f"{name}/body", radius=radius, height=2 * half, color=COLLIDER_COLOR,
-                                   wxyz=vtf.SO3.from_x_radians(-np.pi / 2).wxyz)
-                for end, sign in (("top", 1.0), ("bottom", -1.0)):
-                    scene.add_icosphere(f"{name}/{end}", radius=radius, color=COLLIDER_COLOR,
-                                        position=(0.0, sign * half, 0.0))
-            else:
-                vertices, faces = next(meshes)
-                node = scene.add_mesh_simple(name, vertices, faces, color=COLLIDER_COLOR)
-            self._collider_nodes.append((int(kind), node, None))
-
-    def _pose_colliders(self, positions: np.ndarray, rotations: np.ndarray) -> None:
-        for k, (kind, node, last) in enumerate(self._collider_nodes):
-            pose = np.concatenate([positions[k], rotations[k].reshape(-1)])
-            if last is not None and np.array_equal(pose, last):
-                continue
-            if kind != COLLIDER_KINDS["mesh"]:  # mesh colliders are given in world space
-                node.position = positions[k]
-                if kind != COLLIDER_KINDS["plane"]:
-                    node.wxyz = _wxyz(rotations[k])
-            self._collider_nodes[k] = (kind, node, pose)
+        self._collider_nodes = add_collider_nodes(self.server.scene, self.sim.model, self.sim.positions())
 
     def _show(self, surface, frame) -> None:
         """Send a tessellated frame and its markers to the browser (display thread)."""
@@ -251,7 +185,7 @@ class Viewer:
             self._marker("/handles", frame.attachment_targets, HANDLE_COLOR, 0.012 * size)
             self._marker("/handle_lines", np.stack([frame.attached, frame.attachment_targets], axis=1),
                          HANDLE_COLOR, 0.003 * size)
-            self._pose_colliders(frame.collider_positions, frame.collider_rotations)
+            pose_collider_nodes(self._collider_nodes, frame.collider_positions, frame.collider_rotations)
         self.shown_frame = surface.frame
 
     def _marker(self, name: str, points: np.ndarray, color, size: float) -> None:
@@ -400,119 +334,6 @@ class Viewer:
             self.loop.call(release)
 
     # -- controls -------------------------------------------------------------------------
-    def _build_gui(self) -> None:
-        gui, loop, sim = self.server.gui, self.loop, self.sim
-        with gui.add_folder("Statistics"):
-            self._overlay = gui.add_markdown("starting…")
-        with gui.add_folder("Simulation"):
-            pause = gui.add_button("Pause")
-            step = gui.add_button("Step one frame")
-            reset = gui.add_button("Reset")
-            realtime = gui.add_checkbox("Real time", initial_value=loop.realtime,
-                                        hint="Pace frames to simulated time; off: as fast as it runs.")
-
-        self._pause_button = pause
-
-        @pause.on_click
-        def _(_event) -> None:
-            loop.set_paused(not loop.paused)
-            pause.label = "Resume" if loop.paused else "Pause"
-
-        step.on_click(lambda _event: loop.step_once())
-
-        @reset.on_click
-        def _(_event) -> None:
-            self.release_all()
-
-            def reset_simulation():
-                sim.reset()
-                loop.publish()
-            self._report(loop.call(reset_simulation))
-
-        @realtime.on_update
-        def _(_event) -> None:
-            loop.realtime = realtime.value
-
-        with gui.add_folder("Solver"):
-            method = gui.add_dropdown("Global step", METHODS, initial_value=sim.solver.method)
-            iterations = gui.add_slider("Iterations per step", min=1, max=256, step=1,
-                                        initial_value=int(sim.solver.iterations))
-            stiffness = gui.add_slider("Stiffness ×", min=0.1, max=10.0, step=0.1, initial_value=1.0,
-                                       hint="Scales the elastic constraint weights of every object.")
-            auto = gui.add_checkbox("Auto ρ/γ", initial_value=True)
-            rho = gui.add_slider("ρ", min=0.5, max=0.9999, step=0.0001, initial_value=0.99, disabled=True)
-            gamma = gui.add_slider("γ", min=0.1, max=1.9, step=0.01, initial_value=0.9, disabled=True)
-
-        def apply_parameters() -> None:
-            """On the simulation thread: "auto" makes SceneSim tune (ρ, γ) once more at the next
-            frame and keep them; manual values are used as they are."""
-            if auto.value:
-                sim.parameters = None
-                sim.solver.set_parameters(rho="auto", gamma="auto")
-            else:
-                sim.set_parameters(float(rho.value), float(gamma.value))
-
-        @method.on_update
-        def _(_event) -> None:
-            def switch():
-                switch_method(sim, method.value)
-                apply_parameters()
-            self._report(loop.call(switch))
-
-        @iterations.on_update
-        def _(_event) -> None:
-            self._report(loop.call(lambda: sim.solver.set_iterations(int(iterations.value))))
-
-        @stiffness.on_update
-        def _(_event) -> None:
-            factor = float(stiffness.value)
-
-            def scale():
-                for kind, base in self._base_weights.items():
-                    sim.model.set_weights(kind, base * factor)
-            self._report(loop.call(scale))
-
-        def set_parameters(_event) -> None:
-            rho.disabled = gamma.disabled = auto.value
-            self._report(loop.call(apply_parameters))
-
-        @auto.on_update
-        def _(event) -> None:
-            frame = loop.frames.get()[1]
-            if not auto.value and frame is not None and frame.stats:  # start manual from the tuned values
-                rho.value = round(float(frame.stats[-1].rho), 4)
-                gamma.value = round(float(frame.stats[-1].gamma), 2)
-            set_parameters(event)
-
-        rho.on_update(lambda event: None if auto.value else set_parameters(event))
-        gamma.on_update(lambda event: None if auto.value else set_parameters(event))
-
-        with gui.add_folder("Surface"):
-            level = gui.add_slider("Tessellation level", min=1, max=MAX_LEVEL, step=1, initial_value=self.mesher.level,
-                                   hint="L² triangles per patch; normals from the exact field.")
-
-            display = gui.add_slider("Display updates / s", min=1, max=60, step=1, initial_value=self.display_hz,
-                                     hint="Lower it when the browser falls behind (software WebGL).")
-
-        level.on_update(lambda _event: self.mesher.set_level(int(level.value)))
-
-        @display.on_update
-        def _(_event) -> None:
-            self.display_hz = float(display.value)
-
-        with gui.add_folder("Grabbing"):
-            gui.add_markdown("Click the surface: a grab with a gizmo. Drag the surface: a pull until you let go.")
-            self._gui_grab_stiffness = gui.add_number("Grab stiffness (N/m)", initial_value=0.0, min=0.0,
-                                                      hint="0: the scene's default.")
-            release_all = gui.add_button("Release all grabs")
-            self._grab_folder = gui.add_folder("Grabs")
-        release_all.on_click(lambda _event: self.release_all())
-        self.controls = {  # by name, for scripts and tests (assigning .value runs the control)
-            "pause": pause, "step": step, "reset": reset, "realtime": realtime, "method": method,
-            "iterations": iterations, "stiffness": stiffness, "auto": auto, "rho": rho, "gamma": gamma,
-            "level": level, "display": display, "grab_stiffness": self._gui_grab_stiffness, "release_all": release_all,
-        }
-
     def _report(self, future) -> None:
         """Show the error of a queued control change, if it raises, in the overlay."""
         def done(f):

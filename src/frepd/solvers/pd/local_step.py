@@ -1,11 +1,12 @@
 """The local step: every constraint group's projection kernel, launched from the one table of
-constraint kinds (``frepd.physics.model.CONSTRAINT_KINDS``)."""
+constraint kinds (``frepd.physics.constraints.CONSTRAINT_KINDS``)."""
 
 from __future__ import annotations
 
 import warp as wp
 
-from frepd.physics.model import CONSTRAINT_KINDS, Control, Model
+from frepd.physics.constraints import CONSTRAINT_KINDS
+from frepd.physics.model import Control, Model
 from frepd.precision import kernel_module
 from frepd.solvers.pd.launches import RecordedLaunches
 
