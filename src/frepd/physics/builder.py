@@ -64,6 +64,7 @@ class ModelBuilder:
 
     # -- global settings ------------------------------------------------------------------
     def set_gravity(self, gravity) -> None:
+        """Gravity (3,) in m/s² for the model to build."""
         g = np.asarray(gravity, dtype=np.float64)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise FrepdInputError(f"gravity must be 3 finite numbers (m/s²), got {gravity!r}")
@@ -77,6 +78,7 @@ class ModelBuilder:
 
     @property
     def particle_count(self) -> int:
+        """Vertices added so far."""
         return sum(len(p) for p in self.positions)
 
     def _add_particles(self, vertices, name: str, contact_offset) -> tuple[np.ndarray, int]:
@@ -217,7 +219,7 @@ class ModelBuilder:
         c["mesh_index"].append(mesh_index)
 
     def add_ground(self, height: float = 0.0, normal=(0.0, 1.0, 0.0), friction: float = 0.5) -> None:
-        """Half-space {x : n·x >= height} with unit normal n."""
+        """A ground half-space {x : n·x >= height} (m) with unit ``normal`` n and Coulomb ``friction``."""
         n = np.asarray(normal, np.float64)
         if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) == 0:
             raise FrepdInputError("ground normal must be a non-zero 3-vector")
@@ -225,17 +227,22 @@ class ModelBuilder:
         self._add_collider(ColliderKind.PLANE, n * height, None, n, friction)
 
     def add_sphere(self, center, radius: float, friction: float = 0.5) -> None:
+        """A sphere collider at ``center`` (3,) m of ``radius`` (m) with Coulomb ``friction``."""
         _require_positive("sphere radius", radius)
         self._add_collider(ColliderKind.SPHERE, center, None, (radius, 0, 0), friction)
 
     def add_box(self, center, half_extents, rotation=None, friction: float = 0.5) -> None:
+        """A box collider at ``center`` (3,) m with ``half_extents`` (3,) m, turned by ``rotation``
+        (3×3, None: axis-aligned), with Coulomb ``friction``."""
         h = np.asarray(half_extents, np.float64)
         if h.shape != (3,) or not np.all(np.isfinite(h) & (h > 0)):
             raise FrepdInputError("box half_extents must be 3 positive numbers (m)")
         self._add_collider(ColliderKind.BOX, center, rotation, h, friction)
 
     def add_capsule(self, center, radius: float, half_height: float, rotation=None, friction: float = 0.5) -> None:
-        """Capsule around the segment ±half_height along the local y axis."""
+        """A capsule collider of ``radius`` (m) around the segment ±``half_height`` (m) along its
+        local y axis, at ``center`` (3,) m turned by ``rotation`` (3×3, None: upright), with
+        Coulomb ``friction``."""
         _require_positive("capsule radius", radius)
         _require_positive("capsule half_height", half_height)
         self._add_collider(ColliderKind.CAPSULE, center, rotation, (radius, half_height, 0), friction)

@@ -50,6 +50,7 @@ class Control:
         self.pin_targets.assign(np.asarray(targets, dtype=np.float64)[self.vertex_order])
 
     def set_attachment_targets(self, targets: np.ndarray) -> None:
+        """Targets (A×3, m) of the soft attachments, in the order they were added."""
         self.attachment_targets.assign(np.asarray(targets, dtype=np.float64).reshape(-1, 3))
 
 
@@ -126,6 +127,8 @@ class Model:
         return wp.array(np.ascontiguousarray(values), dtype=dtype, device=self.device)
 
     def group(self, kind: str) -> ConstraintGroup | None:
+        """The constraint group of ``kind`` ("strain", "volume", "membrane", "bending",
+        "attachment"), or None when the model has none."""
         for g in self.groups:
             if g.kind == kind:
                 return g
@@ -133,6 +136,7 @@ class Model:
 
     @property
     def constraint_count(self) -> int:
+        """Constraints of every group."""
         return sum(g.count for g in self.groups)
 
     def _upload_groups(self) -> None:
@@ -363,6 +367,7 @@ class Model:
         return State(self._array(q[order], t.Vec3), self._array(v[order], t.Vec3), self.vertex_rank)
 
     def attachment_targets_at(self, time: float) -> np.ndarray:
+        """Targets (A×3, m) of the soft attachments at ``time`` (s), from their keyframes."""
         g = self.group("attachment")
         targets = np.zeros((0 if g is None else g.count, 3))
         if g is not None:

@@ -89,6 +89,7 @@ class Viewer:
 
     @property
     def url(self) -> str:
+        """The address the viewer serves at."""
         return f"http://{self.server.get_host()}:{self.server.get_port()}"
 
     # -- lifecycle ------------------------------------------------------------------------
@@ -297,6 +298,7 @@ class Viewer:
         grab.button.remove()
 
     def release_all(self) -> None:
+        """Release every gizmo grab."""
         for slot in list(self.grabs):
             self.release(slot)
 

@@ -9,7 +9,7 @@ import warp as wp
 
 class RecordedLaunches:
     """wp.launch through recorded commands: an iteration's launches repeat with few arguments
-    changed, and setting only those costs ~2 µs on the CPU instead of ~20 for a fresh launch."""
+    changed, and setting only those costs far less on the CPU than a fresh launch."""
 
     def __init__(self, device):
         self.device = device

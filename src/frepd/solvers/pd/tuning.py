@@ -2,15 +2,14 @@
 spectrum too, refined by short probe runs on a generic deformation where they pay.
 
 Budget: a probe run costs :func:`probe_cost` constraint-iterations (constraints plus the
-launches of one iteration, PROBE_ITERATION_OVERHEAD, per probe iteration), about 150–400 ns
-each on one CPU core (issue 9). The candidates ρ_j are first capped by the step's iteration
-budget (:func:`horizon_cap`) and merged; one candidate left needs no probe. Otherwise all of
-them are probed when their runs together fit in PROBE_WORK constraint-iterations (≈ 1 s on
-this CPU: eight 200-iteration probes of models up to ~500 constraints, fewer candidates of
-larger ones); larger models take the purely spectral rule of :func:`spectral_rho`
-(1 − ρ = SPECTRAL_SCALE · (1 − ρ_lin)^SPECTRAL_POWER, at least √2 (1 − ρ_lin), capped), from
-the best hand-picked ρ for a 1e-3 energy gap on spot at s = 1e4 … 1e6 and on boxes. The
-solver caches the result (in memory, and on disk: solvers/pd/tuning_cache.py)."""
+launches of one iteration, PROBE_ITERATION_OVERHEAD, per probe iteration). The candidates ρ_j
+are first capped by the step's iteration budget (:func:`horizon_cap`) and merged; one candidate
+left needs no probe. Otherwise all of them are probed when their runs together fit in PROBE_WORK
+constraint-iterations (about a second of CPU time); larger models take the purely spectral rule
+of :func:`spectral_rho` (1 − ρ = SPECTRAL_SCALE · (1 − ρ_lin)^SPECTRAL_POWER, at least
+√2 (1 − ρ_lin), capped), a fit of the best hand-picked ρ for a 1e-3 energy gap on stiff and soft
+solids (docs/design.md, "Global step"). The solver caches the result (in memory, and on disk:
+solvers/pd/tuning_cache.py), keyed by :func:`tuning_inputs`."""
 
 from __future__ import annotations
 
@@ -31,13 +30,12 @@ if TYPE_CHECKING:
 Probe = Callable[[float, float, str], tuple[np.ndarray, np.ndarray]]
 PROBE_WORK = 4e6  # constraint-iterations all probe runs of one tuning may take
 # the launches of one probe iteration (local step, residual, combine, check with its reductions)
-# cost about as much as this many constraints on the CPU (measured 0.3 ms at 1.3K tets)
+# cost about as much as this many constraints on the CPU
 PROBE_ITERATION_OVERHEAD = 2000
 HORIZON = 10.0  # (1 − ρ) · iterations² of a Chebyshev sequence that pays off (see horizon_cap)
-# best ρ for a 1e-3 energy gap in 400 iterations on spot (strain s = 1e4, 1e5, 1e6, float32,
-# standard convergence test): 1 − ρ = 3.6e-3, 1.11e-3, 2.7e-4 at 1 − ρ_lin = 2.6e-3, 3.9e-4, 4.1e-5, fit by
-# 0.15 (1 − ρ_lin)^0.62; the scale is √2 × 0.15: an E/ν box (s = 1e6) wants more damping, and the
-# iteration count rises more slowly on that side of the optimum
+# a fit 1 − ρ = 0.15 (1 − ρ_lin)^0.62 of the best ρ for a 1e-3 energy gap in 400 iterations of the
+# standard convergence test; the scale is √2 × 0.15: stiff boxes want more damping, and the
+# iteration count rises more slowly on that side of the optimum (docs/design.md, "Global step")
 SPECTRAL_SCALE, SPECTRAL_POWER = 0.21, 0.62
 # the direct step's ρ is its probe's gradient decay rate (decay_rate) over DECAY_SPAN iterations
 # before the gradient norm falls below DECAY_FLOOR of its start or DECAY_NOISE × its lowest
@@ -77,12 +75,10 @@ class Tuning:
 
 def horizon_cap(iterations: int, contact: bool) -> float:
     """Largest ρ for a step of ``iterations`` iterations. A Chebyshev sequence with ρ reaches a
-    1e-3 energy gap in n ≈ √(HORIZON / (1 − ρ)) iterations (best hand-picked ρ on spot at
-    s = 1e4 … 1e6 and on two boxes: (1 − ρ) n² = 9 … 13), so a longer horizon than the step has
+    1e-3 energy gap in n ≈ √(HORIZON / (1 − ρ)) iterations, so a longer horizon than the step has
     only wastes it: ρ ≤ 1 − HORIZON / K². With colliders (``contact``) the cap is 1 − 1/K: a
-    sequence tuned for a longer horizon than the step (measured: ρ = 0.99997 at K = 64 on a
-    1 GPa box) turns a contact into a launch, and 1 − 10/K² still gained 22–32 J on the dropped
-    extreme-grid boxes at dt = 0.1 s."""
+    sequence tuned for a longer horizon than the step turns a stiff object's contact into a
+    launch (docs/design.md, "Global step")."""
     return 1.0 - 1.0 / iterations if contact else max(1.0 - HORIZON / iterations**2, 0.0)
 
 
@@ -95,10 +91,9 @@ def probe_cost(constraints: int, iterations: int) -> float:
 def decay_rate(gradient: np.ndarray, span: int = DECAY_SPAN) -> float:
     """Gradient-norm decay per iteration of a probe run: over the ``span`` iterations before the
     norm first falls below DECAY_FLOOR of its start or, once it has fallen 1/DECAY_NOISE of the
-    way, below DECAY_NOISE × its lowest value (past that the run sits at its rounding floor:
-    float32 spot reached 1.5–2e-5 and stayed, a tail ratio of 1.00–1.01 that made the direct
-    step's ρ 0.9999); a run that never gets there gives its last span's rate. 0 for a gradient
-    that vanishes, 0.9 without a usable history."""
+    way, below DECAY_NOISE × its lowest value (past that the run sits at its rounding floor, whose
+    tail ratio near 1 would make the direct step's ρ nearly 1); a run that never gets there gives
+    its last span's rate. 0 for a gradient that vanishes, 0.9 without a usable history."""
     g = np.asarray(gradient, dtype=np.float64)
     if g.size < 2 or not np.isfinite(g).all() or g[0] <= 0:
         return 0.9
@@ -116,7 +111,7 @@ def decay_rate(gradient: np.ndarray, span: int = DECAY_SPAN) -> float:
 def spectral_rho(rho_lin: float) -> float:
     """ρ of the purely spectral rule (module docstring) for the linear optimum ρ_lin: the fit, at
     most 1 − √2 (1 − ρ_lin), the second candidate (the nonlinear iteration needs more damping
-    than the linear one; measured best on soft boxes: 1 − ρ = 1.4–1.7 (1 − ρ_lin))."""
+    than the linear one)."""
     gap = max(1.0 - rho_lin, 0.0)
     return min(1.0 - SPECTRAL_SCALE * gap**SPECTRAL_POWER, 1.0 - math.sqrt(2.0) * gap)
 

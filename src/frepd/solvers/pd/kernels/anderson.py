@@ -9,18 +9,16 @@ solves the m×m normal equations (Jacobi-scaled, regularised, Cholesky; θ = 0 w
 positive definite or θ is not finite). Held vertices (pinned, or held by contact) are not mixed:
 they stay where the plain map put them, and their residual does not enter the least squares.
 G is the plain map of the global step, without Chebyshev's momentum: on the Chebyshev steps AA
-mixes the relaxed Jacobi (or direct) iterates in place of the Chebyshev weights. Both accelerate
-the same map, and stacked (AA of the pair map (x_k, x_{k-1}) -> (x_{k+1}, x_k)) they measured
-only 1.2-1.6x fewer iterations to 1e-3 than Chebyshev alone on spot; AA(5) in its place, 3.7x
-(float64; docs/benchmarks.md).
+mixes the relaxed Jacobi (or direct) iterates in place of the Chebyshev weights: both accelerate
+the same map, and stacked they gain little over Chebyshev alone (docs/design.md, "Anderson
+acceleration").
 
 The per-step status lives in the small ``state`` array (layout below); the energy-decrease
 safeguard (``accept``) sets ``redo`` when the accelerated iterate's objective is not below the
 last accepted one, and the solver then takes the plain iterate instead (``wp.capture_if``). The
 comparison sums the per-element changes of the objective's terms against a copy of the accepted
 iterate's terms, not the two totals: near convergence a Jacobi-type iteration lowers the
-objective by less than the rounding of a float32 total (measured on spot, AA(5) of the relaxed
-Jacobi step: 1128 of 2047 accelerated iterates rejected), the sum of small changes resolves it.
+objective by less than the rounding of a float32 total; the sum of small changes resolves it.
 """
 
 import warp as wp
@@ -133,11 +131,10 @@ def differences(
     the step's move, read from the global step's increment (γ δ̂, or the direct and CG steps' δ)
     rather than formed as the difference of two stored positions: in float32 that difference of
     1 m coordinates carries ~1e-7 m of rounding, as much as the move itself near convergence, and
-    the least squares then fits noise (measured on spot, AA(5): stalled at a position error of
-    1.5e-2 instead of reaching 4e-4). ΔG is formed from the same small pieces, ΔX = x_k - x_{k-1}
+    the least squares would fit noise. ΔG is formed from the same small pieces, ΔX = x_k - x_{k-1}
     of two near positions being exact, and ``mix`` adds the correction to x_k once: G_k - ΔG θ of
     stored positions would carry their rounding times |θ| (large where the columns are nearly
-    dependent) into every iterate (it stalled at 5e-3). F is zero at held vertices (pinned, or held
+    dependent) into every iterate. F is zero at held vertices (pinned, or held
     by contact) in the least squares; ΔG takes their actual move G(x) - x there, so a vertex
     released later in the window mixes with its true map differences. G(x_k) is kept in
     ``g_plain`` for the safeguard. The new values become the stored previous ones, except in an

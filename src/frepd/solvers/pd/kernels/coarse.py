@@ -31,17 +31,16 @@ COARSE_LANES = 128  # CUDA threads per object in coarse_solve (Warp's CPU blocks
 # Per object: Φᵀ r (4 weights × 3 coordinates), the upper triangle of ΦᵀAΦ (10), the held count.
 RHS, SYSTEM, HELD, TERMS = 0, 12, 22, 23
 Terms = wp.types.vector(length=TERMS, dtype=Real)
-# Vertices per partial sum of a lane: one running float32 sum over spot's 2930 vertices left δ up to
-# 4× less accurate than partial sums of 64 (Φᵀ r is a small sum of large terms of either sign)
+# Vertices per partial sum of a lane: Φᵀ r is a small sum of large terms of either sign, and one
+# running float32 sum over thousands of vertices loses accuracy that partial sums keep
 CHUNK = 64
 # det(ΦᵀAΦ) relative to the product of its diagonal (in (0, 1] for a symmetric positive definite
 # matrix, by Hadamard) below which an object's coarse system counts as singular (every vertex
 # held, or the free ones nearly coplanar): it then gets no correction.
 SINGULAR = 1e-10
 # Held vertices an object needs for a correction: held at one or two, its rotations about them are
-# resisted mostly by inertia in the coarse problem, and the coarse moves fed a rocking instead of
-# damping it (measured: spot at 1 GPa, h = 1/600 s, balanced on one vertex after landing, reached
-# 5 m/s within 0.2 s; with three or more, or none, it rests).
+# resisted mostly by inertia in the coarse problem, and the coarse moves feed a rocking instead of
+# damping it; with three or more, or none, a stiff object rests.
 MIN_HELD = 3
 
 
@@ -65,6 +64,29 @@ def upper(k: int, col: int):
 def affine(w: Vec4, c0: Vec3, c1: Vec3, c2: Vec3, c3: Vec3):
     """Σ_k w_k C_k: a move (or its image under A) from the coarse coefficients C."""
     return c0 * w[0] + c1 * w[1] + c2 * w[2] + c3 * w[3]
+
+
+@wp.func
+def solve_system(total: Terms, o: int, coefficients: wp.array2d(dtype=Vec3), corrected: wp.array(dtype=wp.int32)):
+    """Object o's coefficients C = (ΦᵀAΦ)⁻¹ Φᵀ r from its summed terms, or zero (``corrected[o]``
+    0) when the system is singular or the object is held at fewer than MIN_HELD vertices."""
+    system = Mat44()
+    for k in range(4):
+        for col in range(k, 4):
+            system[k, col] = total[upper(k, col)]
+            system[col, k] = total[upper(k, col)]
+    product = system[0, 0] * system[1, 1] * system[2, 2] * system[3, 3]
+    ok = total[HELD] >= Real(MIN_HELD) and product > Real(0.0) and wp.determinant(system) > Real(SINGULAR) * product
+    inverse = Mat44()
+    if ok:
+        inverse = wp.inverse(system)
+    for k in range(4):
+        c = Vec3()
+        if ok:
+            for col in range(4):
+                c += Vec3(total[RHS + 3 * col], total[RHS + 3 * col + 1], total[RHS + 3 * col + 2]) * inverse[k, col]
+        coefficients[o, k] = c
+    corrected[o] = wp.where(ok, 1, 0)
 
 
 @wp.kernel
@@ -130,25 +152,8 @@ def coarse_solve(
                 part[HELD] += Real(1.0)
         acc += part
     total = wp.tile_sum(wp.tile(acc, preserve_type=True))[0]
-    if lane != 0:
-        return
-    system = Mat44()
-    for k in range(4):
-        for col in range(k, 4):
-            system[k, col] = total[upper(k, col)]
-            system[col, k] = total[upper(k, col)]
-    product = system[0, 0] * system[1, 1] * system[2, 2] * system[3, 3]
-    ok = total[HELD] >= Real(MIN_HELD) and product > Real(0.0) and wp.determinant(system) > Real(SINGULAR) * product
-    inverse = Mat44()
-    if ok:
-        inverse = wp.inverse(system)
-    for k in range(4):
-        c = Vec3()
-        if ok:
-            for col in range(4):
-                c += Vec3(total[RHS + 3 * col], total[RHS + 3 * col + 1], total[RHS + 3 * col + 2]) * inverse[k, col]
-        coefficients[o, k] = c
-    corrected[o] = wp.where(ok, 1, 0)
+    if lane == 0:
+        solve_system(total, o, coefficients, corrected)
 
 
 @wp.kernel
@@ -177,12 +182,10 @@ def coarse_move(
     held neighbours, which only the vertices marked in ``near_held`` have (the mark is cleared).
     Objects without a correction (``corrected`` 0) are left alone. Thread t takes the vertices t,
     t + stride, ...: one thread per vertex on CUDA; on the CPU one thread for all, which saves Warp's
-    per-thread setup (~30 % of this kernel on spot).
+    per-thread setup.
 
-    The predecessor of q stays, so the move becomes part of the Chebyshev momentum q - q⁻:
-    shifting both (momentum kept as it was) let a block on a 20° incline (tests/test_friction.py)
-    slide 12 % too far at 64 iterations, and 33-48 % with the correction every 2-8 iterations;
-    this way 1.7 %."""
+    The predecessor of q stays, so the move becomes part of the Chebyshev momentum q - q⁻
+    (shifting both, the momentum kept as it was, lets a block on an incline slide too far)."""
     for i in range(wp.tid(), q.shape[0], stride):
         if not is_free(i, pinned, contact_state):
             continue

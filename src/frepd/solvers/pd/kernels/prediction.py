@@ -39,10 +39,10 @@ def predict(
     """Inertial prediction s = q + h v + h² g, also the first iterate and its predecessor (pins at
     their targets); no vertex touches a collider yet. The contact step then resolves it, and the
     solver may replace it by ``shifted_start``. (Starting free vertices at q + h v instead suits
-    an object at rest but not one sliding: measured on an incline, the Jacobi-type steps'
-    friction then converges far more slowly. Seeding the first iterate with the previous step's
-    correction makes a step depend on the solver's history, not only on its input state: a
-    resumed run would no longer repeat an uninterrupted one bitwise.)"""
+    an object at rest but not one sliding, whose friction then converges far more slowly in the
+    Jacobi-type steps. Seeding the first iterate with the previous step's correction would make a
+    step depend on the solver's history: a resumed run would no longer repeat an uninterrupted
+    one bitwise.)"""
     i = wp.tid()
     p = q[i] + v[i] * dt + gravity * (dt * dt)
     if pinned[i] != 0:
