@@ -53,10 +53,7 @@ class SceneSim:
         self.reset()
 
     def _make_solver(self) -> PDSolver:
-        s = self.scene.solver
-        return PDSolver(self.model, s.method, s.iterations, rho=s.rho, gamma=s.gamma, delay=s.delay, guard=s.guard,
-                        tolerance=s.tolerance, max_iterations=s.max_iterations, check_every=s.check_every,
-                        cg_iterations=s.cg_iterations, anderson=s.anderson)
+        return PDSolver(self.model, self.scene.solver.options())
 
     # -- state ----------------------------------------------------------------------------
     def reset(self) -> None:
