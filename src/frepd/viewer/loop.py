@@ -24,6 +24,7 @@ import scipy.sparse as sp
 
 from frepd.geometry.field import PatchField
 from frepd.geometry.tessellate import Tessellator
+from frepd.solvers.pd.launches import CAPTURE_LOCK
 
 # A moving average over this many seconds gives the rates shown in the overlay.
 RATE_WINDOW_S = 1.0
@@ -291,7 +292,8 @@ class SurfaceMesher:
     def set_level(self, level: int) -> None:
         """Tessellate at ``level`` (1 to 64) from the next frame on: the surfaces are built here,
         then swapped in whole, so the thread never sees a mix of levels."""
-        self.surfaces = [LiveSurface(obj, int(level), self.device) for obj in self.objects]
+        with CAPTURE_LOCK:  # the surfaces' arrays are not swept into a graph being captured
+            self.surfaces = [LiveSurface(obj, int(level), self.device) for obj in self.objects]
         self.level = int(level)
 
     def rate(self) -> float:
@@ -302,7 +304,8 @@ class SurfaceMesher:
         """Meshes of every object at the frame's positions."""
         surfaces = self.surfaces
         start, cpu_start = time.perf_counter(), time.thread_time()
-        meshes = [s.mesh(frame.positions[r]) for s, r in zip(surfaces, self.ranges, strict=True)]
+        with CAPTURE_LOCK:  # not swept into a graph the simulation thread is capturing
+            meshes = [s.mesh(frame.positions[r]) for s, r in zip(surfaces, self.ranges, strict=True)]
         return SurfaceMesh(frame.number, surfaces[0].level, meshes, 1e3 * (time.perf_counter() - start),
                            1e3 * (time.thread_time() - cpu_start))
 

@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 
 import warp as wp
+
+# Held while a graph is captured. Warp's capture state is global to the process, so an array
+# allocated or a kernel launched by another thread during a capture would be recorded into the
+# graph (and replayed with it); code that runs Warp work on a second thread (the viewer's
+# tessellation) holds this lock around that work.
+CAPTURE_LOCK = threading.Lock()
 
 
 class RecordedLaunches:

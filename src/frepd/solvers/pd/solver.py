@@ -22,7 +22,7 @@ from frepd.solvers.pd.buffers import StepBuffers
 from frepd.solvers.pd.coarse import CoarseCorrection
 from frepd.solvers.pd.iteration import IterationLaunches
 from frepd.solvers.pd.kernels import step_kernels
-from frepd.solvers.pd.launches import GraphCache, RecordedLaunches
+from frepd.solvers.pd.launches import CAPTURE_LOCK, GraphCache, RecordedLaunches
 from frepd.solvers.pd.options import SolverOptions
 from frepd.solvers.pd.plan import StepPlan, pack_parameters
 from frepd.solvers.pd.stats import StepStats, step_stats
@@ -176,7 +176,7 @@ class PDSolver:
                control.pin_targets.ptr, control.attachment_targets.ptr, dt, plan)
         graph = self.graphs.get(key)
         if graph is None and self.graphs.seen_before(key):
-            with wp.ScopedCapture(device=m.device) as capture:
+            with CAPTURE_LOCK, wp.ScopedCapture(device=m.device) as capture:
                 self._launch_step(state_in, state_out, control, dt, plan, None)
             graph = capture.graph
             self.graphs.put(key, graph)
