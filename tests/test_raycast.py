@@ -292,3 +292,89 @@ def test_supersample_must_be_a_small_positive_integer():
     for bad in (0, 9, 2.0):
         with pytest.raises(FrepdInputError, match="supersample"):
             renderer.render(8, 8, supersample=bad)
+# ---- rays through shared prism edges and vertices -------------------------------------------------
+
+def folded_sheet(n: int = 4) -> PatchObject:
+    """A 1 m square shell of n × n quads (two triangles each), its vertices raised by a smooth
+    bump so that neighbouring patches meet at folds (their prisms' side planes differ)."""
+    x, z = np.meshgrid(np.linspace(0.0, 1.0, n + 1), np.linspace(0.0, 1.0, n + 1), indexing="ij")
+    y = 0.08 * np.sin(2.5 * x + 0.7) * np.cos(1.9 * z - 0.4)
+    vertices = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    v = lambda i, j: i * (n + 1) + j  # noqa: E731
+    triangles = [t for i in range(n) for j in range(n)
+                 for t in ((v(i, j), v(i, j + 1), v(i + 1, j)), (v(i + 1, j), v(i, j + 1), v(i + 1, j + 1)))]
+    obj = PatchObject("shell", vertices, np.array(triangles), name="sheet")
+    obj.validate()
+    return obj
+
+
+def first_mesh_hit(vertices: np.ndarray, triangles: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Closed-form float64 reference: the nearest intersection t of each ray o + d t (d: R×3)
+    with the base mesh's triangles (the surface of a sheet without perturbations), inf if none."""
+    A, B, C = (vertices[triangles[:, k]] for k in range(3))
+    e1, e2 = B - A, C - A
+    p = np.cross(d[:, None, :], e2[None])
+    det = (p * e1[None]).sum(-1)
+    s = o[:, None, :] - A[None]
+    u = (p * s).sum(-1) / det
+    q = np.cross(s, e1[None])
+    v = (d[:, None, :] * q).sum(-1) / det
+    t = (q * e2[None]).sum(-1) / det
+    inside = (u >= -1e-12) & (v >= -1e-12) & (u + v <= 1 + 1e-12) & (t > 0)
+    return np.where(inside, t, np.inf).min(axis=1)
+
+
+def ray_kernel(k):
+    """A kernel casting the rays (o[i], d[i]) against a PatchRenderer's scene in the precision
+    of the render kernel module k: out[i] = the nearest hit's t, 1e30 if none."""
+    Vec3, Real = k.T.Vec3, k.T.Real
+
+    @wp.kernel(module="unique")
+    def cast(scene: k.PatchScene, o: wp.array(dtype=Vec3), d: wp.array(dtype=Vec3), out: wp.array(dtype=Real)):
+        i = wp.tid()
+        t, p = k.trace_patches(scene, o[i], d[i], Real(1.0e30))
+        out[i] = t
+
+    return cast
+
+
+def edge_and_vertex_rays(obj: PatchObject, delta: float, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Rays from a 2 m high eye ring aimed at points of the interior edges (the edge's ends'
+    mean and two other points along it) and at the interior vertices, each moved by delta (m)
+    in a random direction across the surface: (origins R×3, unit directions R×3)."""
+    edges = np.sort(np.concatenate([obj.triangles[:, [0, 1]], obj.triangles[:, [1, 2]], obj.triangles[:, [2, 0]]]),
+                    axis=1)
+    unique, count = np.unique(edges, axis=0, return_counts=True)
+    interior = unique[count == 2]
+    a, b = obj.vertices[interior[:, 0]], obj.vertices[interior[:, 1]]
+    targets = [a + (b - a) * s for s in (0.5, 0.25, 0.8)]
+    inner = np.flatnonzero(np.all((obj.vertices[:, [0, 2]] > 1e-9) & (obj.vertices[:, [0, 2]] < 1 - 1e-9), axis=1))
+    targets = np.concatenate(targets + [obj.vertices[inner]])
+    across = rng.normal(size=targets.shape)
+    across[:, 1] = 0.0
+    targets = targets + delta * across / np.linalg.norm(across, axis=1, keepdims=True)
+    angle = rng.uniform(0.0, 2 * np.pi, len(targets))
+    eyes = targets + np.stack([1.2 * np.cos(angle), np.full(len(targets), 2.0), 1.2 * np.sin(angle)], axis=1)
+    d = targets - eyes
+    return eyes, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+@pytest.mark.parametrize("delta", [0.0, 1e-12, 1e-10, 1e-8, 1e-6])
+def test_rays_through_shared_edges_and_vertices_hit(precision, delta):
+    """Rays aimed at the folds between patches and at the vertices where several meet, exactly
+    or delta (m) away, all hit the sheet where the closed-form float64 ray-triangle
+    intersection does: a root on the boundary between two prisms is reported by one of them."""
+    obj = folded_sheet()
+    renderer = PatchRenderer([PatchField(obj, "cpu", precision)], shadows=False)
+    o, d = edge_and_vertex_rays(obj, delta, np.random.default_rng(11))
+    expected = first_mesh_hit(obj.vertices, obj.triangles, o, d)
+    assert np.isfinite(expected).all()
+    t = renderer.k.T
+    out = wp.zeros(len(o), dtype=t.Real, device="cpu")
+    wp.launch(ray_kernel(renderer.k), len(o), device="cpu", outputs=[out],
+              inputs=[renderer.scene, wp.array(o, dtype=t.Vec3, device="cpu"), wp.array(d, dtype=t.Vec3, device="cpu")])
+    got = out.numpy().astype(float)
+    missed = got >= 1e29
+    assert not missed.any(), f"{missed.sum()} of {len(o)} rays missed"
+    assert np.abs(got - expected).max() < (1e-5 if precision == "float32" else 1e-10)

@@ -3,7 +3,8 @@ shading, shadow rays, a ground plane and a sky gradient.
 
 Exact path: candidate patches come from a BVH over the world bounds of the deformed prisms;
 each ray is mapped into the patch's rest space by Φ⁻¹ (an affine map keeps rays rays and the
-ray parameter t), clipped by the prism's five planes, and the first change of sign of F' along
+ray parameter t), clipped by the prism's five planes (the side planes a little outward: a root
+on the side shared by two prisms is in both), and the first change of sign of F' along
 it (either way: a shell is seen from both sides) is found exactly by root isolation
 (``patches.first_root``: breakpoints of the perturbations' supports, Bernstein subdivision of
 the degree-6 polynomial between them). Normal ∝ -G⁻ᵀ∇F'."""
@@ -20,16 +21,14 @@ Real, Vec2, Vec3, Mat33 = T.Real, T.Vec2, T.Vec3, T.Mat33
 patches = kernel_module("patches", precision_of(__name__))
 
 NO_HIT = wp.constant(1.0e30)
+# Each prism's side planes are moved out by this many units of roundoff of the ray's rest-space
+# coordinates, so that neighbouring prisms overlap: a root on their shared side is in both.
+EDGE_OVERLAP = wp.constant(Real(16.0 * (1.2e-7 if precision_of(__name__) == "float32" else 2.3e-16)))
 
 
 @wp.func
 def to_f32(v: Vec3) -> wp.vec3f:
     return wp.vec3f(float(v[0]), float(v[1]), float(v[2]))
-
-
-@wp.func
-def to_real(v: wp.vec3f) -> Vec3:
-    return Vec3(Real(v[0]), Real(v[1]), Real(v[2]))
 
 
 @wp.kernel
@@ -96,11 +95,12 @@ def hit_patch(
     D = Ginv * d
     span = Vec2(Real(1.0e-6), t_max)
     span = clip_slab(span[0], span[1], wp.dot(n, O - X1), wp.dot(n, D), heights[p][0], heights[p][1])
+    overlap = EDGE_OVERLAP * (wp.length(O - X1) + wp.length(X1))
     for e in range(3):
         a = rest[tri[e]]
         b = rest[tri[(e + 1) % 3]]
         inward = wp.normalize(wp.cross(n, b - a))
-        span = clip_slab(span[0], span[1], wp.dot(inward, O - a), wp.dot(inward, D), Real(0.0), Real(1.0e30))
+        span = clip_slab(span[0], span[1], wp.dot(inward, O - a), wp.dot(inward, D), -overlap, Real(1.0e30))
     if span[0] >= span[1]:
         return Real(NO_HIT)
     u = patches.first_root(O + D * span[0], D, span[1] - span[0], X1, n, offsets[p], offsets[p + 1],
