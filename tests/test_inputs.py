@@ -1,5 +1,7 @@
 """Bad input gets one clear sentence naming what is wrong."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import DATA, box_tets
@@ -157,3 +159,25 @@ def test_bad_contact_offsets_are_named(offset, match):
         builder.add_solid(rest, tets, SOFT, name="box", contact_offset=offset)
     assert one_sentence(e).startswith("box contact_offset")
     assert builder.particle_count == 0  # the refused body is not left behind
+
+
+def test_one_image_size_limit_with_one_message(tmp_path):
+    """The renderer, the scene file and the command line refuse the same image sides with the
+    same words, and accept MAX_IMAGE_SIDE."""
+    from typer.testing import CliRunner
+
+    from frepd.cli import app
+    from frepd.render.output import IMAGE_SIDE_RULE, MAX_IMAGE_SIDE, check_image_size
+    from frepd.render.renderer import PatchRenderer
+    from frepd.scene.loader import load_scene
+
+    too_big = MAX_IMAGE_SIDE + 1
+    with pytest.raises(FrepdInputError, match=IMAGE_SIDE_RULE):
+        PatchRenderer([], ground=0.0).render(too_big, 8)
+    with pytest.raises(FrepdInputError, match=IMAGE_SIDE_RULE):
+        load_scene("sheet-drape", {"render.height": too_big})
+    paper = Path(frepd.__file__).parent / "data" / "paper_test3.frep"
+    result = CliRunner().invoke(app, ["render", str(paper), "-o", str(tmp_path / "x.png"), "--width", str(too_big)])
+    assert result.exit_code != 0 and IMAGE_SIDE_RULE in result.output
+    assert check_image_size(MAX_IMAGE_SIDE, 1) == (MAX_IMAGE_SIDE, 1)
+    assert load_scene("sheet-drape", {"render.width": MAX_IMAGE_SIDE}).render.width == MAX_IMAGE_SIDE

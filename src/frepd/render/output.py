@@ -17,7 +17,9 @@ from frepd.io.meshes import missing_dependency
 IMAGE_SUFFIXES = (".png",)
 VIDEO_SUFFIXES = (".mp4", ".gif")
 MAX_FPS = {".mp4": 240.0, ".gif": 50.0}  # GIF frame times are whole centiseconds: 50 fps = 2 cs
-MAX_IMAGE_SIDE = 16384  # pixels
+# The largest image side (pixels) anywhere: the CLI's --width/--height, scene files, the renderers.
+MAX_IMAGE_SIDE = 8192
+IMAGE_SIDE_RULE = f"image sides must lie between 1 and {MAX_IMAGE_SIDE} pixels"
 
 
 def check_fps(fps: float, suffix: str, option: str = "--fps") -> float:
@@ -29,12 +31,13 @@ def check_fps(fps: float, suffix: str, option: str = "--fps") -> float:
     return float(fps)
 
 
-def check_image_size(width: int, height: int) -> tuple[int, int]:
-    """(width, height) in pixels if both lie in [1, MAX_IMAGE_SIDE]."""
-    for option, value in (("--width", width), ("--height", height)):
-        if not 1 <= int(value) <= MAX_IMAGE_SIDE:
-            raise FrepdInputError(f"{option} {value}: image sides must lie between 1 and {MAX_IMAGE_SIDE} pixels")
-    return int(width), int(height)
+def check_image_size(width: int, height: int, names: tuple[str, str] = ("--width", "--height")) -> tuple[int, int]:
+    """(width, height) in pixels if both are integers in [1, MAX_IMAGE_SIDE]; ``names`` name
+    them in the message."""
+    for name, value in zip(names, (width, height), strict=True):
+        if not (isinstance(value, int) and 1 <= value <= MAX_IMAGE_SIDE):
+            raise FrepdInputError(f"{name} {value!r}: {IMAGE_SIDE_RULE}")
+    return width, height
 
 
 def write_image(path: str | Path, image: np.ndarray) -> None:

@@ -13,6 +13,7 @@ from frepd.errors import FrepdInputError
 from frepd.geometry.field import PatchField
 from frepd.precision import kernel_module
 from frepd.render.camera import Camera
+from frepd.render.output import check_image_size
 
 PALETTE = np.array([[0.85, 0.45, 0.30], [0.30, 0.55, 0.85], [0.45, 0.75, 0.40], [0.85, 0.75, 0.30]])
 
@@ -22,8 +23,7 @@ DEFAULT_SUPERSAMPLE = 2
 
 
 def _check_image(width: int, height: int, supersample: int) -> None:
-    if not (isinstance(width, int) and isinstance(height, int) and 1 <= width <= 8192 and 1 <= height <= 8192):
-        raise FrepdInputError(f"image size must be 1..8192 pixels each way, got {width}×{height}")
+    check_image_size(width, height, names=("width", "height"))
     if not (isinstance(supersample, int) and 1 <= supersample <= 8):
         raise FrepdInputError(f"supersample must be an integer in [1, 8] (rays per pixel side), got {supersample!r}")
 

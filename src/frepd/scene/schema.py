@@ -8,15 +8,25 @@ from __future__ import annotations
 import difflib
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 from pydantic_core import PydanticCustomError
 
 from frepd.geometry.generate import MAX_AMPLITUDE, MAX_PER_PATCH
+from frepd.render.output import IMAGE_SIDE_RULE, MAX_IMAGE_SIDE
 from frepd.solvers.pd import METHODS
 
 Vec3 = tuple[float, float, float]
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
+
+
+def _image_side(value: int) -> int:
+    if not 1 <= value <= MAX_IMAGE_SIDE:
+        raise ValueError(f"{IMAGE_SIDE_RULE}, got {value}")
+    return value
+
+
+ImageSide = Annotated[int, AfterValidator(_image_side)]
 
 
 class Section(BaseModel):
@@ -247,8 +257,8 @@ class CameraSection(Section):
 
 
 class Render(Section):
-    width: int = Field(480, ge=1, le=8192, description="Image width (pixels; odd sizes are fine).")
-    height: int = Field(360, ge=1, le=8192, description="Image height (pixels).")
+    width: ImageSide = Field(480, description="Image width (pixels; odd sizes are fine).")
+    height: ImageSide = Field(360, description="Image height (pixels).")
     mode: Literal["exact", "mesh"] = Field("exact", description="Exact ray casting or the tessellated mesh.")
     level: int = Field(3, ge=1, le=16, description="Tessellation level of the mesh mode.")
     every: int = Field(1, ge=1, description="Render every N-th frame into the video.")
