@@ -145,6 +145,21 @@ def test_bench_peers_without_newton_says_how_to_install(tmp_path, box_file, monk
     assert not (tmp_path / "p.json").exists()
 
 
+def test_every_bench_prints_its_numbers_without_json(box_file):
+    """--json is optional on every bench command; without it the numbers are printed and no file
+    is written."""
+    import typer
+
+    bench = typer.main.get_command(app).commands["bench"]
+    for name, command in bench.commands.items():
+        (option,) = [p for p in command.params if "--json" in p.opts]
+        assert not option.required, f"bench {name} requires --json"
+    result, output = _invoke(["bench", "iteration", "--mesh", str(box_file), "--iterations", "4", "--repeats", "1"])
+    assert result.exit_code == 0, output
+    assert "µs per tet-iteration" in output and "wrote" not in output
+    assert list(box_file.parent.iterdir()) == [box_file]
+
+
 @pytest.mark.parametrize("args, words", [
     (["scale", "--orders", "zigzag"], "unknown order 'zigzag'"),
     (["scale", "--materials", "rubber"], "unknown material 'rubber'"),

@@ -4,6 +4,7 @@ choice and the one way a command fails (one red sentence, exit code 2)."""
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -12,18 +13,43 @@ from rich.markup import escape
 from frepd.errors import FrepdInputError
 from frepd.precision import init_warp, resolve_device
 
-__all__ = ["app", "bench_app", "console", "err_console", "fail", "guard", "init_warp", "resolve_device"]
+__all__ = ["JSON_HELP", "app", "bench_app", "check_json_output", "console", "err_console", "fail", "guard", "init_warp",
+           "resolve_device", "write_json_output", "wrote"]
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Projective Dynamics of free-form objects.")
-bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: print numbers and write JSON.")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks: print numbers (and write JSON with --json).")
 app.add_typer(bench_app, name="bench")
 console = Console(width=None if Console().is_terminal else 140)
 err_console = Console(stderr=True)
+JSON_HELP = "Also write the results to this .json file."
 
 @app.callback()
 def _quiet_libraries() -> None:
     """Projective Dynamics of free-form objects."""
     init_warp()
+
+
+def check_json_output(path: Path | None) -> None:
+    """Refuse an unwritable --json path before a benchmark runs (None: no JSON asked for)."""
+    from frepd.io.atomic import check_output_path
+
+    if path is not None:
+        check_output_path(path, (".json",), option="--json")
+
+
+def write_json_output(path: Path | None, result: dict) -> None:
+    """Write a benchmark's results to the --json path, if one was given."""
+    from frepd.io.atomic import write_json_atomic
+
+    if path is not None:
+        write_json_atomic(path, result)
+
+
+def wrote(*paths: Path | None) -> None:
+    """Say which of ``paths`` (None: not asked for) were written, if any."""
+    written = [str(p) for p in paths if p is not None]
+    if written:
+        console.print(f"wrote {' and '.join(written)}", highlight=False, markup=False)
 
 
 def fail(message: str) -> None:

@@ -8,9 +8,18 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from frepd.cli.app import bench_app, console, fail, resolve_device
+from frepd.cli.app import (
+    JSON_HELP,
+    bench_app,
+    check_json_output,
+    console,
+    fail,
+    resolve_device,
+    write_json_output,
+    wrote,
+)
 from frepd.errors import FrepdInputError
-from frepd.io.atomic import atomic_path, check_output_path, write_json_atomic
+from frepd.io.atomic import atomic_path, check_output_path
 
 
 def _floats(values: list[float], extra: list[str], option: str) -> list[float]:
@@ -38,7 +47,7 @@ def bench_convergence(
     sweep: bool = typer.Option(False, help="Also run Chebyshev with hand-picked ρ (best_hand_picked)."),
     quality: bool = typer.Option(False, help="TetGen quality refinement when tetrahedralizing a surface."),
     mesher: str = typer.Option("tetgen", help="tetgen (keeps boundary faces) or ftetwild (repairs, remeshes)."),
-    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP),
     plot: Path | None = typer.Option(None, help="Where to write a convergence plot (PNG)."),
     tolerance: float | None = typer.Option(
         None, help="Also drop the object on the ground: iterations and ms per step with fixed K and with this "
@@ -60,7 +69,7 @@ def bench_convergence(
     if tolerance is not None and not 0 < tolerance < 1:
         fail(f"--tolerance must lie in (0, 1), got {tolerance}")
     try:
-        check_output_path(json_path, (".json",), option="--json")
+        check_json_output(json_path)
         if plot is not None:
             check_output_path(plot, (".png",), option="--plot")
         dev = resolve_device(device)
@@ -69,7 +78,7 @@ def bench_convergence(
                                      mesher, progress=lambda msg: status.update(msg), tolerance=tolerance)
     except FrepdInputError as exc:
         fail(str(exc))
-    write_json_atomic(json_path, result)
+    write_json_output(json_path, result)
     if plot is not None:
         with atomic_path(plot) as tmp:
             plot_convergence(result, tmp)
@@ -98,4 +107,4 @@ def bench_convergence(
                               f"{run['last_10_mean_iterations']:.1f}", str(run["max_iterations"]),
                               f"{run['mean_ms_per_step']:.2f}", str(run["failed_steps"]))
         console.print(drops)
-    console.print(f"wrote {json_path}" + (f" and {plot}" if plot else ""))
+    wrote(json_path, plot)

@@ -8,7 +8,16 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from frepd.cli.app import bench_app, console, guard, resolve_device
+from frepd.cli.app import (
+    JSON_HELP,
+    bench_app,
+    check_json_output,
+    console,
+    guard,
+    resolve_device,
+    write_json_output,
+    wrote,
+)
 from frepd.errors import FrepdInputError
 
 
@@ -19,18 +28,12 @@ def _names(text: str, option: str) -> list[str]:
     return names
 
 
-def _check_outputs(json_path: Path, plot: Path | None) -> None:
+def _check_outputs(json_path: Path | None, plot: Path | None) -> None:
     from frepd.io.atomic import check_output_path
 
-    check_output_path(json_path, (".json",), option="--json")
+    check_json_output(json_path)
     if plot is not None:
         check_output_path(plot, (".png",), option="--plot")
-
-
-def _write(result: dict, json_path: Path) -> None:
-    from frepd.io.atomic import write_json_atomic
-
-    write_json_atomic(json_path, result)
 
 
 def _ms(value: float | None, digits: int = 2) -> str:
@@ -45,7 +48,7 @@ def bench_frames(
                                        "each run eagerly once, then capture their graph)."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
     precision: str = typer.Option("float32", help="float32 or float64."),
-    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP),
 ) -> None:
     """The paper's per-frame table for its tests 1–3: simulation, tessellation (L = 8), exact render (640×480)."""
     from frepd.bench.frames import run_frames
@@ -59,7 +62,7 @@ def bench_frames(
         dev = resolve_device(device)
         with console.status("benchmarking") as status:
             result = run_frames(chosen, dev, precision, frames, warmup, progress=status.update)
-        _write(result, json_path)
+        write_json_output(json_path, result)
         table = Table(title=f"paper tests, {result['device']}, {result['precision']}, {result['iterations']} "
                             f"iterations, h = 1/60 s; medians of {frames} frames after {warmup}")
         for col in ("test", "patches", "perturbations", "particles", "constraints", "sim ms", "tess ms",
@@ -71,7 +74,8 @@ def bench_frames(
                           _ms(r["render_ms"]), _ms(r["total_ms"]), f"{r['fps']:.1f}", _ms(r["simulation_cpu_ms"]),
                           _ms(r["total_cpu_ms"]), _ms(r["tuning_ms"], 0), _ms(r["first_frame_ms"], 0))
         console.print(table)
-        console.print(f"frepd {result['frepd']}, Warp {result['warp']}; wrote {json_path}")
+        console.print(f"frepd {result['frepd']}, Warp {result['warp']}")
+        wrote(json_path)
 
     guard(action)
 
@@ -89,7 +93,7 @@ def bench_scale(
     time_limit: float = typer.Option(600.0, help="Seconds after which larger boxes are skipped."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
     precision: str = typer.Option("float32", help="float32 or float64."),
-    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP),
     plot: Path | None = typer.Option(None, help="Where to write a PNG of ns per tet-iteration."),
 ) -> None:
     """Time per local/global iteration on tet boxes from ~1K tets up, against the copy bandwidth."""
@@ -101,7 +105,7 @@ def bench_scale(
         with console.status("benchmarking") as status:
             result = run_scale(dev, precision, max_tets, _names(materials, "--materials"), _names(orders, "--orders"),
                                mesh, iterations, repeats, tune_max_tets, time_limit, progress=status.update)
-        _write(result, json_path)
+        write_json_output(json_path, result)
         if plot is not None:
             plot_scale(result, plot)
         table = Table(title=f"one Chebyshev iteration, {result['device']}, {result['precision']}; copy kernel "
@@ -120,7 +124,7 @@ def bench_scale(
         console.print(table)
         if result["skipped"]:
             console.print(f"skipped after {time_limit:g} s: {', '.join(result['skipped'])}")
-        console.print(f"wrote {json_path}" + (f" and {plot}" if plot else ""))
+        wrote(json_path, plot)
 
     guard(action)
 
@@ -139,7 +143,7 @@ def bench_peers(
     poisson_ratio: float = typer.Option(0.3, help="Poisson ratio ν."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
     precision: str = typer.Option("float32", help="float32 or float64 (frepd solvers)."),
-    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP),
     plot: Path | None = typer.Option(None, help="Where to write a PNG of the position errors."),
 ) -> None:
     """One stretched-and-twisted step (the standard test, E/ν) by frepd (with and without Anderson acceleration) and
@@ -154,7 +158,7 @@ def bench_peers(
         with console.status("benchmarking") as status:
             result = run_peers(mesh, _names(solvers, "--solvers"), iterations, youngs_modulus, poisson_ratio, dev,
                                precision, reference_factor, progress=status.update, anderson=anderson)
-        _write(result, json_path)
+        write_json_output(json_path, result)
         if plot is not None:
             plot_peers(result, plot)
         table = Table(title=f"{escape(mesh.name)}: {result['tets']} tets, E = {youngs_modulus:g} Pa, "
@@ -167,6 +171,6 @@ def bench_peers(
                           *[f"> {iterations}" if its[t] is None else str(its[t]) for t in ("1e-2", "1e-3")],
                           *[_ms(ms[t], 0) for t in ("1e-2", "1e-3")])
         console.print(table)
-        console.print(f"wrote {json_path}" + (f" and {plot}" if plot else ""))
+        wrote(json_path, plot)
 
     guard(action)

@@ -12,7 +12,16 @@ from pathlib import Path
 
 import typer
 
-from frepd.cli.app import bench_app, console, guard, resolve_device
+from frepd.cli.app import (
+    JSON_HELP,
+    bench_app,
+    check_json_output,
+    console,
+    guard,
+    resolve_device,
+    write_json_output,
+    wrote,
+)
 from frepd.cli.run import SET_HELP, parse_overrides
 from frepd.errors import FrepdInputError
 
@@ -42,17 +51,16 @@ def bench_soak(
     settle: float = typer.Option(5.0, help="Seconds before which the object is never taken to rest; drift is measured "
                                  "from the first frame after it whose rms speed stays below 0.1 mm/s for 1 s."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
-    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON record."),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP),
     overrides: list[str] = typer.Option([], "--set", help=SET_HELP),
 ) -> None:
     """Run a bundled scene for many steps with no input: no NaN, bounded energy, no drift at rest."""
     from rich.progress import Progress
 
     from frepd.bench.reliability import soak
-    from frepd.io.atomic import check_output_path, write_json_atomic
 
     def action():
-        check_output_path(json_path, (".json",), option="--json")
+        check_json_output(json_path)
         if not 0 < steps <= 10_000_000:
             raise FrepdInputError(f"--steps {steps}: give 1 to 10000000 steps")
         if not 0 <= settle < 1e6:
@@ -61,16 +69,16 @@ def bench_soak(
             task = bar.add_task("soaking", total=None)
             result = soak(scene, steps, {**SOAK_OVERRIDES, **parse_overrides(overrides)}, resolve_device(device),
                           settle, progress=lambda done, total: bar.update(task, completed=done, total=total))
-        write_json_atomic(json_path, result)
+        write_json_output(json_path, result)
         _print_soak(result)
-        console.print(f"wrote {json_path}")
+        wrote(json_path)
 
     guard(action)
 
 
 @bench_app.command("reliability")
 def bench_reliability(
-    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON report."),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP),
     markdown_path: Path | None = typer.Option(None, "--markdown", help="The page to write (docs/reliability.md)."),
     corpus: Path = typer.Option(Path("tests/data/hostile"), help="The hostile-input folder (with expected.toml)."),
     soak_json: Path | None = typer.Option(None, "--soak", help="A `frepd bench soak` record to include."),
@@ -89,7 +97,7 @@ def bench_reliability(
     from frepd.bench import extremes as extreme_grid
     from frepd.bench import machine_description
     from frepd.bench.reliability import hostile_corpus, kill_and_resume, markdown
-    from frepd.io.atomic import check_output_path, write_json_atomic, write_text_atomic
+    from frepd.io.atomic import check_output_path, write_text_atomic
     from frepd.io.meshes import existing_file
 
     def read_json(path: Path, option: str):
@@ -99,7 +107,7 @@ def bench_reliability(
             raise FrepdInputError(f"{option} {path} is not JSON ({exc.msg} at line {exc.lineno})") from None
 
     def action():
-        check_output_path(json_path, (".json",), option="--json")
+        check_json_output(json_path)
         if markdown_path is not None:
             check_output_path(markdown_path, (".md",), option="--markdown")
         soak_record = None if soak_json is None else read_json(soak_json, "--soak")
@@ -128,7 +136,7 @@ def bench_reliability(
                     task, completed=done, total=total))
         if report["grid"] is not None:
             report["grid_summary"] = extreme_grid.summary(report["grid"])
-        write_json_atomic(json_path, report)
+        write_json_output(json_path, report)
         if markdown_path is not None:
             write_text_atomic(markdown_path, markdown(report))
         cases = report["hostile"]["cases"]
@@ -145,6 +153,6 @@ def bench_reliability(
             g = report["grid_summary"]
             console.print(f"extreme-parameter grid: {g['finite']} of {g['cases']} finite, {g['energy_bounded']} "
                           f"energy bounded, {g['with_failed_steps']} with failed steps")
-        console.print(f"wrote {json_path}" + (f" and {markdown_path}" if markdown_path else ""))
+        wrote(json_path, markdown_path)
 
     guard(action)

@@ -6,7 +6,16 @@ from pathlib import Path
 
 import typer
 
-from frepd.cli.app import bench_app, console, guard, resolve_device
+from frepd.cli.app import (
+    JSON_HELP,
+    bench_app,
+    check_json_output,
+    console,
+    guard,
+    resolve_device,
+    write_json_output,
+    wrote,
+)
 from frepd.errors import FrepdInputError
 
 
@@ -17,16 +26,16 @@ def bench_render(
     level: int = typer.Option(8, help="Tessellation level for the mesh path and its timing."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
     repeats: int = typer.Option(3, min=1, help="Timed repeats (median reported)."),
-    json_path: Path = typer.Option(..., "--json", help="Where to write the JSON results."),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP),
     images: Path | None = typer.Option(None, help="Folder for the rendered pictures."),
     supersample: int = typer.Option(1, min=1, max=8, help="Rays per pixel side (1: one ray per pixel; 2: 2×2 AA)."),
 ) -> None:
     """Tessellation and exact / mesh ray-casting times of a deformed free-form object."""
     from frepd.bench.render import run_render_bench
-    from frepd.io.atomic import check_output_path, write_json_atomic
+    from frepd.io.atomic import check_output_path
 
     def action():
-        check_output_path(json_path, (".json",), option="--json")
+        check_json_output(json_path)
         if images is not None:
             check_output_path(images, option="--images", directory=True)
         try:
@@ -34,12 +43,13 @@ def bench_render(
         except ValueError:
             raise FrepdInputError(f"--sizes must look like 640x480,1280x720, got {sizes!r}") from None
         result = run_render_bench(obj, parsed, level, resolve_device(device), repeats, images, supersample)
-        write_json_atomic(json_path, result)
+        write_json_output(json_path, result)
         t = result["tessellation"]
         console.print(f"{obj.name}: {result['patches']} patches, {result['perturbations']} perturbations, "
                       f"{result['device']}, {supersample}×{supersample} rays per pixel")
         console.print(f"tessellation L={t['level']}: {t['triangles']} triangles in {t['ms']:.1f} ms")
         for r in result["renders"]:
             console.print(f"{r['width']}×{r['height']}: exact {r['exact_ms']:.1f} ms, mesh {r['mesh_ms']:.1f} ms")
+        wrote(json_path)
 
     guard(action)

@@ -6,7 +6,16 @@ from pathlib import Path
 
 import typer
 
-from frepd.cli.app import bench_app, console, guard, resolve_device
+from frepd.cli.app import (
+    JSON_HELP,
+    bench_app,
+    check_json_output,
+    console,
+    guard,
+    resolve_device,
+    write_json_output,
+    wrote,
+)
 
 
 @bench_app.command("viewer")
@@ -15,17 +24,15 @@ def bench_viewer(
     level: int = typer.Option(8, min=1, max=16, help="Tessellation level (L² triangles per patch)."),
     frames: int = typer.Option(150, min=1, help="Simulated frames to measure (after one warm-up frame)."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
-    json_path: Path | None = typer.Option(None, "--json", help="Also write the numbers here."),
+    json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP),
 ) -> None:
     """Frames per second of the viewer's simulation thread plus its tessellation thread (no
     browser), with ms per frame of each and the machine's load."""
 
     def action():
         from frepd.bench.viewer import run_viewer_bench
-        from frepd.io.atomic import check_output_path, write_json_atomic
 
-        if json_path is not None:
-            check_output_path(json_path, (".json",), option="--json")
+        check_json_output(json_path)
         dev = resolve_device(device)
         with console.status(f"{scene}: tuning ρ/γ, then {frames} frames"):
             r = run_viewer_bench(scene, level, frames, dev)
@@ -40,7 +47,7 @@ def bench_viewer(
             highlight=False)
         console.print(f"load average before {r['load_before'][0]:.2f}, after {r['load_after'][0]:.2f} "
                       f"({r['machine']})", highlight=False)
-        if json_path is not None:
-            write_json_atomic(json_path, r)
+        write_json_output(json_path, r)
+        wrote(json_path)
 
     guard(action)
