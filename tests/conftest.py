@@ -1,4 +1,5 @@
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,15 @@ wp.init()
 
 DATA = Path(__file__).resolve().parent / "data"  # test meshes, with their licence
 BUNDLED = Path(__file__).resolve().parents[1] / "src" / "frepd" / "data"
+# What a message must never show: a Python exception's class name (JSONDecodeError,
+# UnicodeDecodeError, ValidationError, OSError, KeyError, Exception ...) or a traceback.
+PYTHON_NAMES = re.compile(r"\b\w*(Error|Exception)\b|Traceback")
+
+
+def in_words(message: str) -> str:
+    """``message``, asserted to name its problem in words, never by a Python exception class."""
+    assert not PYTHON_NAMES.search(message), message
+    return message
 
 
 def box_tets(n: int = 3, size=(1.0, 1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:

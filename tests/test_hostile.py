@@ -12,7 +12,7 @@ import warnings
 import numpy as np
 import pytest
 import trimesh
-from conftest import DATA
+from conftest import DATA, in_words
 from typer.testing import CliRunner
 
 from frepd.bench import extremes
@@ -30,8 +30,9 @@ runner = CliRunner()
 
 
 def one_sentence(message: str) -> str:
+    """``message``, asserted to be one sentence in words (no Python exception class names)."""
     assert "\n" not in message and len(message) < 400, message
-    return message
+    return in_words(message)
 
 
 def test_every_corpus_file_has_exactly_one_expectation():
@@ -79,7 +80,7 @@ def test_cli_refuses_hostile_file_in_one_line_and_leaves_nothing(case, tmp_path)
     result = runner.invoke(app, _cli_args(case, out_dir))
     assert result.exit_code == 2, result.output
     assert "Traceback" not in result.output and isinstance(result.exception, SystemExit)
-    assert case["expect"] in " ".join(result.output.split())
+    assert case["expect"] in in_words(" ".join(result.output.split()))
     assert not out_dir.exists() or not any(out_dir.iterdir())
 
 

@@ -181,3 +181,15 @@ def test_one_image_size_limit_with_one_message(tmp_path):
     assert result.exit_code != 0 and IMAGE_SIDE_RULE in result.output
     assert check_image_size(MAX_IMAGE_SIDE, 1) == (MAX_IMAGE_SIDE, 1)
     assert load_scene("sheet-drape", {"render.width": MAX_IMAGE_SIDE}).render.width == MAX_IMAGE_SIDE
+
+
+def test_scene_and_sweep_files_that_are_not_utf8_are_named_in_words(tmp_path):
+    from frepd.scene.loader import load_scene
+    from frepd.sweep.spec import load_sweep
+
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes('scene = "caf\xe9"\n'.encode("latin-1"))
+    for load in (load_scene, load_sweep):
+        with pytest.raises(FrepdInputError, match=r"is not UTF-8 text \(byte 0xe9 at offset 12\)") as e:
+            load(bad)
+        assert "latin1.toml" in one_sentence(e)

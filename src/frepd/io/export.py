@@ -81,9 +81,11 @@ def load_states(path: str | Path, vertex_count: int | None) -> np.ndarray:
     try:
         with np.load(path) as data:
             q = np.asarray(data["frames"] if "frames" in data else data["q"], dtype=np.float64)
-    except Exception as exc:  # numpy raises many types for bad files
-        raise FrepdInputError(f"'{path}' is not a state file (.npz with 'q' or 'frames'): "
-                              f"{type(exc).__name__}") from None
+    except KeyError:
+        raise FrepdInputError(f"'{path}' holds neither 'q' nor 'frames'; a state file is an .npz with one of "
+                              "them") from None
+    except Exception:  # numpy raises many types for bad files
+        raise FrepdInputError(f"'{path}' is not a state file (an .npz with 'q' or 'frames')") from None
     if q.ndim == 2:
         q = q[None]
     expected = f"({vertex_count}, 3)" if vertex_count is not None else "(N, 3)"

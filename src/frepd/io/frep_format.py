@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from frepd.errors import FrepdInputError
+from frepd.errors import FrepdInputError, not_utf8
 from frepd.geometry.generate import object_from_mesh, solid_object
 from frepd.geometry.patches import PERTURBATION_FIELDS, PatchObject
 from frepd.io.atomic import write_text_atomic
@@ -81,27 +81,48 @@ class FrepSpec(BaseModel):
         return v
 
 
-def _describe(exc: ValidationError) -> str:
+def _describe(exc: ValidationError, path: Path) -> str:
+    """One sentence for the first problem pydantic found in the .frep file at ``path``."""
     err = exc.errors()[0]
     loc = ".".join(str(x) for x in err["loc"]) or "file"
-    return f"field '{loc}': {err['msg'][:160]}"
+    if err["type"] == "missing":
+        return f"{path} is missing the field '{loc}'"
+    if err["type"] == "extra_forbidden":
+        return f"{path}: field '{loc}' is not a .frep field"
+    message = err["msg"].removeprefix("Value error, ")[:160]
+    return f"{path}: field '{loc}': {message[:1].lower()}{message[1:]}"
+
+
+def _not_json(exc: ValueError | RecursionError, text: str | None) -> str:
+    """Why the text of a .frep file is not a JSON document, in words (the file's name goes
+    before): not UTF-8, nested too deeply, ending early, or where the JSON syntax breaks."""
+    if isinstance(exc, UnicodeDecodeError):
+        return f"{not_utf8(exc)}; a .frep file is JSON"
+    if isinstance(exc, RecursionError):
+        return "nests its lists or objects too deeply to be a .frep file"
+    where = f"line {exc.lineno}, column {exc.colno}"
+    if text is not None and exc.pos >= len(text.rstrip()):
+        return f"ends early at {where}: its JSON document is incomplete"
+    return f"is not valid JSON at {where} ({exc.msg[:1].lower()}{exc.msg[1:]})"
 
 
 def load_frep(path: str | Path) -> tuple[PatchObject, dict | None, FrepSpec]:
     """Read and validate a .frep file. Returns (object, material dict or None, the parsed spec)."""
     path = existing_file(path, "object file")
+    text = None
     try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        raw = json.loads(text)
     except OSError as exc:
         raise FrepdInputError(f"object file '{path}' cannot be read ({exc.strerror}); check its permissions") from None
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise FrepdInputError(f"'{path}' is not a JSON .frep file ({type(exc).__name__}: {str(exc)[:100]})") from None
+        raise FrepdInputError(f"'{path}' {_not_json(exc, text)}") from None
     if not isinstance(raw, dict):
         raise FrepdInputError(f"'{path}' must hold a JSON object with 'format': 'frep'")
     try:
         spec = FrepSpec.model_validate(raw)
     except ValidationError as exc:
-        raise FrepdInputError(f"{path}: {_describe(exc)}") from None
+        raise FrepdInputError(_describe(exc, path)) from None
     mesh = spec.base_mesh
     if mesh.path is not None:
         mesh_path = path.parent / mesh.path

@@ -78,6 +78,13 @@ def _obj_index_problem(path: Path) -> str | None:
     return None
 
 
+def _reader_said(exc: Exception) -> str:
+    """What a mesh reader's exception says, in brackets and on one line (its text, never its
+    class name), or nothing when it says nothing."""
+    text = " ".join(str(exc).split())[:100]
+    return f" ({text})" if text else ""
+
+
 def _read_surface(p: Path):
     try:
         import trimesh
@@ -92,8 +99,8 @@ def _read_surface(p: Path):
                                   "fix the mesh's indices") from None
         raise FrepdInputError(f"'{p}' {problem}; fix the mesh's indices") from None
     except Exception as exc:  # trimesh raises many types for unreadable files
-        raise FrepdInputError(f"'{p}' could not be read as a surface mesh ({type(exc).__name__}: "
-                              f"{str(exc)[:100]}); use OBJ, PLY, STL, OFF or glTF") from None
+        raise FrepdInputError(f"'{p}' could not be read as a surface mesh{_reader_said(exc)}; use OBJ, PLY, STL, "
+                              "OFF or glTF") from None
 
 
 def load_surface(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -189,8 +196,7 @@ def load_tet_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     except ModuleNotFoundError as exc:
         raise missing_dependency(exc, f"reading the tet mesh '{p}'") from None
     except Exception as exc:  # meshio raises ReadError, ValueError, KeyError ...
-        raise FrepdInputError(f"'{p}' could not be read as a tetrahedral mesh ({type(exc).__name__}: "
-                              f"{str(exc)[:100]})") from None
+        raise FrepdInputError(f"'{p}' could not be read as a tetrahedral mesh{_reader_said(exc)}") from None
     blocks = [c.data for c in mesh.cells if c.type == "tetra"]
     if not blocks or sum(len(b) for b in blocks) == 0:
         raise FrepdInputError(f"'{p}' contains no tetrahedra; give a tet mesh or a closed surface")

@@ -100,8 +100,9 @@ class VideoWriter:
         try:
             self._writer.append_data(frame)
         except (OSError, BrokenPipeError) as exc:  # ffmpeg stopped: report it, not a pipe traceback
-            raise FrepdInputError(f"the video encoder stopped while writing '{self.path}' at frame {self.frames} "
-                                  f"({type(exc).__name__}); check free disk space and the image size") from None
+            reason = f" ({exc.strerror})" if exc.strerror else ""
+            raise FrepdInputError(f"the video encoder stopped while writing '{self.path}' at frame {self.frames}"
+                                  f"{reason}; check free disk space and the image size") from None
         self.frames += 1
 
     def close(self) -> None:

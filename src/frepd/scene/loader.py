@@ -11,7 +11,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ValidationError
 
-from frepd.errors import FrepdInputError
+from frepd.errors import FrepdInputError, not_utf8
 from frepd.scene.objects import BUNDLED_OBJECTS
 from frepd.scene.schema import Scene
 
@@ -84,6 +84,8 @@ def load_scene(source: str | Path, overrides: dict[str, object] | None = None) -
             data = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise FrepdInputError(f"{where}: not valid TOML ({exc}); fix the syntax") from None
+    except UnicodeDecodeError as exc:
+        raise FrepdInputError(f"{where} {not_utf8(exc)}; a scene file is TOML text") from None
     apply_overrides(data, overrides or {}, where)
     try:
         scene = Scene.model_validate(data)

@@ -29,7 +29,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from frepd.errors import FrepdInputError
+from frepd.errors import FrepdInputError, not_utf8
 
 # One segment of a dotted key path: a TOML key or a list index ("objects.0.material.density").
 _SEGMENT = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*|[0-9]+")
@@ -164,8 +164,10 @@ def load_sweep(path: str | Path) -> SweepSpec:
         raise FrepdInputError(f"sweep file {path} does not exist; give the path of a .toml sweep file")
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+    except tomllib.TOMLDecodeError as exc:
         raise FrepdInputError(f"{path}: not valid TOML ({exc}); fix the syntax") from None
+    except UnicodeDecodeError as exc:
+        raise FrepdInputError(f"{path} {not_utf8(exc)}; a sweep file is TOML text") from None
     spec = parse_sweep(data, source=path)
     spec._path = path.resolve()
     return spec
