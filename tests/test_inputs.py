@@ -193,3 +193,32 @@ def test_scene_and_sweep_files_that_are_not_utf8_are_named_in_words(tmp_path):
         with pytest.raises(FrepdInputError, match=r"is not UTF-8 text \(byte 0xe9 at offset 12\)") as e:
             load(bad)
         assert "latin1.toml" in one_sentence(e)
+
+
+def test_unwritable_output_paths_give_the_real_reason(tmp_path, monkeypatch):
+    """A kernel file system, a file where a folder should be, a read-only file system and a
+    folder without write permission are each named for what they are."""
+    import errno
+    import os
+    import tempfile
+
+    from frepd.io import atomic
+
+    cases = [(tmp_path / "a_file" / "x.png", "is a file, so nothing can be written under it")]
+    (tmp_path / "a_file").write_text("")
+    if os.path.isdir("/proc/self"):
+        cases.append((Path("/proc/x.png"), "/proc is on the kernel's proc file system, which takes no files"))
+    for path, words in cases:
+        with pytest.raises(FrepdInputError, match=words):
+            atomic.check_output_path(path)
+    folder = tmp_path / "out"
+    folder.mkdir()
+    for code, words in ((errno.EROFS, "is on a read-only file system"),
+                        (errno.EACCES, "there is no permission to write in the folder")):
+        def refuse(*args, code=code, **kwargs):
+            raise OSError(code, os.strerror(code))
+
+        monkeypatch.setattr(tempfile, "TemporaryFile", refuse)
+        with pytest.raises(FrepdInputError, match=words) as e:
+            atomic.check_output_path(folder / "x.png")
+        assert str(folder) in one_sentence(e) and "No such file" not in str(e.value)

@@ -4,6 +4,7 @@ a temporary file in the same folder and renamed into place (``os.replace`` is at
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import tempfile
@@ -38,9 +39,43 @@ def check_output_path(path: str | Path, suffixes: tuple[str, ...] | None = None,
         with tempfile.TemporaryFile(dir=parent):
             pass
     except OSError as exc:
-        raise FrepdInputError(f"{option} {p}: nothing can be written in the folder {parent} ({exc.strerror}); "
-                              "choose another path") from None
+        raise FrepdInputError(f"{option} {p}: {_unwritable(parent, exc)}; choose another path") from None
     return p
+
+
+# File systems that show the kernel's state as files and take no new ones.
+KERNEL_FILE_SYSTEMS = ("proc", "sysfs", "cgroup", "cgroup2", "debugfs", "tracefs", "securityfs", "configfs")
+
+
+def _file_system_type(folder: Path) -> str | None:
+    """The type of the file system that holds ``folder`` (Linux's mount table), or None."""
+    try:
+        mounts = Path("/proc/self/mounts").read_text().splitlines()
+    except OSError:
+        return None
+    target, best, kind = folder.resolve(), None, None
+    for line in mounts:
+        fields = line.split()
+        if len(fields) < 3:
+            continue
+        point = Path(fields[1].replace("\\040", " "))
+        if (point == target or point in target.parents) and (best is None or len(point.parts) > len(best.parts)):
+            best, kind = point, fields[2]
+    return kind
+
+
+def _unwritable(folder: Path, exc: OSError) -> str:
+    """Why no file can be made in the existing ``folder``, in words, from the OS's refusal."""
+    kind = _file_system_type(folder)
+    if kind in KERNEL_FILE_SYSTEMS:
+        return f"{folder} is on the kernel's {kind} file system, which takes no files"
+    if exc.errno == errno.EROFS or os.statvfs(folder).f_flag & os.ST_RDONLY:
+        return f"{folder} is on a read-only file system"
+    if exc.errno in (errno.EACCES, errno.EPERM):
+        return f"there is no permission to write in the folder {folder}"
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"the disk holding {folder} is full"
+    return f"nothing can be written in the folder {folder} ({exc.strerror})"
 
 
 def temporary_sibling(path: str | Path) -> Path:
