@@ -249,3 +249,29 @@ def test_vertex_order_of_mixed_elements_and_unknown_method():
     assert sorted(order.tolist()) == list(range(len(X)))
     with pytest.raises(FrepdInputError, match="unknown vertex order 'hilbert'"):
         vertex_order(X, [T], "hilbert")
+
+
+@pytest.mark.parametrize("name, tables", [
+    ("bench_frames_cpu.json", "frames_tables"), ("bench_scale_cpu.json", "scale_table"),
+    ("bench_scale_1m_cpu.json", "scale_table"), ("bench_peers_spot_cpu.json", "peers_table"),
+    ("bench_peers_anderson_float64_spot_cpu.json", "peers_table"), ("convergence_spot_cpu.json", "convergence_tables"),
+])
+def test_bench_tables_fit_100_columns(name, tables):
+    """The tables of the recorded results in docs/results fit 100 columns with every header and
+    value whole (Rich cuts what does not fit with '…'), under a title that is a sentence."""
+    from pathlib import Path
+
+    from rich.console import Console
+
+    from frepd.cli import bench_convergence, bench_performance
+
+    result = json.loads((Path(__file__).resolve().parents[1] / "docs" / "results" / name).read_text())
+    build = getattr(bench_performance, tables, None) or getattr(bench_convergence, tables)
+    built = build(result, "spot_tets.vtk") if tables == "convergence_tables" else build(result)
+    console = Console(width=100, record=True)
+    for table in built if isinstance(built, tuple | list) else [built]:
+        assert str(table.title).endswith(".")
+        console.print(table)
+    text = console.export_text()
+    assert "…" not in text, text
+    assert max(len(line.rstrip()) for line in text.splitlines()) <= 100

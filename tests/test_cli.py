@@ -201,3 +201,29 @@ def test_bench_convergence_refuses_bad_plot_and_solver_lists_before_work(places,
                                  "--iterations", "2", "--json", str(tmp_path / "b.json"), *extra])
     assert result.exit_code == 2 and message in result.output, result.output
     assert list(tmp_path.iterdir()) == []
+
+
+def all_commands(group, path=()):
+    """(path, click command) of every command under a click group."""
+    for name, command in group.commands.items():
+        if hasattr(command, "commands"):
+            yield from all_commands(command, (*path, name))
+        else:
+            yield (*path, name), command
+
+
+def test_help_wraps_to_the_terminal_and_flags_show_no_type():
+    """Descriptions are wrapped by the terminal's width, not by their source's line breaks (a
+    wide terminal shows each command's description on one line), and flags take no <bool>."""
+    import typer
+
+    wide = runner.invoke(app, ["--help"], env={"COLUMNS": "250"}).output
+    root = typer.main.get_command(app)
+    for name, command in root.commands.items():
+        first = " ".join(command.help.split("\n\n")[0].split())
+        assert any(first in line for line in wide.splitlines()), f"{name}: {first!r} is broken across lines"
+    narrow = runner.invoke(app, ["--help"], env={"COLUMNS": "60"}).output
+    assert max(len(line) for line in narrow.splitlines()) <= 60
+    for path, _ in all_commands(root):
+        output = runner.invoke(app, [*path, "--help"], env={"COLUMNS": "120"}).output
+        assert "<bool>" not in output, path

@@ -5,9 +5,10 @@ is one command or one group of commands and registers itself on the Typer apps o
 import importlib
 import pkgutil
 
-from frepd.cli.app import app
+from frepd.cli.app import app, unwrap_help
 
 for _module in pkgutil.iter_modules(__path__):
     importlib.import_module(f"{__name__}.{_module.name}")
+unwrap_help(app)
 
 __all__ = ["app"]

@@ -11,6 +11,7 @@ from rich.table import Table
 from frepd.cli.app import (
     JSON_HELP,
     bench_app,
+    bench_table,
     check_json_output,
     console,
     fail,
@@ -30,6 +31,39 @@ def _floats(values: list[float], extra: list[str], option: str) -> list[float]:
         except ValueError:
             fail(f"unexpected argument '{token}' (after {option} give numbers only)")
     return out
+
+
+def convergence_tables(result: dict, mesh_name: str) -> list[Table]:
+    """``bench convergence``'s iterations to each error level per stiffness and solver, and the
+    dropped object's iterations per step when it was run with a tolerance."""
+    from frepd.bench.convergence import DROP_STEPS
+
+    steps = bench_table(f"One step of {escape(mesh_name)} ({result['vertices']} vertices, {result['tets']} tets) on "
+                        f"{result['device']}: iterations to each relative error.",
+                        ("s", "solver", "→1e-2", "→1e-3", "→1e-4", "per it", "per tet", "ρ", "restarts"),
+                        ("Pa", "", "it", "it", "it", "ms", "µs", "", ""), names=("solver",))
+    for case in result["cases"]:
+        for name, run in case["solvers"].items():
+            its = run["iterations_to"]
+            counts = [str(its[t]) if its[t] is not None else "—" for t in its]
+            steps.add_row(f"{case['stiffness']:g}", escape(name), *counts,
+                          f"{run['ms_per_iteration']:.3f}", f"{run['us_per_tet_iteration']:.3f}",
+                          "" if run["rho"] is None else f"{run['rho']:.6f}", str(run["restarts"]))
+        if "best_hand_picked" in case:
+            b = case["best_hand_picked"]
+            steps.add_row(f"{case['stiffness']:g}", "best hand-picked ρ", *[str(b[t]) for t in b], "", "", "", "")
+    if not any("dropped" in case for case in result["cases"]):
+        return [steps]
+    drops = bench_table(f"The object dropped on the ground, {DROP_STEPS} steps of 1/60 s.",
+                        ("s", "stop", "mean", "last 10", "most", "per step", "failed"),
+                        ("Pa", "", "it", "it", "it", "ms", "steps"), names=("stop",))
+    for case in result["cases"]:
+        for run in case["dropped"]:
+            stop = f"K = {run['iterations_limit']}" if run["tolerance"] is None else f"tol {run['tolerance']:g}"
+            drops.add_row(f"{case['stiffness']:g}", stop, f"{run['mean_iterations']:.1f}",
+                          f"{run['last_10_mean_iterations']:.1f}", str(run["max_iterations"]),
+                          f"{run['mean_ms_per_step']:.2f}", str(run["failed_steps"]))
+    return [steps, drops]
 
 
 @bench_app.command(
@@ -54,7 +88,7 @@ def bench_convergence(
                    "relative gradient tolerance (K is then the limit)."),
 ) -> None:
     """The standard stretched-and-twisted one-step test (docs/design.md, "Convergence test")."""
-    from frepd.bench.convergence import DROP_STEPS, plot_convergence, run_convergence
+    from frepd.bench.convergence import plot_convergence, run_convergence
     from frepd.solvers.pd import METHODS
 
     stiffnesses = _floats(stiffness, ctx.args, "--stiffness")
@@ -82,29 +116,6 @@ def bench_convergence(
     if plot is not None:
         with atomic_path(plot) as tmp:
             plot_convergence(result, tmp)
-    table = Table(title=f"{mesh.name}: {result['vertices']} vertices, {result['tets']} tets, {result['device']}")
-    for col in ("s (Pa)", "solver", "it→1e-2", "it→1e-3", "it→1e-4", "ms/it", "µs/tet/it", "ρ", "restarts"):
-        table.add_column(col, justify="right")
-    for case in result["cases"]:
-        for name, run in case["solvers"].items():
-            its = run["iterations_to"]
-            counts = [str(its[t]) if its[t] is not None else "—" for t in its]
-            table.add_row(f"{case['stiffness']:g}", escape(name), *counts,
-                          f"{run['ms_per_iteration']:.3f}", f"{run['us_per_tet_iteration']:.3f}",
-                          "" if run["rho"] is None else f"{run['rho']:.6f}", str(run["restarts"]))
-        if "best_hand_picked" in case:
-            b = case["best_hand_picked"]
-            table.add_row(f"{case['stiffness']:g}", "best hand-picked ρ", *[str(b[t]) for t in b], "", "", "", "")
-    console.print(table)
-    if tolerance is not None:
-        drops = Table(title=f"dropped object, {DROP_STEPS} steps of 1/60 s")
-        for col in ("s (Pa)", "stop", "mean it/step", "last-10 it/step", "max it", "ms/step", "failed"):
-            drops.add_column(col, justify="right")
-        for case in result["cases"]:
-            for run in case["dropped"]:
-                stop = f"K = {run['iterations_limit']}" if run["tolerance"] is None else f"tol {run['tolerance']:g}"
-                drops.add_row(f"{case['stiffness']:g}", stop, f"{run['mean_iterations']:.1f}",
-                              f"{run['last_10_mean_iterations']:.1f}", str(run["max_iterations"]),
-                              f"{run['mean_ms_per_step']:.2f}", str(run["failed_steps"]))
-        console.print(drops)
+    for table in convergence_tables(result, Path(mesh).name):
+        console.print(table)
     wrote(json_path, plot)

@@ -11,6 +11,7 @@ from rich.table import Table
 from frepd.cli.app import (
     JSON_HELP,
     bench_app,
+    bench_table,
     check_json_output,
     console,
     guard,
@@ -40,6 +41,57 @@ def _ms(value: float | None, digits: int = 2) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
 
+def frames_tables(result: dict) -> tuple[Table, Table]:
+    """The sizes and the per-frame times of ``bench frames``'s result, each under 100 columns."""
+    sizes = bench_table("The paper's tests 1–3.", ("test", "patches", "perturbations", "particles", "constraints"))
+    times = bench_table(f"Time per frame on {result['device']}, {result['precision']}, {result['iterations']} "
+                        f"iterations per step of 1/60 s: medians of {result['frames']} frames after "
+                        f"{result['warmup']} warm-up frames.",
+                        ("test", "sim", "tess", "render", "total", "rate", "sim CPU", "total CPU", "tuning", "first"),
+                        ("", "ms", "ms", "ms", "ms", "FPS", "ms", "ms", "ms", "ms"))
+    for r in result["rows"]:
+        sizes.add_row(*(str(r[k]) for k in ("test", "patches", "perturbations", "particles", "constraints")))
+        times.add_row(str(r["test"]), *(_ms(r[k], 1) for k in ("simulation_ms", "tessellation_ms", "render_ms",
+                                                                 "total_ms")),
+                      f"{r['fps']:.1f}", _ms(r["simulation_cpu_ms"], 1), _ms(r["total_cpu_ms"], 1),
+                      _ms(r["tuning_ms"], 0), _ms(r["first_frame_ms"], 0))
+    return sizes, times
+
+
+def scale_table(result: dict) -> Table:
+    """``bench scale``'s rows: one Chebyshev iteration per mesh, order and material."""
+    out = bench_table(f"One Chebyshev iteration on {result['device']}, {result['precision']}; the copy kernel "
+                      f"moves {result['copy_bandwidth_GB_per_s']:.1f} GB/s.",
+                      ("mesh", "order", "model", "tets", "time", "per tet", "CPU", "local", "tuning", "bytes",
+                       "rate", "roof", "fused"),
+                      ("", "", "", "", "ms", "ns", "ns", "%", "ms", "MB", "GB/s", "", "×"),
+                      names=("mesh", "order", "model"))
+    for r in result["rows"]:
+        fused = r.get("local_kernels")
+        out.add_row(escape(r["mesh"]), r["order"], escape(r["material"]), str(r["tets"]),
+                    f"{r['ms_per_iteration']:.3f}", f"{r['ns_per_tet_iteration']:.0f}",
+                    _ms(r["cpu_ns_per_tet_iteration"], 0),
+                    "—" if r["local_fraction"] is None else f"{100 * r['local_fraction']:.0f}",
+                    _ms(r["tuning_ms"], 0), f"{r['bytes_per_iteration'] / 1e6:.2f}", f"{r['GB_per_s']:.2f}",
+                    f"{r['roofline_fraction']:.3f}", "—" if fused is None else f"{fused['speedup']:.2f}")
+    return out
+
+
+def peers_table(result: dict) -> Table:
+    """``bench peers``'s solvers: time per iteration, iterations and time to each error level."""
+    out = bench_table(f"{escape(Path(result['mesh']).name)}: {result['tets']} tets, E = {result['youngs_modulus']:g} "
+                      f"Pa, ν = {result['poisson_ratio']}, h = 1/30 s, {result['device']}.",
+                      ("solver", "per it", "CPU per it", "→1e-2", "→1e-3", "→1e-2", "→1e-3"),
+                      ("", "ms", "ms", "it", "it", "ms", "ms"), names=("solver",))
+    iterations = result["iterations"]
+    for name, r in result["solvers"].items():
+        its, ms = r["iterations_to"], r["ms_to"]
+        out.add_row(escape(name), f"{r['ms_per_iteration']:.3f}", _ms(r["cpu_ms_per_iteration"], 3),
+                    *[f"> {iterations}" if its[t] is None else str(its[t]) for t in ("1e-2", "1e-3")],
+                    *[_ms(ms[t], 0) for t in ("1e-2", "1e-3")])
+    return out
+
+
 @bench_app.command("frames")
 def bench_frames(
     tests: str = typer.Option("1,2,3", help="Comma-separated paper tests (1, 2, 3)."),
@@ -63,17 +115,8 @@ def bench_frames(
         with console.status("benchmarking") as status:
             result = run_frames(chosen, dev, precision, frames, warmup, progress=status.update)
         write_json_output(json_path, result)
-        table = Table(title=f"paper tests, {result['device']}, {result['precision']}, {result['iterations']} "
-                            f"iterations, h = 1/60 s; medians of {frames} frames after {warmup}")
-        for col in ("test", "patches", "perturbations", "particles", "constraints", "sim ms", "tess ms",
-                    "render ms", "total ms", "FPS", "sim CPU ms", "total CPU ms", "tuning ms", "first frame ms"):
-            table.add_column(col, justify="right")
-        for r in result["rows"]:
-            table.add_row(str(r["test"]), str(r["patches"]), str(r["perturbations"]), str(r["particles"]),
-                          str(r["constraints"]), _ms(r["simulation_ms"]), _ms(r["tessellation_ms"]),
-                          _ms(r["render_ms"]), _ms(r["total_ms"]), f"{r['fps']:.1f}", _ms(r["simulation_cpu_ms"]),
-                          _ms(r["total_cpu_ms"]), _ms(r["tuning_ms"], 0), _ms(r["first_frame_ms"], 0))
-        console.print(table)
+        for table in frames_tables(result):
+            console.print(table)
         console.print(f"frepd {result['frepd']}, Warp {result['warp']}")
         wrote(json_path)
 
@@ -108,20 +151,7 @@ def bench_scale(
         write_json_output(json_path, result)
         if plot is not None:
             plot_scale(result, plot)
-        table = Table(title=f"one Chebyshev iteration, {result['device']}, {result['precision']}; copy kernel "
-                            f"{result['copy_bandwidth_GB_per_s']:.1f} GB/s")
-        for col in ("mesh", "order", "material", "tets", "ms/it", "ns/tet-it", "CPU ns/tet-it", "local %",
-                    "tuning ms", "MB/it", "GB/s", "roofline", "fused local ×"):
-            table.add_column(col, justify="right")
-        for r in result["rows"]:
-            fused = r.get("local_kernels")
-            table.add_row(escape(r["mesh"]), r["order"], escape(r["material"]), str(r["tets"]),
-                          f"{r['ms_per_iteration']:.3f}", f"{r['ns_per_tet_iteration']:.0f}",
-                          _ms(r["cpu_ns_per_tet_iteration"], 0),
-                          "—" if r["local_fraction"] is None else f"{100 * r['local_fraction']:.0f}",
-                          _ms(r["tuning_ms"], 0), f"{r['bytes_per_iteration'] / 1e6:.2f}", f"{r['GB_per_s']:.2f}",
-                          f"{r['roofline_fraction']:.3f}", "—" if fused is None else f"{fused['speedup']:.2f}")
-        console.print(table)
+        console.print(scale_table(result))
         if result["skipped"]:
             console.print(f"skipped after {time_limit:g} s: {', '.join(result['skipped'])}")
         wrote(json_path, plot)
@@ -161,16 +191,7 @@ def bench_peers(
         write_json_output(json_path, result)
         if plot is not None:
             plot_peers(result, plot)
-        table = Table(title=f"{escape(mesh.name)}: {result['tets']} tets, E = {youngs_modulus:g} Pa, "
-                            f"ν = {poisson_ratio}, h = 1/30 s, {result['device']}")
-        for col in ("solver", "ms/it", "CPU ms/it", "it→1e-2", "it→1e-3", "ms→1e-2", "ms→1e-3"):
-            table.add_column(col, justify="right")
-        for name, r in result["solvers"].items():
-            its, ms = r["iterations_to"], r["ms_to"]
-            table.add_row(escape(name), f"{r['ms_per_iteration']:.3f}", _ms(r["cpu_ms_per_iteration"], 3),
-                          *[f"> {iterations}" if its[t] is None else str(its[t]) for t in ("1e-2", "1e-3")],
-                          *[_ms(ms[t], 0) for t in ("1e-2", "1e-3")])
-        console.print(table)
+        console.print(peers_table(result))
         wrote(json_path, plot)
 
     guard(action)
