@@ -228,7 +228,7 @@ def test_bad_files_and_fields(tmp_path, bumpy_grid):
         (dict(doc, version=7), "unknown format version 7"),
         (nan_doc, "perturbations.height"),
         (dict(doc, base_mesh={"path": "nowhere.obj"}), "nowhere.obj"),
-        ("{not json", "not a JSON"),
+        ("{not json", "is not valid JSON at line 1, column 2"),
         (dict(doc, kind="gel"), "field 'kind'"),
     ]
     for i, (content, message) in enumerate(cases):
