@@ -153,6 +153,7 @@ def test_tolerance_stop_comes_sooner(case, method):
     assert _error(x, x_star, start) < 2 * _error(x_plain, x_star, start)
 
 
+@pytest.mark.slow
 def test_chebyshev_step_three_times_fewer_iterations_on_spot(spot_tets):
     """Issue 9's goal on the bundled spot (9621 tets, E = 1e5 Pa, ν = 0.3, float64, the
     stretched-and-twisted step of bench peers): AA(5) in place of the Chebyshev weights, after

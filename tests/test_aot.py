@@ -5,6 +5,8 @@ import warp as wp
 
 from frepd.precision import KERNEL_MODULES, PRECISIONS, kernel_module
 
+pytestmark = pytest.mark.slow  # compiles every kernel module for CUDA
+
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("name", KERNEL_MODULES)

@@ -108,6 +108,7 @@ def test_bench_iteration_json(tmp_path, box_file):
     assert "µs per tet-iteration" in output
 
 
+@pytest.mark.slow
 def test_bench_peers_json(tmp_path, box_file):
     pytest.importorskip("newton")
     out, plot = tmp_path / "peers.json", tmp_path / "peers.png"

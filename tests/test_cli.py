@@ -24,6 +24,7 @@ HOSTILE = DATA / "hostile"
 runner = CliRunner()
 
 
+@pytest.mark.slow
 def test_bench_convergence_writes_the_documented_json(tmp_path):
     rest, tets = box_tets(2)
     mesh = tmp_path / "box.vtk"

@@ -8,6 +8,8 @@ import pytest
 
 from frepd.bench.extremes import SIZE, box, energy_bounded, shell, simulate, spot, volume_ratios
 
+pytestmark = pytest.mark.slow  # the extreme-parameter grid: many full simulations
+
 
 def checked_run(case, method, dt, steps):
     """simulate() with every state finite and every step's stats consistent."""

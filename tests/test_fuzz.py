@@ -171,6 +171,7 @@ def test_fuzzed_tet_meshes_are_refused_cleanly_or_valid(tmp_path_factory, points
         assert det.min() > 0  # every element positively oriented
 
 
+@pytest.mark.slow
 @settings(max_examples=4, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_convex_hulls_tetrahedralize_to_their_volume(tmp_path_factory, seed):
@@ -257,6 +258,7 @@ def one_patch_object(draw) -> PatchObject:
     return obj
 
 
+@pytest.mark.slow
 @settings(max_examples=20, deadline=None)
 @given(data=st.data())
 def test_surface_height_is_the_outermost_root_of_a_dense_float64_search(data):

@@ -111,6 +111,7 @@ def test_self_intersecting_solid_exits_2_from_a_separate_interpreter(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_ftetwild_meshes_the_overlapping_cubes_as_their_union(tmp_path):
     """fTetWild resolves the self-intersection: the tet mesh fills the union of the two unit
     cubes offset by (0.5, 0.4, 0.3), volume 2 - 0.5·0.6·0.7 = 1.79 m³."""
@@ -168,6 +169,7 @@ def test_reliability_report_puts_given_grid_rows_on_the_page(tmp_path):
     assert not (tmp_path / "b.json").exists()
 
 
+@pytest.mark.slow
 def test_spot_drop_soak_stays_finite_bounded_and_at_rest():
     """The soak of issue 10: PD steps of the bundled spot-drop scene on the CPU; no NaN, the energy
     never rises above its start, the cow comes to rest (no vertex moving more than 0.1 mm for 1 s,

@@ -164,6 +164,7 @@ def test_path_referenced_base_mesh_round_trips(tmp_path):
     assert obj.kind == again.kind == "solid" and obj.perturbation_count == obj.patch_count
 
 
+@pytest.mark.slow
 def test_make_is_seeded_and_refuses_open_solids(tmp_path):
     args = ["make", str(bundled("spot.obj")), "--perturbations", "500", "--seed", "9"]
     for name in ("a", "b"):

@@ -85,6 +85,7 @@ def test_existing_run_is_not_overwritten_without_asking(tmp_path):
 
 
 # -- physics of the bundled scenes --------------------------------------------------------
+@pytest.mark.slow
 def test_spot_drop_settles_as_an_elastic_solid(tmp_path):
     out = tmp_path / "spot"
     summary = run_scene(load_scene("spot-drop", NO_PICTURES), out, frames=45)
@@ -128,6 +129,7 @@ def test_sheet_drape_rests_on_the_sphere(tmp_path):
     assert np.abs(q[-1] - q[-2]).max() < 0.01
 
 
+@pytest.mark.slow
 def test_organ_poke_indents_without_entering_the_tool(tmp_path):
     out = tmp_path / "organ"
     scene = load_scene("organ-poke", NO_PICTURES)
@@ -203,6 +205,7 @@ def test_interrupted_run_resumes_bitwise(tmp_path, reference):
     assert np.array_equal(states(out), reference)
 
 
+@pytest.mark.slow
 def test_killed_run_resumes_bitwise(tmp_path, reference):
     out = tmp_path / "run"
     sets = [arg for key, value in RESUME.items() for arg in ("--set", f"{key}={value}")]

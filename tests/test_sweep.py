@@ -214,6 +214,7 @@ def local_ray():
         shutil.rmtree(temp, ignore_errors=True)
 
 
+@pytest.mark.slow
 def test_orchestration_records_failures_resumes_and_stops_on_ctrl_c(local_ray, tmp_path):
     from frepd.sweep.runner import run_sweep
 
@@ -272,6 +273,7 @@ video = false
 """
 
 
+@pytest.mark.slow
 def test_sweep_command_runs_a_bundled_scene_on_local_ray_and_resumes(local_ray, tmp_path):
     (tmp_path / "sweep.toml").write_text(SWEEP)
     out = tmp_path / "out"

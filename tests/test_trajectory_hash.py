@@ -92,6 +92,7 @@ def test_scene_trajectory_is_unchanged(name):
         assert got["speed_sum"] == pytest.approx(expected["speed_sum"], rel=1e-5, abs=1e-5)
 
 
+@pytest.mark.slow
 def test_convergence_iteration_counts_are_unchanged():
     recorded, got = _recorded()["convergence"], convergence_counts()
     assert got["counts"] == recorded["counts"]

@@ -184,6 +184,7 @@ def surface_pixel(viewer, client, width, height, x_fraction: float) -> tuple[np.
     return point, project(client.camera, point, width, height)
 
 
+@pytest.mark.slow
 @needs_chromium
 class TestInBrowser:
     """One viewer and one browser for the three tests that use the page."""
@@ -340,6 +341,7 @@ def test_binds_where_told_and_stops_every_thread(sheet_scene, host):
     assert not listening_addresses(port)
 
 
+@pytest.mark.slow
 def test_cli_serves_loopback_and_stops_on_ctrl_c(sheet_scene):
     command = [sys.executable, "-c", "from frepd.cli import app; app()", "view", str(sheet_scene), "--port", "0",
                "--level", "2", "--paused"]  # paused: Ctrl-C does not wait for a step in progress
