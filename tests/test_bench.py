@@ -25,6 +25,7 @@ def _invoke(args):
     return result, result.output
 
 
+@pytest.mark.slow
 def test_bench_scale_json(tmp_path):
     out, plot = tmp_path / "scale.json", tmp_path / "scale.png"
     result, output = _invoke(["bench", "scale", "--max-tets", "1296", "--iterations", "2", "--repeats", "1",

@@ -50,6 +50,7 @@ RUNS = {"jacobi": (512, 60, 1 / 60), "chebyshev": (64, 60, 1 / 60), "direct": (3
         "direct+chebyshev": (32, 60, 1 / 60), "cg": (16, 20, 1 / 60)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", list(RUNS))
 def test_block_sticks_below_the_friction_angle(method):
     """tan 10° = 0.18 < μ = 0.3: the block stays (rigid Coulomb: 0; frictionless it would slide
@@ -61,6 +62,7 @@ def test_block_sticks_below_the_friction_angle(method):
 SLIDES = [(m, d) for m in RUNS for d in (20, 30)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("method", "degrees"), SLIDES)
 def test_block_slides_like_a_rigid_block(method, degrees):
     iterations, steps, dt = RUNS[method]

@@ -16,6 +16,8 @@ import frepd
 from frepd.bench.convergence import DT, normalize, stretch_and_twist
 from frepd.scene import SceneSim, load_scene
 
+pytestmark = pytest.mark.slow  # long steps: hundreds to thousands of iterations each
+
 LATE_RHO = 0.99978
 LATE_ITERATIONS = 768
 

@@ -127,6 +127,7 @@ def large_deformation(obj, material, steps=8):
     return q
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path, kind", [(BUNDLED / "spot.obj", "solid"), (BUNDLED / "spot.obj", "shell")])
 def test_tessellation_is_watertight_at_rest_and_deformed(path, kind):
     obj = object_from_mesh(path, kind)

@@ -61,6 +61,7 @@ def simulate(X, T, pins, order, method, steps=4):
     return model, solver, a
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["direct", "chebyshev"])
 @pytest.mark.parametrize("mesh", ["box", "spot"])
 def test_reordered_models_give_the_unreordered_results(method, mesh, spot_tets):

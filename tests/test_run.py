@@ -62,6 +62,7 @@ def test_every_bundled_scene_runs_three_frames(tmp_path, name):
     assert [p.name for p in (out / "checkpoints").iterdir()] == ["frame_0002.npz"]
 
 
+@pytest.mark.slow
 def test_demo_writes_a_video_and_a_summary(tmp_path):
     out = tmp_path / "demo"
     result = runner.invoke(app, ["demo", "-o", str(out), "--frames", "5", "--quiet", "--set", "render.width=48",
@@ -114,6 +115,7 @@ def test_beam_twist_follows_the_handle_while_held(tmp_path):
         assert abs(np.median(turned) - expected) < 5.0, (frame, np.median(turned), expected)
 
 
+@pytest.mark.slow
 def test_sheet_drape_rests_on_the_sphere(tmp_path):
     out = tmp_path / "sheet"
     scene = load_scene("sheet-drape", NO_PICTURES)

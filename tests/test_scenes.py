@@ -186,6 +186,7 @@ keys = [{ t = 1.0, translate = [0.0, 0.1, 0.0], rotate_deg = [90, 0, 0] }]
         sim.move_grab(slot, X[0])
 
 
+@pytest.mark.slow
 def test_warp_stays_quiet_and_info_says_why_cuda_is_not_usable():
     frepd = [sys.executable, "-c", "from frepd.cli import app; app()"]
     listed = subprocess.run([*frepd, "run", "--list"], capture_output=True, text=True, check=True)

@@ -307,6 +307,7 @@ def test_sweep_command_runs_a_bundled_scene_on_local_ray_and_resumes(local_ray, 
     assert (out / "report.png").stat().st_size > 20_000
 
 
+@pytest.mark.slow
 def test_cuda_sweep_without_gpus_is_refused(local_ray, tmp_path):
     if local_ray.cluster_resources().get("GPU", 0) >= 1:
         pytest.skip("this Ray has a GPU")

@@ -57,6 +57,7 @@ def test_lanczos_bounds_match_scipy():
     assert spectra[True] > 1.5 * spectra[False]
 
 
+@pytest.mark.slow
 def test_dense_and_lanczos_paths_agree():
     model, _ = box_model(n=8)
     free = model.free_indices
@@ -189,6 +190,7 @@ def iterations_to(model, deformed, rho, gamma, e_star, tol=1e-3, iterations=400)
     return int(hit[0]) if hit.size else np.inf
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rule", ["probes", "spectral"])
 @pytest.mark.parametrize("youngs_modulus", [None, 1e5])
 def test_tuned_rho_is_within_1_3x_of_the_best_hand_picked(cache, monkeypatch, youngs_modulus, rule):
