@@ -7,6 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null 2>&1; then
     if command -v apt-get >/dev/null 2>&1; then
+        echo "setup: installing Chromium and its driver with apt (for the viewer's browser test)"
         SUDO=""
         if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
         $SUDO apt-get update -qq >/dev/null
@@ -15,5 +16,7 @@ if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null
         echo "setup: Chromium not found and no apt-get; the viewer's browser test will be skipped" >&2
     fi
 fi
+echo "setup: installing frepd and its extras into .venv (TetGen, fTetWild, Ray, NVIDIA Newton, test tools)"
 python3 -m venv .venv
 .venv/bin/pip install -q -e '.[tetgen,ftetwild,test,cluster,peers]'
+echo "setup: done; run the tests with .venv/bin/python -m pytest -q"
