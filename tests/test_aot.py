@@ -9,6 +9,7 @@ import frepd
 from frepd.precision import KERNEL_MODULES, PRECISIONS, kernel_module
 
 KERNEL_DIRS = ("kernels", "solvers/pd/kernels")
+pytestmark = pytest.mark.slow  # compiles every kernel module for CUDA
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)

@@ -25,6 +25,7 @@ def _invoke(args):
     return result, result.output
 
 
+@pytest.mark.slow
 def test_bench_scale_json(tmp_path):
     out, plot = tmp_path / "scale.json", tmp_path / "scale.png"
     result, output = _invoke(["bench", "scale", "--max-tets", "1296", "--iterations", "2", "--repeats", "1",
@@ -108,6 +109,7 @@ def test_bench_iteration_json(tmp_path, box_file):
     assert "µs per tet-iteration" in output
 
 
+@pytest.mark.slow
 def test_bench_peers_json(tmp_path, box_file):
     pytest.importorskip("newton")
     out, plot = tmp_path / "peers.json", tmp_path / "peers.png"
@@ -143,6 +145,21 @@ def test_bench_peers_without_newton_says_how_to_install(tmp_path, box_file, monk
     assert result.exit_code == 2
     assert "peers extra" in output and "pip install newton" in output and "Traceback" not in output
     assert not (tmp_path / "p.json").exists()
+
+
+def test_every_bench_prints_its_numbers_without_json(box_file):
+    """--json is optional on every bench command; without it the numbers are printed and no file
+    is written."""
+    import typer
+
+    bench = typer.main.get_command(app).commands["bench"]
+    for name, command in bench.commands.items():
+        (option,) = [p for p in command.params if "--json" in p.opts]
+        assert not option.required, f"bench {name} requires --json"
+    result, output = _invoke(["bench", "iteration", "--mesh", str(box_file), "--iterations", "4", "--repeats", "1"])
+    assert result.exit_code == 0, output
+    assert "µs per tet-iteration" in output and "wrote" not in output
+    assert list(box_file.parent.iterdir()) == [box_file]
 
 
 @pytest.mark.parametrize("args, words", [
@@ -234,3 +251,29 @@ def test_vertex_order_of_mixed_elements_and_unknown_method():
     assert sorted(order.tolist()) == list(range(len(X)))
     with pytest.raises(FrepdInputError, match="unknown vertex order 'hilbert'"):
         vertex_order(X, [T], "hilbert")
+
+
+@pytest.mark.parametrize("name, tables", [
+    ("bench_frames_cpu.json", "frames_tables"), ("bench_scale_cpu.json", "scale_table"),
+    ("bench_scale_1m_cpu.json", "scale_table"), ("bench_peers_spot_cpu.json", "peers_table"),
+    ("bench_peers_anderson_float64_spot_cpu.json", "peers_table"), ("convergence_spot_cpu.json", "convergence_tables"),
+])
+def test_bench_tables_fit_100_columns(name, tables):
+    """The tables of the recorded results in docs/results fit 100 columns with every header and
+    value whole (Rich cuts what does not fit with '…'), under a title that is a sentence."""
+    from pathlib import Path
+
+    from rich.console import Console
+
+    from frepd.cli import bench_convergence, bench_performance
+
+    result = json.loads((Path(__file__).resolve().parents[1] / "docs" / "results" / name).read_text())
+    build = getattr(bench_performance, tables, None) or getattr(bench_convergence, tables)
+    built = build(result, "spot_tets.vtk") if tables == "convergence_tables" else build(result)
+    console = Console(width=100, record=True)
+    for table in built if isinstance(built, tuple | list) else [built]:
+        assert str(table.title).endswith(".")
+        console.print(table)
+    text = console.export_text()
+    assert "…" not in text, text
+    assert max(len(line.rstrip()) for line in text.splitlines()) <= 100

@@ -12,7 +12,7 @@ import warnings
 import numpy as np
 import pytest
 import trimesh
-from conftest import DATA
+from conftest import DATA, in_words
 from typer.testing import CliRunner
 
 from frepd.bench import extremes
@@ -30,8 +30,9 @@ runner = CliRunner()
 
 
 def one_sentence(message: str) -> str:
+    """``message``, asserted to be one sentence in words (no Python exception class names)."""
     assert "\n" not in message and len(message) < 400, message
-    return message
+    return in_words(message)
 
 
 def test_every_corpus_file_has_exactly_one_expectation():
@@ -79,7 +80,7 @@ def test_cli_refuses_hostile_file_in_one_line_and_leaves_nothing(case, tmp_path)
     result = runner.invoke(app, _cli_args(case, out_dir))
     assert result.exit_code == 2, result.output
     assert "Traceback" not in result.output and isinstance(result.exception, SystemExit)
-    assert case["expect"] in " ".join(result.output.split())
+    assert case["expect"] in in_words(" ".join(result.output.split()))
     assert not out_dir.exists() or not any(out_dir.iterdir())
 
 
@@ -110,6 +111,7 @@ def test_self_intersecting_solid_exits_2_from_a_separate_interpreter(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_ftetwild_meshes_the_overlapping_cubes_as_their_union(tmp_path):
     """fTetWild resolves the self-intersection: the tet mesh fills the union of the two unit
     cubes offset by (0.5, 0.4, 0.3), volume 2 - 0.5·0.6·0.7 = 1.79 m³."""
@@ -167,6 +169,7 @@ def test_reliability_report_puts_given_grid_rows_on_the_page(tmp_path):
     assert not (tmp_path / "b.json").exists()
 
 
+@pytest.mark.slow
 def test_spot_drop_soak_stays_finite_bounded_and_at_rest():
     """The soak of issue 10: PD steps of the bundled spot-drop scene on the CPU; no NaN, the energy
     never rises above its start, the cow comes to rest (no vertex moving more than 0.1 mm for 1 s,

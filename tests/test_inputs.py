@@ -1,5 +1,7 @@
 """Bad input gets one clear sentence naming what is wrong."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import DATA, box_tets
@@ -157,3 +159,66 @@ def test_bad_contact_offsets_are_named(offset, match):
         builder.add_solid(rest, tets, SOFT, name="box", contact_offset=offset)
     assert one_sentence(e).startswith("box contact_offset")
     assert builder.particle_count == 0  # the refused body is not left behind
+
+
+def test_one_image_size_limit_with_one_message(tmp_path):
+    """The renderer, the scene file and the command line refuse the same image sides with the
+    same words, and accept MAX_IMAGE_SIDE."""
+    from typer.testing import CliRunner
+
+    from frepd.cli import app
+    from frepd.render.output import IMAGE_SIDE_RULE, MAX_IMAGE_SIDE, check_image_size
+    from frepd.render.renderer import PatchRenderer
+    from frepd.scene.loader import load_scene
+
+    too_big = MAX_IMAGE_SIDE + 1
+    with pytest.raises(FrepdInputError, match=IMAGE_SIDE_RULE):
+        PatchRenderer([], ground=0.0).render(too_big, 8)
+    with pytest.raises(FrepdInputError, match=IMAGE_SIDE_RULE):
+        load_scene("sheet-drape", {"render.height": too_big})
+    paper = Path(frepd.__file__).parent / "data" / "paper_test3.frep"
+    result = CliRunner().invoke(app, ["render", str(paper), "-o", str(tmp_path / "x.png"), "--width", str(too_big)])
+    assert result.exit_code != 0 and IMAGE_SIDE_RULE in result.output
+    assert check_image_size(MAX_IMAGE_SIDE, 1) == (MAX_IMAGE_SIDE, 1)
+    assert load_scene("sheet-drape", {"render.width": MAX_IMAGE_SIDE}).render.width == MAX_IMAGE_SIDE
+
+
+def test_scene_and_sweep_files_that_are_not_utf8_are_named_in_words(tmp_path):
+    from frepd.scene.loader import load_scene
+    from frepd.sweep.spec import load_sweep
+
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes('scene = "caf\xe9"\n'.encode("latin-1"))
+    for load in (load_scene, load_sweep):
+        with pytest.raises(FrepdInputError, match=r"is not UTF-8 text \(byte 0xe9 at offset 12\)") as e:
+            load(bad)
+        assert "latin1.toml" in one_sentence(e)
+
+
+def test_unwritable_output_paths_give_the_real_reason(tmp_path, monkeypatch):
+    """A kernel file system, a file where a folder should be, a read-only file system and a
+    folder without write permission are each named for what they are."""
+    import errno
+    import os
+    import tempfile
+
+    from frepd.io import atomic
+
+    cases = [(tmp_path / "a_file" / "x.png", "is a file, so nothing can be written under it")]
+    (tmp_path / "a_file").write_text("")
+    if os.path.isdir("/proc/self"):
+        cases.append((Path("/proc/x.png"), "/proc is on the kernel's proc file system, which takes no files"))
+    for path, words in cases:
+        with pytest.raises(FrepdInputError, match=words):
+            atomic.check_output_path(path)
+    folder = tmp_path / "out"
+    folder.mkdir()
+    for code, words in ((errno.EROFS, "is on a read-only file system"),
+                        (errno.EACCES, "there is no permission to write in the folder")):
+        def refuse(*args, code=code, **kwargs):
+            raise OSError(code, os.strerror(code))
+
+        monkeypatch.setattr(tempfile, "TemporaryFile", refuse)
+        with pytest.raises(FrepdInputError, match=words) as e:
+            atomic.check_output_path(folder / "x.png")
+        assert str(folder) in one_sentence(e) and "No such file" not in str(e.value)

@@ -127,6 +127,7 @@ def large_deformation(obj, material, steps=8):
     return q
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path, kind", [(BUNDLED / "spot.obj", "solid"), (BUNDLED / "spot.obj", "shell")])
 def test_tessellation_is_watertight_at_rest_and_deformed(path, kind):
     obj = object_from_mesh(path, kind)
@@ -164,6 +165,7 @@ def test_path_referenced_base_mesh_round_trips(tmp_path):
     assert obj.kind == again.kind == "solid" and obj.perturbation_count == obj.patch_count
 
 
+@pytest.mark.slow
 def test_make_is_seeded_and_refuses_open_solids(tmp_path):
     args = ["make", str(bundled("spot.obj")), "--perturbations", "500", "--seed", "9"]
     for name in ("a", "b"):
@@ -228,7 +230,7 @@ def test_bad_files_and_fields(tmp_path, bumpy_grid):
         (dict(doc, version=7), "unknown format version 7"),
         (nan_doc, "perturbations.height"),
         (dict(doc, base_mesh={"path": "nowhere.obj"}), "nowhere.obj"),
-        ("{not json", "not a JSON"),
+        ("{not json", "is not valid JSON at line 1, column 2"),
         (dict(doc, kind="gel"), "field 'kind'"),
     ]
     for i, (content, message) in enumerate(cases):
