@@ -54,7 +54,7 @@ class PDSolver:
             given = {"iterations": iterations, **settings} if iterations is not None else settings
             options = dataclasses.replace(options, **given) if given else options
         else:
-            options = SolverOptions.build(options, iterations, **settings)
+            options = SolverOptions.build(**{"method": options, "iterations": iterations, **settings})
         self.model = model
         self._options = options
         self.global_step = options.step_type(options.cg_iterations)
