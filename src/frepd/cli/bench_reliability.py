@@ -88,7 +88,8 @@ def bench_reliability(
     import frepd
     from frepd.bench import extremes as extreme_grid
     from frepd.bench import machine_description
-    from frepd.bench.reliability import hostile_corpus, kill_and_resume, markdown
+    from frepd.bench.reliability import hostile_corpus, kill_and_resume
+    from frepd.bench.reliability_page import markdown
     from frepd.io.atomic import check_output_path, write_json_atomic, write_text_atomic
     from frepd.io.meshes import existing_file
 
