@@ -24,6 +24,7 @@ from frepd.io.checks import MAX_COORDINATE
 from frepd.io.frep_format import frep_document, load_frep, save_frep
 from frepd.io.meshes import load_solid, load_surface, load_tet_mesh
 from frepd.precision import kernel_module, types_of
+from frepd.scene import load_scene
 
 FUZZ = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                                        HealthCheck.too_slow])
@@ -92,9 +93,26 @@ def test_mutated_frep_is_refused_cleanly_or_loads_valid(tmp_path_factory, path, 
     file.write_text(json.dumps(replaced(VALID_DOCUMENT, path, value)))
     loaded = refused_or_loaded(load_frep, file)
     if loaded is not None:
-        obj = loaded[0]
-        obj.validate()  # what loads is valid
-        assert np.isfinite(obj.vertices).all() and obj.triangles.max() < len(obj.vertices)
+        assert_satisfies_the_format(loaded[0])
+
+
+def assert_satisfies_the_format(obj):
+    """What loads obeys docs/frep-format.md, checked here from the arrays (not with frepd's
+    validator): finite vertices, triangles indexing them with a nonzero area, perturbations on
+    existing patches with finite fields, positive radii and barycentric coordinates >= 0 summing to 1."""
+    V, F, pert = obj.vertices, obj.triangles, obj.perturbations
+    assert obj.kind in ("solid", "shell")
+    assert V.ndim == 2 and V.shape[1] == 3 and np.isfinite(V).all()
+    assert F.ndim == 2 and F.shape[1] == 3 and F.min() >= 0 and F.max() < len(V)
+    area = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    assert np.all(area > 0)
+    k = len(pert["patch"])
+    assert np.all((pert["patch"] >= 0) & (pert["patch"] < len(F)))
+    for key in ("barycentric", "height", "radii", "angle", "amplitude"):
+        assert len(pert[key]) == k and np.isfinite(pert[key]).all(), key
+    assert np.all(pert["radii"] > 0)
+    bary = pert["barycentric"].reshape(k, 3)
+    assert np.all(bary >= 0) and np.allclose(bary.sum(axis=1), 1.0, rtol=0, atol=1e-9)
 
 
 @FUZZ
@@ -198,13 +216,42 @@ SCENE_KEYS = ["simulation.fps", "simulation.substeps", "simulation.frames", "sim
 @FUZZ
 @given(key=st.sampled_from(SCENE_KEYS), value=json_values)
 def test_scene_overrides_are_refused_cleanly_or_validated(key, value):
-    scene_module = pytest.importorskip("frepd.scene")
     try:
-        scene = scene_module.load_scene("spot-drop", {key: value})
+        scene = load_scene("spot-drop", {key: value})
     except FrepdInputError as exc:  # one line naming the scene (it may echo a long value)
         assert "\n" not in str(exc) and str(exc).startswith("spot-drop"), str(exc)
         return
     assert scene.simulation.fps > 0 and scene.simulation.substeps >= 1
+    assert_override_took_effect(scene, key, value)
+
+
+VALID_OVERRIDES = [("simulation.fps", 24), ("simulation.substeps", 3), ("simulation.frames", 5),
+                   ("simulation.damping", 0.25), ("simulation.device", "cpu"), ("solver.method", "direct"),
+                   ("solver.iterations", 17), ("objects.0.material.youngs_modulus", 2e5),
+                   ("objects.0.material.poisson_ratio", 0.4), ("objects.0.material.density", 500),
+                   ("objects.0.transform.size", 0.5), ("colliders.0.friction", 0.25), ("colliders.0.height", -0.1),
+                   ("render.width", 320), ("camera.direction", [1.0, -0.5, 0.2])]
+
+
+@pytest.mark.parametrize("key, value", VALID_OVERRIDES, ids=[k for k, _ in VALID_OVERRIDES])
+def test_valid_scene_override_takes_effect(key, value):
+    assert_override_took_effect(load_scene("spot-drop", {key: value}), key, value)
+
+
+def assert_override_took_effect(scene, key, value):
+    """An accepted override is the value the scene now holds at that key (numbers compared as
+    numbers, since the schema may coerce 1 to 1.0 or "2" to 2)."""
+    node = scene
+    for part in key.split("."):
+        node = node[int(part)] if part.isdigit() else getattr(node, part)
+    if isinstance(value, bool) or value is None or isinstance(node, bool):
+        assert node == value, (key, node, value)
+    elif isinstance(node, int | float):
+        assert math.isclose(float(node), float(value), rel_tol=1e-12), (key, node, value)
+    elif isinstance(node, str):
+        assert node == str(value), (key, node, value)
+    elif isinstance(node, tuple | list) and isinstance(value, list):
+        assert [float(x) for x in node] == pytest.approx([float(x) for x in value], rel=1e-12), (key, node, value)
 
 
 # -- the polar decomposition, through the tetrahedral strain kernel -----------------------

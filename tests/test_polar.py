@@ -146,3 +146,42 @@ def test_membrane_projection_matches_svd(limits):
     U, s, Vt = np.linalg.svd(G, full_matrices=False)
     expected = U @ (np.clip(s, *limits)[:, :, None] * Vt)
     assert np.abs(P - expected).max() < 1e-8
+
+
+def closest_with_product(s: np.ndarray, target: float) -> np.ndarray:
+    """The closest (Euclidean) positive x to s with Πx = target, by Lagrange: x_k - s_k = c/x_k, so
+    x_k = (s_k + sqrt(s_k² + 4c)) / 2 with c found by bisection (Πx grows with c)."""
+    def x_of(c):
+        return 0.5 * (s + np.sqrt(s * s + 4 * c))
+    low, high = -0.25 * np.min(s * s), 1.0
+    while np.prod(x_of(high)) < target:
+        high *= 2
+    for _ in range(200):
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if np.prod(x_of(mid)) < target else (low, mid)
+    return x_of(0.5 * (low + high))
+
+
+@pytest.mark.parametrize("stretches", [(30.0, 1.0, 1 / 40), (40.0, 0.03, 0.9), (0.8, 50.0, 0.02), (100.0, 0.05, 0.16)])
+def test_badly_conditioned_volume_projection_reaches_the_limits(stretches):
+    """Stretches with λmin/λmax of GᵀG far below the invariants' range take the SVD path: det G
+    = 0.75 for diag(30, 1, 1/40) must come back inside [0.95, 1.05], on G's singular vectors, no
+    further from G than the closest such matrix (SVD reference, float64) by more than 1 %."""
+    t, _, _, volume, _ = KERNELS["float64"]
+    rng = np.random.default_rng(8)
+    R, W = random_rotation(rng), random_rotation(rng)
+    G = R @ np.diag(stretches) @ W.T
+    lo, hi = 0.95, 1.05
+    volume_before = np.prod(stretches)
+    assert 0.25 * lo < volume_before < lo or hi < volume_before < 4 * hi  # outside the limits, inside Newton's range
+    assert (min(stretches) / max(stretches)) ** 2 < 1e-6  # below the invariants' ratio in float64: the SVD path
+    out = wp.zeros(1, dtype=t.Mat33)
+    wp.launch(volume, 1, inputs=[wp.array(G[None], dtype=t.Mat33), lo, hi], outputs=[out])
+    P = out.numpy()[0]
+    target = min(max(volume_before, lo), hi)
+    assert np.linalg.det(P) == pytest.approx(target, rel=1e-7)
+    best = R @ np.diag(closest_with_product(np.asarray(stretches), target)) @ W.T
+    assert np.linalg.norm(P - G) <= 1.01 * np.linalg.norm(best - G)
+    # the same singular vectors: Rᵀ P W is diagonal
+    D = R.T @ P @ W
+    assert np.abs(D - np.diag(np.diag(D))).max() < 1e-9 * np.abs(D).max()
