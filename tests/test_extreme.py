@@ -5,8 +5,9 @@ energy bounded. The models and starts are those of frepd.bench.extremes (the rep
 
 import numpy as np
 import pytest
+from reference import random_rotation, svd_polar
 
-from frepd.bench.extremes import SIZE, box, energy_bounded, shell, simulate, spot, volume_ratios
+from frepd.bench.extremes import SIZE, box, energy_bounded, mechanical_energy, shell, simulate, spot, volume_ratios
 
 
 def checked_run(case, method, dt, steps):
@@ -88,3 +89,46 @@ def test_stiff_thin_shell_keeps_its_energy(precision, rise):
     assert energy_bounded(case, run.energies)
     assert np.all(np.diff(run.energies) <= rise * abs(run.energies[0]))
     assert all(s.converged for s in run.stats)
+
+
+def test_the_grids_energies_match_numpy():
+    """The helpers the bounds above rest on, against formulas written here (float64): the
+    mechanical energy ½ Σ m v² - Σ m g·q of the free particles, the elastic energy a crushed start
+    stores (every tet at det G = 0.01, far outside the volume limits [1, 1], so both its strain and
+    its volume constraint project to the SVD rotation: ½ Σ (w_strain + w_volume) ‖G - R‖²), and the
+    volume ratios."""
+    case = box(1e6, "crushed", precision="float64")
+    model = case.model
+    rng = np.random.default_rng(2)
+    v = rng.standard_normal(case.q.shape)
+    state = model.state(case.q, v)
+    masses, g = model.masses, np.asarray(model.gravity)
+    expected = 0.5 * (masses[:, None] * v * v).sum() - (masses * (case.q @ g)).sum()
+    assert mechanical_energy(model, state) == pytest.approx(expected, rel=1e-12)
+
+    strain, volume = model.group("strain"), model.group("volume")
+    assert np.array_equal(strain.vertices, volume.vertices)
+    rest, q = model.internal_rest_positions, case.q[model.vertex_order]
+    tets = strain.vertices
+
+    def gradients(x):
+        return np.stack([x[tets[:, k]] - x[tets[:, 0]] for k in (1, 2, 3)], axis=2)
+
+    G = gradients(q) @ np.linalg.inv(gradients(rest))
+    assert np.allclose(np.linalg.det(G), 0.01)
+    stored = 0.5 * ((strain.weights + volume.weights) * ((G - svd_polar(G)) ** 2).sum(axis=(1, 2))).sum()
+    assert case.stored_energy_j == pytest.approx(stored, rel=1e-9)
+    # the PD weights of an E/ν tet, by hand: 2μV (strain) and 3λV (volume), V = (SIZE/3)³/6
+    E, nu = 1e6, 0.3
+    mu, lam = E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
+    tet_volume = (SIZE / 3) ** 3 / 6
+    assert strain.weights == pytest.approx(np.full(len(tets), 2 * mu * tet_volume), rel=1e-12)
+    assert volume.weights == pytest.approx(np.full(len(tets), 3 * lam * tet_volume), rel=1e-12)
+
+    R = random_rotation(rng)
+    turned = case.rest @ R.T
+    assert volume_ratios(case.rest, case.elements, turned) == pytest.approx(np.ones(len(case.elements)))
+    squashed = case.rest * np.array([1.0, 0.5, 2.0])
+    assert volume_ratios(case.rest, case.elements, squashed) == pytest.approx(np.ones(len(case.elements)))
+    mirrored = case.rest * np.array([-1.0, 1.0, 1.0])
+    assert volume_ratios(case.rest, case.elements, mirrored) == pytest.approx(-np.ones(len(case.elements)))

@@ -177,9 +177,14 @@ def test_make_is_seeded_and_refuses_open_solids(tmp_path):
     assert runner.invoke(app, ["make", str(open_surface), "--shell", "-o", str(tmp_path / "x.frep")]).exit_code == 0
 
 
+# The paper's three test objects, written out here (docs/design.md, "Reference numbers"): (patches, perturbations).
+PAPERS_COUNTS = {1: (1200, 3832), 2: (1000, 3484), 3: (200, 664)}
+
+
 @pytest.mark.parametrize("test", [1, 2, 3])
 def test_paper_objects_have_the_papers_counts(test):
-    patches, perturbations, _ = PAPER_TESTS[test]
+    patches, perturbations = PAPERS_COUNTS[test]
+    assert PAPER_TESTS[test][:2] == (patches, perturbations)
     obj, _, _ = load_frep(bundled(f"paper_test{test}.frep"))
     assert obj.patch_count == patches and obj.perturbation_count == perturbations
     fresh = paper_test_object(test)

@@ -114,6 +114,14 @@ def test_degenerate_deformed_patch_does_not_crash():
     a, b, c = obj.triangles[5]
     q[b] = q[a]
     q[c] = q[a]  # patch 5 collapses to a point
+    intact_img, intact_depth = PatchRenderer([PatchField(obj)], ground=-0.5).render(W, H)
     field.update_frames(q)
     img, depth = PatchRenderer([field], ground=-0.5).render(W, H)
-    assert np.isfinite(img).all() and np.isfinite(depth).any()
+    assert img.dtype == np.uint8 and img.shape == (H, W, 3)
+    # the other 31 of the 32 patches render as before: the same pixels hit, at the same depths,
+    # but for about the collapsed patch's share of the shell
+    hit, intact_hit = np.isfinite(depth), np.isfinite(intact_depth)
+    assert intact_hit.sum() > 0.05 * hit.size
+    same = hit & intact_hit & np.isclose(depth, intact_depth, rtol=1e-4, atol=1e-5)
+    assert same.sum() >= 0.9 * intact_hit.sum()
+    assert (img[same] == intact_img[same]).all(axis=1).mean() > 0.9

@@ -4,6 +4,7 @@ standard convergence test, failure handling, caches, convergence checks and the 
 import numpy as np
 import pytest
 from conftest import box_tets
+from reference import strain_energy
 
 import frepd
 from frepd.bench.convergence import DT, normalize, stretch_and_twist
@@ -128,10 +129,13 @@ def test_forced_divergence_keeps_the_best_iterate():
             assert stats.restarts >= 1 and (stats.rho < 0.999 or stats.gamma < 1.9)
         else:
             assert stats.failed and not stats.converged and "best iterate" in stats.reason
-        # state_out holds exactly the iterate whose objective is reported: a fresh evaluation agrees
-        check = frepd.PDSolver(model, "jacobi", iterations=1, history=True, gamma=1.0).step(
-            model.state(q), model.state(), None, DT)
-        assert np.isfinite(check.energy[0])
+        # state_out holds exactly the iterate whose objective is reported: the objective of q
+        # evaluated here in float64, ½ Σ s V ‖G - R‖² + ½ Σ m/h² ‖q - s‖² (s = the start: no velocity,
+        # no gravity), agrees to float32 rounding
+        rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
+        q64 = q.astype(np.float64)
+        inertia = 0.5 * (model.masses / DT**2 * ((q64 - deformed) ** 2).sum(axis=1)).sum()
+        assert stats.objective == pytest.approx(strain_energy(rest, tets, q64, 1e6) + inertia, rel=1e-4)
 
 
 def test_step_statistics_are_complete(box_case):

@@ -176,9 +176,26 @@ def test_probe_runs_only_within_the_work_budget(cache, monkeypatch):
     monkeypatch.setattr(solver, "_probe", lambda *args: pytest.fail("a probe ran past the budget"))
     large = solver.tuning(DT)
     assert large.rule == "spectral" and large.scores == [] and large.gamma == small.gamma
-    rho_lin = params.linear_optimum(*large.spectrum)[0]
-    assert rho_lin >= large.rho == pytest.approx(min(tuning_rules.spectral_rho(rho_lin),
-                                                     tuning_rules.horizon_cap(400, contact=False)))
+    # the spectral rule by hand (docs/design.md, "Convergence test"), from scipy's spectrum:
+    # ρ_lin = (μmax - μmin) / (μmax + μmin), γ = 2 / (μmin + μmax),
+    # 1 - ρ = max(0.21 (1 - ρ_lin)^0.62, √2 (1 - ρ_lin)), at most the horizon cap 1 - 10 / K²
+    mu_min, mu_max = scipy_spectrum(model.system_matrix(DT)[model.free_indices][:, model.free_indices])
+    rho_lin = (mu_max - mu_min) / (mu_max + mu_min)
+    expected = min(1 - 0.21 * (1 - rho_lin) ** 0.62, 1 - 2**0.5 * (1 - rho_lin), 1 - 10 / 400**2)
+    assert large.rho == pytest.approx(expected, rel=1e-6) and large.rho <= rho_lin
+    assert large.gamma == pytest.approx(2 / (mu_min + mu_max), rel=1e-5)
+
+
+def test_spectral_rule_and_horizon_cap_by_hand():
+    """The numbers of the rule worked out by hand: ρ_lin = 0.99 gives 1 - √2 · 0.01 = 0.98586 (the fit
+    0.21 · 0.01^0.62 = 0.01208 damps less); ρ_lin = 0.9999 gives the fit, 1 - 0.21 · 1e-4^0.62 =
+    0.999305; the cap is 1 - 10/K² without colliders (K = 100: 0.999) and 1 - 1/K with them (0.99)."""
+    assert tuning_rules.spectral_rho(0.99) == pytest.approx(0.985858, abs=1e-6)
+    assert tuning_rules.spectral_rho(0.9999) == pytest.approx(0.999305, abs=1e-6)
+    assert tuning_rules.spectral_rho(1.0) == 1.0
+    assert tuning_rules.horizon_cap(100, contact=False) == pytest.approx(0.999, abs=1e-15)
+    assert tuning_rules.horizon_cap(100, contact=True) == pytest.approx(0.99, abs=1e-15)
+    assert tuning_rules.horizon_cap(2, contact=False) == 0.0
 
 
 def iterations_to(model, deformed, rho, gamma, e_star, tol=1e-3, iterations=400):
