@@ -1,3 +1,4 @@
+import importlib
 import os
 from pathlib import Path
 
@@ -47,6 +48,22 @@ def spot_tets():
     from frepd.io.meshes import load_tet_mesh
 
     return load_tet_mesh(BUNDLED / "spot_tets.vtk")
+
+
+def missing_extra(what: str) -> None:
+    """Skip a test whose optional extra ``what`` (which tools/setup.sh installs) is missing;
+    in CI (CI=true), which installs every extra, fail instead, so a broken install shows."""
+    if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+        pytest.fail(f"{what} is missing, but CI installs it (tools/setup.sh)")
+    pytest.skip(f"{what} is missing (tools/setup.sh installs it)")
+
+
+def require_extra(module: str):
+    """The optional module ``module`` (tetgen, wildmeshing, newton, ...), or see :func:`missing_extra`."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        missing_extra(f"the Python module {module}")
 
 
 def _cuda_available() -> bool:

@@ -7,7 +7,7 @@ import sys
 import meshio
 import numpy as np
 import pytest
-from conftest import box_tets
+from conftest import box_tets, require_extra
 from typer.testing import CliRunner
 
 from frepd.bench.scale import box_mesh, bytes_per_iteration
@@ -109,7 +109,7 @@ def test_bench_iteration_json(tmp_path, box_file):
 
 
 def test_bench_peers_json(tmp_path, box_file):
-    pytest.importorskip("newton")
+    require_extra("newton")
     out, plot = tmp_path / "peers.json", tmp_path / "peers.png"
     result, output = _invoke(["bench", "peers", "--mesh", str(box_file), "--iterations", "8",
                               "--reference-factor", "8", "--json", str(out), "--plot", str(plot)])

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 import warp as wp
-from conftest import box_tets
+from conftest import box_tets, require_extra
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from reference import free_form, random_rotation
@@ -193,7 +193,7 @@ def test_fuzzed_tet_meshes_are_refused_cleanly_or_valid(tmp_path_factory, points
 @given(seed=st.integers(0, 2**32 - 1))
 def test_convex_hulls_tetrahedralize_to_their_volume(tmp_path_factory, seed):
     """A valid closed surface loads as a solid (TetGen in its child process) filling its volume."""
-    pytest.importorskip("tetgen")
+    require_extra("tetgen")
     rng = np.random.default_rng(seed)
     hull = trimesh.convex.convex_hull(rng.normal(size=(12, 3)))
     path = tmp_path_factory.mktemp("mesh") / "hull.stl"

@@ -12,7 +12,7 @@ import warnings
 import numpy as np
 import pytest
 import trimesh
-from conftest import DATA
+from conftest import DATA, require_extra
 from typer.testing import CliRunner
 
 from frepd.bench import extremes
@@ -86,7 +86,7 @@ def test_cli_refuses_hostile_file_in_one_line_and_leaves_nothing(case, tmp_path)
 def test_crashing_tetgen_is_contained_in_a_child_process(tmp_path, monkeypatch):
     """Two overlapping spheres abort TetGen (malloc(): invalid size); the process survives, the
     error names the crash, and TetGen's _skipped.* files stay out of the working folder."""
-    pytest.importorskip("tetgen")
+    require_extra("tetgen")
     monkeypatch.chdir(tmp_path)
     V, F = load_surface(HOSTILE / "overlapping_spheres.obj")
     with pytest.raises(FrepdInputError, match="TetGen crashed") as err:
@@ -101,7 +101,7 @@ def test_crashing_tetgen_is_contained_in_a_child_process(tmp_path, monkeypatch):
 
 def test_self_intersecting_solid_exits_2_from_a_separate_interpreter(tmp_path):
     """The whole command in its own interpreter: exit code 2, one line, no core dump, no leftovers."""
-    pytest.importorskip("tetgen")
+    require_extra("tetgen")
     done = subprocess.run([sys.executable, "-c", "from frepd.cli import app; app()", "make",
                            str(HOSTILE / "overlapping_spheres.obj"), "-o", "spheres.frep"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
@@ -113,7 +113,7 @@ def test_self_intersecting_solid_exits_2_from_a_separate_interpreter(tmp_path):
 def test_ftetwild_meshes_the_overlapping_cubes_as_their_union(tmp_path):
     """fTetWild resolves the self-intersection: the tet mesh fills the union of the two unit
     cubes offset by (0.5, 0.4, 0.3), volume 2 - 0.5·0.6·0.7 = 1.79 m³."""
-    pytest.importorskip("wildmeshing")
+    require_extra("wildmeshing")
     out = tmp_path / "cubes.frep"
     result = runner.invoke(app, ["make", str(HOSTILE / "overlapping_cubes.obj"), "--mesher", "ftetwild",
                                  "--per-patch", "0", "-o", str(out)])

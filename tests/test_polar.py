@@ -107,14 +107,16 @@ def test_polar_is_rotation_factor(stretches, seed):
     assert np.allclose(U, U.T, atol=1e-8) and np.all(np.linalg.eigvalsh(0.5 * (U + U.T)) > 0)
 
 
-def test_strain_limits_clamp_singular_values():
+@pytest.mark.parametrize("lo, hi", [(0.9, 1.1), (1.0, 1.2), (0.8, 1.0)])
+def test_strain_limits_clamp_singular_values(lo, hi):
+    """Two-sided and one-sided limits (a bound of 1 must not be taken for the rotation's [1, 1])."""
     t, _, strain, _, _ = KERNELS["float64"]
     G = matrices("large_stretch", 200)
     out = wp.zeros(len(G), dtype=t.Mat33)
-    wp.launch(strain, len(G), inputs=[wp.array(G, dtype=t.Mat33), 0.9, 1.1], outputs=[out])
+    wp.launch(strain, len(G), inputs=[wp.array(G, dtype=t.Mat33), lo, hi], outputs=[out])
     P = out.numpy()
     U, s, Vt = np.linalg.svd(G)
-    expected = U @ (np.clip(s, 0.9, 1.1)[:, :, None] * Vt)
+    expected = U @ (np.clip(s, lo, hi)[:, :, None] * Vt)
     assert np.abs(P - expected).max() < 1e-9
 
 

@@ -211,16 +211,25 @@ def test_killed_run_resumes_bitwise(tmp_path, reference):
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     stats = out / "stats.jsonl"
     deadline = time.monotonic() + 120
+    past_checkpoint = False
     while time.monotonic() < deadline and process.poll() is None:
-        if stats.exists() and len(stats.read_text().splitlines()) >= 11:  # past the checkpoint of frame 8
+        past_checkpoint = stats.exists() and len(stats.read_text().splitlines()) >= 11  # past frame 8's checkpoint
+        if past_checkpoint:
             break
         time.sleep(0.01)
+    # the kill must land mid-run: not before the first checkpoint, not after the child ended on its own
+    assert past_checkpoint and process.poll() is None, f"the run ended or stalled before frame 11: {process.poll()}"
     os.kill(process.pid, signal.SIGKILL)
-    assert process.wait() == -signal.SIGKILL, process.stderr.read()
+    assert process.wait() == -signal.SIGKILL, "the run finished before the kill: " + process.stderr.read().decode()
     assert not (out / "summary.json").exists()
+    (checkpoint,) = (out / "checkpoints").glob("frame_*.npz")  # the older ones are dropped
+    killed_at = int(checkpoint.stem.removeprefix("frame_"))
+    assert killed_at % 8 == 0 and 8 <= killed_at < RESUME_FRAMES - 1
     result = runner.invoke(app, ["run", "beam-twist", "--out", str(out), "--frames", str(RESUME_FRAMES), "--resume",
                                  "--quiet", *sets])
     assert result.exit_code == 0, result.output
+    # it continued from that checkpoint, not from the start (which would match bitwise too)
+    assert json.loads((out / "summary.json").read_text())["resumed_from"] == killed_at
     check_run_directory(out, RESUME_FRAMES)
     assert np.array_equal(states(out), reference)
 

@@ -1,4 +1,4 @@
-"""Every validation rule of the .frep format and of a patch object's perturbations has its own
+"""Every validation rule of the .frep format, of a patch object's perturbations and of a scene has its own
 hostile case: a valid document with exactly that one rule broken, refused with that rule's
 sentence (the corpus of tests/data/hostile/ covers whole files; this covers each branch). The
 valid control loads with exactly the values it holds."""
@@ -12,6 +12,7 @@ from conftest import DATA
 
 from frepd.errors import FrepdInputError
 from frepd.io.frep_format import load_frep
+from frepd.scene import load_scene
 
 SQUARE = {"vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], "triangles": [[0, 1, 2], [1, 3, 2]]}
 PERTURBATION = {"patch": [0], "barycentric": [[0.34, 0.33, 0.33]], "height": [0.02], "radii": [[0.05, 0.04, 0.03]],
@@ -105,3 +106,39 @@ def test_the_sum_rule_tolerates_rounding_only(tmp_path):
     load(tmp_path, document(perturbations__barycentric=[[0.34, 0.33, 0.33 + 1e-12]]))
     with pytest.raises(FrepdInputError, match="do not sum to 1"):
         load(tmp_path, document(perturbations__barycentric=[[0.34, 0.33, 0.33 + 1e-6]]))
+
+
+BEAM = {"name": "beam", "source": "beam", "material": {"youngs_modulus": 2e5}}
+BROKEN_SCENES = {  # overrides of the bundled beam-twist scene, each breaking one rule of the scene schema
+    "dt not dividing a frame": ({"simulation.dt": 0.007}, "simulation: dt = 0.007 s does not divide a frame"),
+    "dt of zero steps": ({"simulation.dt": 0.1}, "does not divide a frame"),
+    "E and stiffness": ({"objects.0.material.stiffness": 1e5}, "give exactly one of 'youngs_modulus' or 'stiffness'"),
+    "neither E nor stiffness": ({"objects.0.material": {"density": 500}},
+                                "give exactly one of 'youngs_modulus' or 'stiffness'"),
+    "per_patch and count": ({"objects.0.perturbations": {"per_patch": 1, "count": 3}},
+                            "give exactly one of 'per_patch' or 'count'"),
+    "region of two kinds": ({"objects.0.pins.0.region": {"box": [[0, 0, 0], [1, 1, 1]],
+                                                         "sphere": {"center": [0, 0, 0], "radius": 0.1}}},
+                            "give exactly one of 'box', 'sphere' or 'indices'"),
+    "key times repeating": ({"objects.0.handles.0.keys": [{"t": 1.0}, {"t": 1.0}]}, "key times 't' must increase"),
+    "key times decreasing": ({"objects.0.handles.0.keys": [{"t": 1.0}, {"t": 0.5}]}, "key times 't' must increase"),
+    "eye without target": ({"camera.eye": [1, 1, 1]}, "give both 'eye' and 'target'"),
+    "repeated object names": ({"objects": [BEAM, BEAM]}, "object names must be unique"),
+    "unknown key": ({"simulation.fpss": 3}, "unknown key 'fpss'; did you mean 'fps'?"),
+    "name with a slash": ({"objects.0.name": "a/b"}, "objects.0.name: string should match pattern"),
+}
+
+
+@pytest.mark.parametrize("case", list(BROKEN_SCENES), ids=list(BROKEN_SCENES))
+def test_each_scene_rule_refuses_its_own_case(case):
+    overrides, expected = BROKEN_SCENES[case]
+    with pytest.raises(FrepdInputError) as err:
+        load_scene("beam-twist", overrides)
+    message = str(err.value)
+    assert message.startswith("beam-twist: ") and expected in message and "\n" not in message, message
+
+
+def test_a_dividing_dt_sets_the_substeps():
+    assert load_scene("beam-twist", {"simulation.dt": 1 / 90}).simulation.substeps == 3
+    assert load_scene("beam-twist", {"simulation.dt": 1 / 30}).simulation.substeps == 1
+    assert load_scene("beam-twist").simulation.substeps == 2

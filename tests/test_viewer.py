@@ -19,6 +19,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import viser.transforms as vtf
+from conftest import missing_extra
 
 from frepd.errors import FrepdInputError
 from frepd.geometry.field import PatchField
@@ -30,9 +31,16 @@ from frepd.viewer.picking import ray_mesh_hit
 pytestmark = pytest.mark.timeout(240)
 
 CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
-needs_chromium = pytest.mark.skipif(CHROMIUM is None or CHROMEDRIVER is None,
-                                    reason="Debian's chromium and chromedriver are not installed (tools/setup.sh)")
 WINDOW = (1000, 700)
+
+
+def frames_later(loop, count: int, timeout: float = 30.0):
+    """(the latest simulated frame, the one ``count`` frames after it, or the latest within ``timeout`` s)."""
+    version, first = loop.frames.get()
+    frame, end = first, time.monotonic() + timeout
+    while frame.number < first.number + count and time.monotonic() < end:
+        version, frame = loop.frames.wait_newer(version, 1.0)
+    return first, frame
 
 
 def wait_for(condition, timeout: float, what: str, interval: float = 0.1):
@@ -122,6 +130,8 @@ def served(sheet_scene):
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
+    if CHROMIUM is None or CHROMEDRIVER is None:
+        missing_extra("Debian's chromium and chromedriver")
     sim = SceneSim(load_scene(sheet_scene), device="cpu", grab_slots=9)  # three point grabs
     viewer = Viewer(sim, port=0, level=3)
     viewer.start()
@@ -184,7 +194,6 @@ def surface_pixel(viewer, client, width, height, x_fraction: float) -> tuple[np.
     return point, project(client.camera, point, width, height)
 
 
-@needs_chromium
 class TestInBrowser:
     """One viewer and one browser for the three tests that use the page."""
 
@@ -249,10 +258,9 @@ class TestInBrowser:
         canvas, width, height = canvas_view(browser)
         lift = 80  # pixels up the screen
 
-        def settled():
-            before = viewer.positions()
-            time.sleep(0.2)
-            return np.abs(viewer.positions() - before).max() < 1e-3
+        def settled():  # no vertex moved 1 mm over the next 6 simulated frames
+            first, later = frames_later(viewer.loop, 6)
+            return later.number >= first.number + 6 and np.abs(later.positions - first.positions).max() < 1e-3
         wait_for(settled, 30, "the sheet to settle")
         aimed, (px, py) = surface_pixel(viewer, client, width, height, 0.9)  # near the free edge
         steps = [("move", px, py), ("down",), ("pause", 0.2)]
@@ -405,9 +413,12 @@ def test_controls_change_the_running_simulation(sheet_scene):
 
         controls["pause"].value = True  # a click
         wait_for(lambda: viewer.loop.paused, 10, "the pause")
-        time.sleep(0.5)  # a frame in progress ends
+        # a command runs on the simulation thread between frames: once it ran, no frame is in
+        # progress; two more passes of the loop would each have simulated a frame unless paused
+        viewer.loop.call(lambda: None).result(timeout=30)
         paused_at = viewer.loop.frames.get()[1].number
-        time.sleep(0.5)
+        for _ in range(2):
+            viewer.loop.call(lambda: None).result(timeout=30)
         assert viewer.loop.frames.get()[1].number == paused_at
         controls["step"].value = True
         assert next_frame(paused_at).number == paused_at + 1
