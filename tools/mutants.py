@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import shutil
 import subprocess
@@ -56,6 +57,8 @@ def m(name: str, path: str, original: str, replacement: str, tests: str | tuple[
 
 K = "src/frepd/kernels/"
 PD = "src/frepd/solvers/pd/"
+GLOBAL = K + "global_step.py"  # moving to solvers/pd/kernels/ (repoint these entries then)
+ANDERSON = K + "anderson.py"  # likewise
 MUTATIONS: list[Mutation] = [
     # --- projections (kernels/polar.py, kernels/constraints.py)
     m("polar-volume-fallback-unchanged", K + "polar.py",
@@ -64,29 +67,123 @@ MUTATIONS: list[Mutation] = [
       "test_polar.py", "the badly conditioned volume projection returns G unchanged"),
     m("polar-strain-clamp-upper", K + "polar.py",
       "wp.clamp(s[0], lo, hi), wp.clamp(s[1], lo, hi), wp.clamp(s[2], lo, hi)",
-      "wp.clamp(s[0], lo, hi), wp.clamp(s[1], lo, hi), wp.clamp(s[2], lo, lo)",
-      "test_polar.py"),
+      "wp.clamp(s[0], lo, hi), wp.clamp(s[1], lo, hi), wp.clamp(s[2], lo, lo)", "test_polar.py"),
+    m("polar-strain-one-sided-limits", K + "polar.py",
+      "    if lo >= Real(1.0) and hi <= Real(1.0):\n        return polar_rotation(G)",
+      "    if lo >= Real(1.0) or hi <= Real(1.0):\n        return polar_rotation(G)", "test_polar.py",
+      "a one-sided limit [1, 1.2] taken for the rotation"),
     m("polar-invariants-i2", K + "polar.py", "i2 = s1 * s2 + s2 * s3 + s3 * s1", "i2 = s1 * s2 + s2 * s3 + s3 * s3",
       "test_polar.py"),
-    m("polar-svd-sign-not-flipped", K + "polar.py",
-      "    if wp.determinant(V) < Real(0.0):\n        V = V * wp.diag(flip)\n        s[k] = -s[k]",
-      "    if wp.determinant(V) < Real(0.0):\n        V = V * wp.diag(flip)",
+    m("polar-eigenvalue-angle", K + "polar.py", "phi = wp.acos(r) / Real(3.0)", "phi = wp.acos(r) / Real(2.0)",
       "test_polar.py"),
-    m("polar-volume-newton-sign", K + "polar.py", "k = -excess / symmetric_squared_norm(ad, ao)",
-      "k = -excess / symmetric_squared_norm(ad, ao) * Real(0.5)", "test_polar.py",
-      "half Newton steps: 20 of them leave the volume off the limit"),
+    m("polar-volume-newton-half-steps", K + "polar.py", "k = -excess / symmetric_squared_norm(ad, ao)",
+      "k = -excess / symmetric_squared_norm(ad, ao) * Real(0.5)", "test_polar.py"),
     m("polar-volume-far-target", K + "polar.py", "return polar_rotation(G) * wp.pow(target, Real(1.0 / 3.0))",
       "return polar_rotation(G) * wp.pow(target, Real(1.0 / 2.0))", "test_polar.py"),
-    m("polar-membrane-b", K + "polar.py", "b = (t1 - t2) / (s1 - s2)", "b = (t1 - t2) / (s1 + s2)",
-      "test_polar.py"),
-    # --- the global step's building blocks (kernels/global_step.py: moving to solvers/pd/kernels/)
-    # --- Anderson acceleration (kernels/anderson.py: moving to solvers/pd/kernels/)
-    # --- patches, field, ray casting, I/O and checkpoints
+    m("polar-membrane-b", K + "polar.py", "b = (t1 - t2) / (s1 - s2)", "b = (t1 - t2) / (s1 + s2)", "test_polar.py"),
+    m("constraints-slot-of-vertex-0", K + "constraints.py", "slots[base + 0] = -(f1 + f2 + f3)",
+      "slots[base + 0] = -(f1 + f2)", "test_fused.py", "forces no longer sum to zero"),
+    m("constraints-energy-half", K + "constraints.py", "return Real(0.5) * w * wp.ddot(d, d)",
+      "return Real(0.25) * w * wp.ddot(d, d)", "test_fused.py"),
+    m("constraints-trace-invariant", K + "constraints.py", "i2 = Real(0.5) * (x * x - trace)",
+      "i2 = Real(0.5) * (x * x + trace)", "test_fused.py"),
+    m("constraints-fused-far-volume", K + "constraints.py", "return R * wp.pow(target, Real(1.0 / 3.0))",
+      "return R", "test_fused.py"),
+    # --- contact and friction (kernels/contact.py, the friction point in kernels/global_step.py)
+    m("contact-plane-offset-sign", K + "contact.py", "return wp.dot(x - position, size) - offset, size",
+      "return wp.dot(x - position, size) + offset, size", "test_physics.py"),
+    m("contact-held-vertex-half-back", K + "contact.py", "x = x - n * dist\n",
+      "x = x - n * dist * Real(0.5)\n", "test_physics.py"),
+    m("contact-first-touch-friction", K + "contact.py", "limit = colliders.frictions[c] * depth",
+      "limit = colliders.frictions[c] * depth * Real(4.0)", "test_friction.py"),
+    m("friction-disc-radius", GLOBAL, "hold = mu * normal_force / k", "hold = mu * normal_force / k * Real(2.0)",
+      "test_friction.py"),
+    # --- residual, combine, Chebyshev weights, reductions, guard (kernels/global_step.py)
+    m("residual-inertia-energy", GLOBAL, "vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)",
+      "vertex_energy[i] = m * wp.dot(d, d)", "test_solver.py"),
+    m("combine-momentum-weight", GLOBAL, "(qi - q_previous[i]) * (omega - Real(1.0)))",
+      "(qi - q_previous[i]) * (omega - Real(1.0)) * Real(0.9))", "test_chebyshev_weights.py"),
+    m("chebyshev-first-omega", GLOBAL, "omega = Real(2.0) / (Real(2.0) - rho * rho)",
+      "omega = Real(4.0) / (Real(4.0) - rho * rho)", "test_chebyshev_weights.py",
+      "a wrong first ω that still converges"),
+    m("chebyshev-recurrence", GLOBAL, "omega = Real(4.0) / (Real(4.0) - rho * rho * omega)",
+      "omega = Real(4.0) / (Real(4.0) - rho * omega)", "test_chebyshev_weights.py"),
+    m("chebyshev-delay-off-by-one", GLOBAL, "if chebyshev == 0 or since < delay:",
+      "if chebyshev == 0 or since < delay - 1:", "test_chebyshev_weights.py"),
+    m("reduction-last-block-only", GLOBAL,
+      "        acc += wp.tile_sum(wp.tile_load(partials, shape=REDUCTION_BLOCK, offset=c * REDUCTION_BLOCK))",
+      "        acc = wp.tile_sum(wp.tile_load(partials, shape=REDUCTION_BLOCK, offset=c * REDUCTION_BLOCK))",
+      "test_solver.py"),
+    m("reduction-pair-wrong-array", GLOBAL, "wp.tile_store(b_out, wp.tile_sum(tb), offset=b)",
+      "wp.tile_store(b_out, wp.tile_sum(ta), offset=b)", "test_solver.py"),
+    m("guard-keeps-rho", GLOBAL, "wp.max(Real(1.0) - lost * (Real(1.0) - rho), Real(0.0))",
+      "wp.max(Real(1.0) - (Real(1.0) - rho), Real(0.0))", "test_solver.py"),
+    # --- global steps (solvers/pd/steps/)
+    m("step-jacobi-unrelaxed", PD + "steps/jacobi.py", "relaxed = True", "relaxed = False", "test_solver.py"),
+    m("step-chebyshev-off", PD + "steps/chebyshev.py", "chebyshev = True", "chebyshev = False",
+      "test_chebyshev_weights.py"),
+    m("step-direct-solves-held-rows", PD + "steps/direct.py", "free = np.flatnonzero(~held)",
+      "free = np.flatnonzero(held | ~held)", "test_physics.py"),
+    m("step-cg-held-rows-singular", PD + "steps/cg.py",
+      "keep @ model.internal_system_matrix(dt) @ keep + sp.diags(held.astype(float))",
+      "keep @ model.internal_system_matrix(dt) @ keep", "test_physics.py"),
+    m("step-direct-chebyshev-untuned", PD + "steps/direct_chebyshev.py", 'tuning = "direct"', 'tuning = "none"',
+      "test_tuning.py"),
+    # --- tuning (solvers/pd/tuning.py)
+    m("tuning-horizon-cap", PD + "tuning.py", "max(1.0 - HORIZON / iterations**2, 0.0)",
+      "max(1.0 - HORIZON / iterations, 0.0)", "test_tuning.py"),
+    m("tuning-spectral-damping", PD + "tuning.py", "1.0 - math.sqrt(2.0) * gap)", "1.0 - gap)", "test_tuning.py"),
+    m("tuning-worst-probe", PD + "tuning.py", "best = candidates[int(np.argmin(scores))]",
+      "best = candidates[int(np.argmax(scores))]", "test_tuning.py"),
+    # --- Anderson's safeguard, the coarse correction
+    m("anderson-safeguard-accepts-all", ANDERSON, "        if change < Real(0.0):",
+      "        if change < Real(1.0e30):", "test_anderson.py"),
+    m("coarse-residual-without-stiffness", K + "coarse.py", "r = increment[i] * (m + diagonal[i])",
+      "r = increment[i] * m", "test_coarse.py"),
+    m("coarse-increment-sign", K + "coarse.py", "increment[i] = increment[i] - ad / (m + diagonal[i])",
+      "increment[i] = increment[i] + ad / (m + diagonal[i])", "test_coarse.py"),
+    # --- patch frames and the free-form field
+    m("field-value-power", K + "patches.py", "value = value + amplitudes[i] * q * q * q",
+      "value = value + amplitudes[i] * q * q", "test_patches.py"),
+    m("field-gradient-factor", K + "patches.py", "g = g - Ad * (Real(6.0) * amplitudes[i] * q * q)",
+      "g = g - Ad * (Real(3.0) * amplitudes[i] * q * q)", "test_patches.py"),
+    m("frames-shell-apex", K + "patches.py", "a = (e1 + e2) / Real(3.0) + c / area2 * wp.sqrt(area2)",
+      "a = (e1 + e2) / Real(2.0) + c / area2 * wp.sqrt(area2)", "test_patches.py"),
+    m("frames-e2-handedness", "src/frepd/geometry/patches.py", "return e1, np.cross(n, e1), n",
+      "return e1, np.cross(e1, n), n", "test_patches.py"),
+    m("frames-height-along-normal", "src/frepd/geometry/patches.py",
+      'centers = np.einsum("kj,kjd->kd", pert["barycentric"], X) + pert["height"][:, None] * n[p]',
+      'centers = np.einsum("kj,kjd->kd", pert["barycentric"], X) - pert["height"][:, None] * n[p]',
+      "test_patches.py"),
+    # --- exact ray casting: root isolation by Bernstein subdivision between breakpoints
+    m("roots-taylor-shift", K + "patches.py", "d[j] = d[j] + s0 * d[j + 1]", "d[j] = d[j] - s0 * d[j + 1]",
+      "test_raycast.py"),
+    m("roots-cubic-coefficient", K + "patches.py", "c[3] = c[3] + f * q1 * (q1 * q1 + Real(6.0) * q0 * q2)",
+      "c[3] = c[3] + f * q1 * (q1 * q1 + Real(3.0) * q0 * q2)", "test_raycast.py"),
+    m("roots-two-sign-changes-refined", K + "patches.py", "        if changes == 1:\n",
+      "        if changes >= 1:\n", "test_raycast.py", "an interval with two crossings refined as if one"),
+    # --- .frep and scene validation
     m("frep-version-gt", "src/frepd/io/frep_format.py", "if v != FORMAT_VERSION:", "if v > FORMAT_VERSION:",
       "test_validation.py", "version 0 and -1 files load"),
+    m("frep-two-sources", "src/frepd/io/frep_format.py", "if (self.path is None) == (self.vertices is None):",
+      "if self.path is None and self.vertices is None:", "test_validation.py"),
     m("patch-barycentric-sum-dropped", "src/frepd/geometry/patches.py",
       "(np.abs(bary.sum(axis=1) - 1) > 1e-9) | (bary < 0).any(axis=1)", "(bary < 0).any(axis=1)",
       "test_validation.py", "[0.34, 0.34, 0.34] loads"),
+    m("patch-zero-radius", "src/frepd/geometry/patches.py", 'bad = np.flatnonzero((pert["radii"] <= 0).any(axis=1))',
+      'bad = np.flatnonzero((pert["radii"] < 0).any(axis=1))', "test_validation.py"),
+    m("scene-dt-whole-steps", "src/frepd/scene/schema.py",
+      "if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:", "if round(steps) < 1:", "test_validation.py"),
+    m("scene-key-times-equal", "src/frepd/scene/schema.py", "if any(b.t <= a.t for a, b",
+      "if any(b.t < a.t for a, b", "test_validation.py"),
+    m("scene-unique-names", "src/frepd/scene/schema.py", "if len(set(names)) != len(names):",
+      "if len(set(names)) > len(names):", "test_validation.py"),
+    # --- checkpoints and resume (run.py)
+    m("resume-ignores-checkpoint", "src/frepd/run.py", "    return _latest_checkpoint(out)\n", "    return None\n",
+      "test_run.py", "a resume that starts over matches bitwise: only resumed_from tells"),
+    m("resume-state-not-restored", "src/frepd/run.py", "self.sim.restore(data)", "data.close()",
+      "test_run.py"),
+    m("checkpoint-drops-the-new-one", "src/frepd/run.py", "if old != path:", "if old == path:", "test_run.py"),
 ]
 
 
@@ -143,6 +240,7 @@ def mutate_and_test(root: Path, mutation: Mutation, timeout_s: float) -> dict:
 
 def run_all(mutations: list[Mutation], jobs: int, timeout_s: float, baseline: bool) -> dict[str, dict]:
     results: dict[str, dict] = {}
+    commit = commit_description()
     with tempfile.TemporaryDirectory(prefix="frepd-mutants-") as tmp:
         roots = [Path(tmp) / f"copy{i}" for i in range(jobs)]
         for root in roots:
@@ -161,6 +259,7 @@ def run_all(mutations: list[Mutation], jobs: int, timeout_s: float, baseline: bo
                 result = mutate_and_test(root, mutation, timeout_s)
             finally:
                 free.append(root)
+            result.update(commit=commit, date=datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"))
             results[mutation.name] = result
             print(f"{result['outcome']:>8}  {result['seconds']:6.0f} s  {mutation.name}", flush=True)
             if result["outcome"] not in ("caught", "timeout"):
@@ -179,30 +278,49 @@ def commit_description() -> str:
     return head + (" (with uncommitted edits)" if dirty else "")
 
 
-def write_report(path: Path, mutations: list[Mutation], results: dict[str, dict], seconds: float) -> None:
-    counts = {o: sum(r["outcome"] == o for r in results.values()) for o in ("caught", "timeout", "missed", "stale")}
+RESULTS_MARK = "<!-- mutation results (tools/mutants.py reads this back): "
+
+
+def previous_results(path: Path) -> dict[str, dict]:
+    """The results an earlier report at ``path`` holds (empty if none)."""
+    if not path.is_file():
+        return {}
+    text = path.read_text()
+    if RESULTS_MARK not in text:
+        return {}
+    return json.loads(text.split(RESULTS_MARK, 1)[1].rsplit(" -->", 1)[0])
+
+
+def write_report(path: Path, results: dict[str, dict]) -> None:
+    """The markdown report of every mutation: this run's results (``results``), and for
+    mutations not run this time the earlier report's, each row naming the commit it ran on."""
+    merged = {name: r for name, r in previous_results(path).items() if name in {mu.name for mu in MUTATIONS}}
+    merged.update({name: {k: v for k, v in r.items() if k != "tail"} for name, r in results.items()})
+    counts = {o: sum(r["outcome"] == o for r in merged.values()) for o in ("caught", "timeout", "missed", "stale")}
+    commits = sorted({r["commit"] for r in merged.values()})
     lines = [
         "# Mutation check",
         "",
         "`tools/mutants.py` makes each of the one-line bugs below in a temporary copy of the repository",
-        "and runs the test files named next to it (`pytest -x -q`); every bug must make them fail. Re-run it",
-        "after changing the code it covers (`python tools/mutants.py --report docs/mutants.md`, about an",
-        "hour on two cores; `--only NAME` for one mutation, `--list` for the list).",
+        "and runs the test files named next to it (`pytest -x -q`); every bug must make them fail. Run it",
+        "after changing the code it covers: `python tools/mutants.py --report docs/mutants.md` runs every",
+        "mutation (about an hour on two cores), `--only NAME` (repeatable) re-runs some and updates",
+        "their rows, `--list` lists them and says which no longer apply (stale: the code moved).",
         "",
-        f"Last full run: commit {commit_description()}, "
-        f"{datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}, {seconds / 60:.0f} min.",
-        f"**{counts['caught'] + counts['timeout']} of {len(mutations)} caught**"
+        f"Commit{'s' if len(commits) > 1 else ''} of these results: {', '.join(commits)}; "
+        f"{len(merged)} of {len(MUTATIONS)} mutations run: **{counts['caught'] + counts['timeout']} caught**"
         f" ({counts['timeout']} by timeout), {counts['missed']} missed, {counts['stale']} stale.",
         "",
-        "| mutation | file | change | tests | result | s |",
-        "|---|---|---|---|---|---|",
+        "| mutation | file | change | tests | result | s | commit, date |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for mu in mutations:
-        r = results.get(mu.name, {"outcome": "not run", "seconds": 0.0})
+    for mu in MUTATIONS:
+        r = merged.get(mu.name)
         change = f"`{_one_line(mu.original)}` → `{_one_line(mu.replacement)}`"
         tests = ", ".join(t.removeprefix("tests/") for t in mu.tests)
-        lines.append(f"| {mu.name} | {mu.path.removeprefix('src/frepd/')} | {change} | {tests} | "
-                     f"{r['outcome']} | {r['seconds']:.0f} |")
+        ran = f"{r['outcome']} | {r['seconds']:.0f} | {r['commit']}, {r['date']}" if r else "not run | | "
+        lines.append(f"| {mu.name} | {mu.path.removeprefix('src/frepd/')} | {change} | {tests} | {ran} |")
+    lines += ["", RESULTS_MARK + json.dumps(merged, sort_keys=True) + " -->"]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -218,7 +336,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=1, help="mutations run at once, each in its own copy (default 1)")
     parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="seconds per mutation's tests")
     parser.add_argument("--baseline", action="store_true", help="first check the unmutated tests pass")
-    parser.add_argument("--report", type=Path, help="write the markdown report here (e.g. docs/mutants.md)")
+    parser.add_argument("--report", type=Path, help="write the markdown report here (e.g. docs/mutants.md), keeping "
+                        "its earlier rows of mutations not run this time")
     args = parser.parse_args(argv)
 
     names = [mu.name for mu in MUTATIONS]
@@ -238,11 +357,9 @@ def main(argv: list[str] | None = None) -> int:
     for mu in stale:
         print(f"STALE: {mu.name}: the snippet occurs {occurrences(mu)} times in {mu.path}, not once; update it",
               file=sys.stderr)
-    start = time.monotonic()
     results = run_all(selected, max(1, args.jobs), args.timeout, args.baseline)
-    seconds = time.monotonic() - start
     if args.report:
-        write_report(args.report, selected, results, seconds)
+        write_report(args.report, results)
     bad = [name for name, r in results.items() if r["outcome"] not in ("caught", "timeout")]
     print(f"{len(selected) - len(bad)} of {len(selected)} caught" + (f"; not caught: {', '.join(bad)}" if bad else ""))
     return 1 if bad else 0
