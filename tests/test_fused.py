@@ -1,7 +1,7 @@
 """The fused strain + volume kernel writes what the two separate projections write (float64, to
-rounding), the eigenvalue-free rotation of the strain projection equals the polar rotation and an
-SVD's, and the volume projection's Newton steps on the stretch matrix equal the same steps on
-SVD singular values."""
+rounding), and both write what the projections written in numpy give (SVD clamping); the
+eigenvalue-free rotation of the strain projection equals the polar rotation and an SVD's, and the
+volume projection's Newton steps on the stretch matrix equal the same steps on SVD singular values."""
 
 import numpy as np
 import pytest
@@ -65,6 +65,57 @@ def _fused(model, q, c):
     return slots.numpy(), energy.numpy()
 
 
+def proper_svd(G: np.ndarray):
+    """G = U diag(s) Vᵀ with det U = det V = +1, the smallest s negative for det G < 0 (numpy, float64)."""
+    U, s, Vt = np.linalg.svd(G)
+    if np.linalg.det(U) < 0:
+        U[:, 2] *= -1
+        s[2] *= -1
+    if np.linalg.det(Vt) < 0:
+        Vt[2] *= -1
+        s[2] *= -1
+    return U, s, Vt
+
+
+def reference_projection(G: np.ndarray, kind: str, lo: float, hi: float) -> np.ndarray:
+    """The projection of docs/design.md, "Local step", written here: strain clamps the signed
+    singular values to [lo, hi] (the rotation for [1, 1]); volume keeps G inside [lo, hi] of det G,
+    takes the rotation scaled to the clamped volume far from it (det G / target outside [1/4, 4]),
+    and otherwise Newton steps on the singular values to the clamped volume."""
+    U, s, Vt = proper_svd(G)
+    if kind == "strain":
+        return U @ np.diag(np.clip(s, lo, hi)) @ Vt
+    volume = np.linalg.det(G)
+    target = min(max(volume, lo), hi)
+    if volume == target:
+        return G
+    if not 0.25 * target <= volume <= 4 * target:
+        return U @ Vt * target ** (1 / 3)
+    return _svd_volume_steps(G, target)
+
+
+def reference_local_step(model, q: np.ndarray, limits) -> tuple[np.ndarray, np.ndarray]:
+    """Slots (forces w (P - G) c_j per tet vertex, vertex 0 taking minus the others' sum) and
+    energies ½ w ‖G - P‖² of every tet constraint, in the kernels' layout, from numpy alone."""
+    slots = np.zeros((model.slot_count, 3))
+    energy = np.zeros(model.constraint_count)
+    rest = model.internal_rest_positions
+    offset = 0
+    for group in model.groups:
+        lo, hi = limits[0] if group.kind == "strain" else limits[1]
+        for c, (tet, w) in enumerate(zip(group.vertices, group.weights, strict=True)):
+            Dm_inv = np.linalg.inv(np.stack([rest[tet[k]] - rest[tet[0]] for k in (1, 2, 3)], axis=1))
+            G = np.stack([q[tet[k]] - q[tet[0]] for k in (1, 2, 3)], axis=1) @ Dm_inv
+            P = reference_projection(G, group.kind, lo, hi)
+            F = w * Dm_inv @ (P - G).T  # row k: the force on vertex k + 1
+            base = model.slot_offsets[group.kind] + 4 * c
+            slots[base + 1: base + 4] = F
+            slots[base] = -F.sum(axis=0)
+            energy[offset + c] = 0.5 * w * ((G - P) ** 2).sum()
+        offset += group.count
+    return slots, energy
+
+
 @pytest.mark.parametrize("limits", [((1.0, 1.0), (1.0, 1.0)), ((0.9, 1.1), (0.95, 1.05))])
 def test_fused_equals_separate_projections(limits):
     strain_limits, volume_limits = limits
@@ -81,6 +132,10 @@ def test_fused_equals_separate_projections(limits):
         assert np.all(np.isfinite(slots)) and energy.min() >= 0 and energy.max() > 0
         np.testing.assert_allclose(fused_slots, slots, rtol=1e-10, atol=1e-10 * np.abs(slots).max())
         np.testing.assert_allclose(fused_energy, energy, rtol=1e-10, atol=1e-10 * energy.max())
+        # and both are the projections written in numpy (SVD clamping, float64)
+        expected_slots, expected_energy = reference_local_step(model, q_host, limits)
+        np.testing.assert_allclose(slots, expected_slots, rtol=0, atol=1e-8 * np.abs(expected_slots).max())
+        np.testing.assert_allclose(energy, expected_energy, rtol=1e-8, atol=1e-10 * expected_energy.max())
 
 
 def test_fused_with_solids_without_volume_constraints():
@@ -98,6 +153,9 @@ def test_fused_with_solids_without_volume_constraints():
     fused_slots, fused_energy = _fused(model, q, c)
     np.testing.assert_allclose(fused_slots, slots, rtol=1e-10, atol=1e-10 * np.abs(slots).max())
     np.testing.assert_allclose(fused_energy, energy, rtol=1e-10, atol=1e-10 * energy.max())
+    expected_slots, expected_energy = reference_local_step(model, q.numpy(), ((1.0, 1.0), (1.0, 1.0)))
+    np.testing.assert_allclose(fused_slots, expected_slots, rtol=0, atol=1e-8 * np.abs(expected_slots).max())
+    np.testing.assert_allclose(fused_energy, expected_energy, rtol=1e-8, atol=1e-10 * expected_energy.max())
 
 
 def test_volume_index_refuses_a_volume_tet_without_strain():
