@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 from conftest import BUNDLED, DATA, box_tets
-from reference import free_form
+from reference import free_form, random_rotation
 from typer.testing import CliRunner
 
 import frepd
@@ -105,6 +105,18 @@ def test_frames_map_rest_vertices_to_deformed_ones():
         assert np.abs(mapped - q[obj.triangles[:, k]]).max() < 1e-12
     apex = x1 + np.einsum("pij,pj->pi", G, obj.vertices[obj.apex] - X[:, 0])
     assert np.abs(apex - q[obj.apex]).max() < 1e-12
+
+
+@pytest.mark.parametrize("scale", [1.0, 1.5])
+def test_shell_frames_are_the_similarity_of_a_rigid_motion(scale):
+    """A shell patch's fourth frame vertex sits at centroid + sqrt(2·area)·n, which moves with the
+    surface: rotating and scaling the whole shell by s gives every patch G = s R (at rest: I)."""
+    obj = grid_shell((3, 2), cell_size=0.1)
+    field = PatchField(obj, "cpu", "float64")
+    R = random_rotation(np.random.default_rng(4))
+    field.update_frames(scale * obj.vertices @ R.T + np.array([0.3, -0.2, 0.5]))
+    _, G = field.frames()
+    assert np.abs(G - scale * R).max() < 1e-12
 
 
 def large_deformation(obj, material, steps=8):

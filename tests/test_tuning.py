@@ -245,3 +245,12 @@ def test_the_direct_steps_decay_rate_ignores_the_rounding_floor():
     chosen = tuning_rules.tune("direct", lambda r, g, m: (np.zeros(1), floored), lambda: (0, 1), "auto", "auto",
                                64, 1e9, False)
     assert chosen.rho == pytest.approx(0.93, rel=1e-9) and chosen.rule == "spectral"
+
+
+def test_direct_chebyshev_takes_rho_from_the_direct_steps_decay(cache):
+    """direct+chebyshev tunes ρ (γ = 1): one probe of the direct step, its gradient decay rate
+    among the candidates, so 0 < ρ < 1; plain direct takes ρ = 0, γ = 1."""
+    model, _ = box_model(stiffness=1e5, precision="float64")
+    tuning = tuned(model, "direct+chebyshev", iterations=64)
+    assert tuning.gamma == 1.0 and 0.0 < tuning.rho < 1.0
+    assert frepd.PDSolver(model, "direct", iterations=64).parameters(DT) == (0.0, 1.0)
