@@ -37,7 +37,8 @@ def test_pins_stay_exactly_in_place(method):
     assert q[:, 1].min() < -0.05  # the free end sagged
 
 
-def test_animated_pins_follow_their_targets():
+@pytest.mark.parametrize("method", ["chebyshev", "jacobi", "direct", "cg"])
+def test_animated_pins_follow_their_targets(method):
     rest, tets = box_tets(2)
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
     builder.add_solid(rest, tets, SOFT)
@@ -48,8 +49,9 @@ def test_animated_pins_follow_their_targets():
     targets[[0, 1]] += [0.0, 0.3, 0.0]
     control.set_pin_targets(targets)
     a, b = model.state(), model.state()
-    frepd.PDSolver(model, "chebyshev", iterations=8).step(a, b, control, 1 / 60)
+    frepd.PDSolver(model, method, iterations=8).step(a, b, control, 1 / 60)
     assert np.array_equal(b.positions()[[0, 1]], targets[[0, 1]])
+    assert np.abs(b.positions()[2:] - model.rest_positions[2:]).max() > 1e-3  # and they pull the rest along
 
 
 def falling_box(collider, offset=(0.0, 0.6, 0.0), steps=40, method="chebyshev", contact_offset=0.0):

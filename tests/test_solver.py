@@ -106,7 +106,11 @@ def test_guard_rescues_a_too_aggressive_rho(spot_tets):
     for guard in (True, False):
         solver = frepd.PDSolver(model, "chebyshev", iterations=300, rho=rho, guard=guard)
         runs[guard] = solver.step(model.state(deformed), model.state(), None, DT)
-    assert runs[True].restarts >= 1 and runs[True].rho < rho
+    # each restart doubles 1 - ρ (quadruples it after a non-finite objective), from the float32 ρ it got
+    restarts, rho32 = runs[True].restarts, float(np.float32(rho))
+    assert restarts >= 1 and runs[True].rho > 0
+    doublings = np.log2((1 - runs[True].rho) / (1 - rho32))
+    assert abs(doublings - round(doublings)) < 0.01 and restarts <= round(doublings) <= 2 * restarts, doublings
     assert runs[False].restarts == 0
     assert runs[True].objective < runs[False].objective
 
