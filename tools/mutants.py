@@ -157,8 +157,9 @@ MUTATIONS: list[Mutation] = [
     # --- exact ray casting: root isolation by Bernstein subdivision between breakpoints
     m("roots-taylor-shift", K + "patches.py", "d[j] = d[j] + s0 * d[j + 1]", "d[j] = d[j] - s0 * d[j + 1]",
       "test_raycast.py"),
-    m("roots-cubic-coefficient", K + "patches.py", "c[3] = c[3] + f * q1 * (q1 * q1 + Real(6.0) * q0 * q2)",
-      "c[3] = c[3] + f * q1 * (q1 * q1 + Real(3.0) * q0 * q2)", "test_raycast.py"),
+    m("roots-quintic-coefficient", K + "patches.py", "c[5] = c[5] + f * Real(3.0) * q1 * q2 * q2",
+      "c[5] = c[5] + f * Real(2.0) * q1 * q2 * q2", "test_raycast.py",
+      "a term of f·Q³ that survives at a breakpoint (where Q = 0, terms with q0 vanish)"),
     m("roots-two-sign-changes-refined", K + "patches.py", "        if changes == 1:\n",
       "        if changes >= 1:\n", "test_raycast.py", "an interval with two crossings refined as if one"),
     # --- .frep and scene validation
