@@ -89,6 +89,8 @@ def test_sphere_box_capsule_colliders_push_vertices_out(clearance):
         assert distance(q).min() >= clearance - CONTACT_TOLERANCE, name
         assert q[:, 1].min() < 0.45, name  # it reached the collider
         assert distance(q).min() < clearance + 0.01, name  # and rests on it
+        # on top of it, in one piece: no vertex pushed out through a side
+        assert q[:, 1].min() > center[1] - 0.05 and np.ptp(q[:, 0]) < 0.45 and np.ptp(q[:, 2]) < 0.45, name
 
 
 @pytest.mark.parametrize("method", ["chebyshev", "direct"])

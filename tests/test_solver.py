@@ -48,6 +48,24 @@ def test_iterative_steps_reach_direct_fixed_point(box_case, method):
     assert stats.converged and not stats.failed
 
 
+@pytest.mark.parametrize("method", ["cg", "chebyshev"])
+def test_iterative_steps_reach_direct_fixed_point_with_pins(method):
+    """One end pinned (its rows eliminated from the system): the same fixed point as the direct step."""
+    rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
+    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
+    builder.pin(np.flatnonzero(rest[:, 0] < -0.49))
+    model = builder.finalize("cpu", "float64")
+    deformed = stretch_and_twist(rest, 1.3, 0.8)
+    deformed[rest[:, 0] < -0.49] = rest[rest[:, 0] < -0.49]
+    q_star = model.state()
+    frepd.PDSolver(model, "direct", iterations=400).step(model.state(deformed), q_star, None, DT)
+    out = model.state()
+    stats = frepd.PDSolver(model, method, iterations=ITERATIONS[method], cg_iterations=20).step(
+        model.state(deformed), out, None, DT)
+    assert np.abs(out.positions() - q_star.positions()).max() < 1e-4 and stats.converged
+
+
 def iterations_to(energy, e_star, tol):
     gap = (np.asarray(energy) - e_star) / (energy[0] - e_star)
     hit = np.flatnonzero(gap < tol)

@@ -125,7 +125,7 @@ MUTATIONS: list[Mutation] = [
       "free = np.flatnonzero(held | ~held)", "test_physics.py"),
     m("step-cg-held-rows-singular", PD + "steps/cg.py",
       "keep @ model.internal_system_matrix(dt) @ keep + sp.diags(held.astype(float))",
-      "keep @ model.internal_system_matrix(dt) @ keep", "test_physics.py"),
+      "keep @ model.internal_system_matrix(dt) @ keep", "test_solver.py"),
     m("step-direct-chebyshev-untuned", PD + "steps/direct_chebyshev.py", 'tuning = "direct"', 'tuning = "none"',
       "test_tuning.py"),
     # --- tuning (solvers/pd/tuning.py)
