@@ -123,9 +123,8 @@ MUTATIONS: list[Mutation] = [
       "test_chebyshev_weights.py"),
     m("step-direct-solves-held-rows", PD + "steps/direct.py", "free = np.flatnonzero(~held)",
       "free = np.flatnonzero(held | ~held)", "test_physics.py"),
-    m("step-cg-held-rows-singular", PD + "steps/cg.py",
-      "keep @ model.internal_system_matrix(dt) @ keep + sp.diags(held.astype(float))",
-      "keep @ model.internal_system_matrix(dt) @ keep", "test_solver.py"),
+    m("step-cg-one-iteration", PD + "steps/cg.py", "maxiter=self.cg_iterations", "maxiter=1", "test_solver.py",
+      "cg_iterations ignored: one CG iteration per global step"),
     m("step-direct-chebyshev-untuned", PD + "steps/direct_chebyshev.py", 'tuning = "direct"', 'tuning = "none"',
       "test_tuning.py"),
     # --- tuning (solvers/pd/tuning.py)
