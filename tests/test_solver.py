@@ -66,6 +66,27 @@ def test_iterative_steps_reach_direct_fixed_point_with_pins(method):
     assert np.abs(out.positions() - q_star.positions()).max() < 1e-4 and stats.converged
 
 
+@pytest.mark.parametrize("pinned", [False, True])
+def test_one_cg_step_with_enough_inner_iterations_is_the_direct_step(pinned):
+    """CG on A_ff δ_f = r_f run to convergence (200 inner iterations on 64 vertices) solves what the
+    direct step factorises: one global step of each from the same start lands on the same iterate."""
+    rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
+    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
+    if pinned:
+        builder.pin(np.flatnonzero(rest[:, 0] < -0.49))
+    model = builder.finalize("cpu", "float64")
+    deformed = stretch_and_twist(rest, 1.3, 0.8)
+    outs = []
+    for method in ("direct", "cg"):
+        out = model.state()
+        frepd.PDSolver(model, method, iterations=1, check_every=1, cg_iterations=200, coarse=False).step(
+            model.state(deformed), out, None, DT)
+        outs.append(out.positions())
+    moved = np.abs(outs[0] - deformed).max()
+    assert moved > 1e-3 and np.abs(outs[1] - outs[0]).max() < 1e-8 * moved
+
+
 def iterations_to(energy, e_star, tol):
     gap = (np.asarray(energy) - e_star) / (energy[0] - e_star)
     hit = np.flatnonzero(gap < tol)
