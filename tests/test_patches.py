@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 from conftest import BUNDLED, DATA, box_tets
-from reference import free_form
+from reference import free_form, random_rotation
 from typer.testing import CliRunner
 
 import frepd
@@ -107,6 +107,18 @@ def test_frames_map_rest_vertices_to_deformed_ones():
     assert np.abs(apex - q[obj.apex]).max() < 1e-12
 
 
+@pytest.mark.parametrize("scale", [1.0, 1.5])
+def test_shell_frames_are_the_similarity_of_a_rigid_motion(scale):
+    """A shell patch's fourth frame vertex sits at centroid + sqrt(2·area)·n, which moves with the
+    surface: rotating and scaling the whole shell by s gives every patch G = s R (at rest: I)."""
+    obj = grid_shell((3, 2), cell_size=0.1)
+    field = PatchField(obj, "cpu", "float64")
+    R = random_rotation(np.random.default_rng(4))
+    field.update_frames(scale * obj.vertices @ R.T + np.array([0.3, -0.2, 0.5]))
+    _, G = field.frames()
+    assert np.abs(G - scale * R).max() < 1e-12
+
+
 def large_deformation(obj, material, steps=8):
     """Stretch, twist and drop the object's base mesh through the PD engine."""
     from frepd.bench.convergence import stretch_and_twist
@@ -179,9 +191,14 @@ def test_make_is_seeded_and_refuses_open_solids(tmp_path):
     assert runner.invoke(app, ["make", str(open_surface), "--shell", "-o", str(tmp_path / "x.frep")]).exit_code == 0
 
 
+# The paper's three test objects, written out here (docs/design.md, "Reference numbers"): (patches, perturbations).
+PAPERS_COUNTS = {1: (1200, 3832), 2: (1000, 3484), 3: (200, 664)}
+
+
 @pytest.mark.parametrize("test", [1, 2, 3])
 def test_paper_objects_have_the_papers_counts(test):
-    patches, perturbations, _ = PAPER_TESTS[test]
+    patches, perturbations = PAPERS_COUNTS[test]
+    assert PAPER_TESTS[test][:2] == (patches, perturbations)
     obj, _, _ = load_frep(bundled(f"paper_test{test}.frep"))
     assert obj.patch_count == patches and obj.perturbation_count == perturbations
     fresh = paper_test_object(test)

@@ -37,7 +37,8 @@ def test_pins_stay_exactly_in_place(method):
     assert q[:, 1].min() < -0.05  # the free end sagged
 
 
-def test_animated_pins_follow_their_targets():
+@pytest.mark.parametrize("method", ["chebyshev", "jacobi", "direct", "cg"])
+def test_animated_pins_follow_their_targets(method):
     rest, tets = box_tets(2)
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
     builder.add_solid(rest, tets, SOFT)
@@ -48,8 +49,9 @@ def test_animated_pins_follow_their_targets():
     targets[[0, 1]] += [0.0, 0.3, 0.0]
     control.set_pin_targets(targets)
     a, b = model.state(), model.state()
-    frepd.PDSolver(model, "chebyshev", iterations=8).step(a, b, control, 1 / 60)
+    frepd.PDSolver(model, method, iterations=8).step(a, b, control, 1 / 60)
     assert np.array_equal(b.positions()[[0, 1]], targets[[0, 1]])
+    assert np.abs(b.positions()[2:] - model.rest_positions[2:]).max() > 1e-3  # and they pull the rest along
 
 
 def falling_box(collider, offset=(0.0, 0.6, 0.0), steps=40, method="chebyshev", contact_offset=0.0):
@@ -87,6 +89,8 @@ def test_sphere_box_capsule_colliders_push_vertices_out(clearance):
         assert distance(q).min() >= clearance - CONTACT_TOLERANCE, name
         assert q[:, 1].min() < 0.45, name  # it reached the collider
         assert distance(q).min() < clearance + 0.01, name  # and rests on it
+        # on top of it, in one piece: no vertex pushed out through a side
+        assert q[:, 1].min() > center[1] - 0.05 and np.ptp(q[:, 0]) < 0.45 and np.ptp(q[:, 2]) < 0.45, name
 
 
 @pytest.mark.parametrize("method", ["chebyshev", "direct"])

@@ -4,6 +4,7 @@ standard convergence test, failure handling, caches, convergence checks and the 
 import numpy as np
 import pytest
 from conftest import box_tets
+from reference import strain_energy
 
 import frepd
 from frepd.bench.convergence import DT, normalize, stretch_and_twist
@@ -45,6 +46,45 @@ def test_iterative_steps_reach_direct_fixed_point(box_case, method):
     assert abs(gap) < 1e-6, f"{method}: relative energy gap {gap:.3g}"
     assert np.abs(out.positions() - q_star).max() < 1e-4
     assert stats.converged and not stats.failed
+
+
+@pytest.mark.parametrize("method", ["cg", "chebyshev"])
+def test_iterative_steps_reach_direct_fixed_point_with_pins(method):
+    """One end pinned (its rows eliminated from the system): the same fixed point as the direct step."""
+    rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
+    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
+    builder.pin(np.flatnonzero(rest[:, 0] < -0.49))
+    model = builder.finalize("cpu", "float64")
+    deformed = stretch_and_twist(rest, 1.3, 0.8)
+    deformed[rest[:, 0] < -0.49] = rest[rest[:, 0] < -0.49]
+    q_star = model.state()
+    frepd.PDSolver(model, "direct", iterations=400).step(model.state(deformed), q_star, None, DT)
+    out = model.state()
+    stats = frepd.PDSolver(model, method, iterations=ITERATIONS[method], cg_iterations=20).step(
+        model.state(deformed), out, None, DT)
+    assert np.abs(out.positions() - q_star.positions()).max() < 1e-4 and stats.converged
+
+
+@pytest.mark.parametrize("pinned", [False, True])
+def test_one_cg_step_with_enough_inner_iterations_is_the_direct_step(pinned):
+    """CG on A_ff δ_f = r_f run to convergence (200 inner iterations on 64 vertices) solves what the
+    direct step factorises: one global step of each from the same start lands on the same iterate."""
+    rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
+    builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
+    if pinned:
+        builder.pin(np.flatnonzero(rest[:, 0] < -0.49))
+    model = builder.finalize("cpu", "float64")
+    deformed = stretch_and_twist(rest, 1.3, 0.8)
+    outs = []
+    for method in ("direct", "cg"):
+        out = model.state()
+        frepd.PDSolver(model, method, iterations=1, check_every=1, cg_iterations=200, coarse=False).step(
+            model.state(deformed), out, None, DT)
+        outs.append(out.positions())
+    moved = np.abs(outs[0] - deformed).max()
+    assert moved > 1e-3 and np.abs(outs[1] - outs[0]).max() < 1e-8 * moved
 
 
 def iterations_to(energy, e_star, tol):
@@ -105,7 +145,11 @@ def test_guard_rescues_a_too_aggressive_rho(spot_tets):
     for guard in (True, False):
         solver = frepd.PDSolver(model, "chebyshev", iterations=300, rho=rho, guard=guard)
         runs[guard] = solver.step(model.state(deformed), model.state(), None, DT)
-    assert runs[True].restarts >= 1 and runs[True].rho < rho
+    # each restart doubles 1 - ρ (quadruples it after a non-finite objective), from the float32 ρ it got
+    restarts, rho32 = runs[True].restarts, float(np.float32(rho))
+    assert restarts >= 1 and runs[True].rho > 0
+    doublings = np.log2((1 - runs[True].rho) / (1 - rho32))
+    assert abs(doublings - round(doublings)) < 0.01 and restarts <= round(doublings) <= 2 * restarts, doublings
     assert runs[False].restarts == 0
     assert runs[True].objective < runs[False].objective
 
@@ -128,10 +172,13 @@ def test_forced_divergence_keeps_the_best_iterate():
             assert stats.restarts >= 1 and (stats.rho < 0.999 or stats.gamma < 1.9)
         else:
             assert stats.failed and not stats.converged and "best iterate" in stats.reason
-        # state_out holds exactly the iterate whose objective is reported: a fresh evaluation agrees
-        check = frepd.PDSolver(model, "jacobi", iterations=1, history=True, gamma=1.0).step(
-            model.state(q), model.state(), None, DT)
-        assert np.isfinite(check.energy[0])
+        # state_out holds exactly the iterate whose objective is reported: the objective of q
+        # evaluated here in float64, ½ Σ s V ‖G - R‖² + ½ Σ m/h² ‖q - s‖² (s = the start: no velocity,
+        # no gravity), agrees to float32 rounding
+        rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
+        q64 = q.astype(np.float64)
+        inertia = 0.5 * (model.masses / DT**2 * ((q64 - deformed) ** 2).sum(axis=1)).sum()
+        assert stats.objective == pytest.approx(strain_energy(rest, tets, q64, 1e6) + inertia, rel=1e-4)
 
 
 def test_step_statistics_are_complete(box_case):
