@@ -57,8 +57,7 @@ def m(name: str, path: str, original: str, replacement: str, tests: str | tuple[
 
 K = "src/frepd/kernels/"
 PD = "src/frepd/solvers/pd/"
-GLOBAL = K + "global_step.py"  # moving to solvers/pd/kernels/ (repoint these entries then)
-ANDERSON = K + "anderson.py"  # likewise
+PDK = PD + "kernels/"  # the PD solver's own kernels
 MUTATIONS: list[Mutation] = [
     # --- projections (kernels/polar.py, kernels/constraints.py)
     m("polar-volume-fallback-unchanged", K + "polar.py",
@@ -89,33 +88,36 @@ MUTATIONS: list[Mutation] = [
       "i2 = Real(0.5) * (x * x + trace)", "test_fused.py"),
     m("constraints-fused-far-volume", K + "constraints.py", "return R * wp.pow(target, Real(1.0 / 3.0))",
       "return R", "test_fused.py"),
-    # --- contact and friction (kernels/contact.py, the friction point in kernels/global_step.py)
-    m("contact-plane-offset-sign", K + "contact.py", "return wp.dot(x - position, size) - offset, size",
+    # --- contact and friction (solvers/pd/kernels/contact.py, the friction point in residual.py)
+    m("contact-plane-offset-sign", PDK + "contact.py", "return wp.dot(x - position, size) - offset, size",
       "return wp.dot(x - position, size) + offset, size", "test_physics.py"),
-    m("contact-box-face", K + "contact.py", "    if d[1] > d[k]:\n        k = 1", "    if d[1] < d[k]:\n        k = 1",
+    m("contact-box-face", PDK + "contact.py", "    if d[1] > d[k]:\n        k = 1",
+      "    if d[1] < d[k]:\n        k = 1",
       "test_physics.py", "a vertex inside a box leaves through the wrong face"),
-    m("contact-first-touch-friction", K + "contact.py", "limit = colliders.frictions[c] * depth",
+    m("contact-first-touch-friction", PDK + "contact.py", "limit = colliders.frictions[c] * depth",
       "limit = colliders.frictions[c] * depth * Real(4.0)", "test_friction.py"),
-    m("friction-disc-radius", GLOBAL, "hold = mu * normal_force / k", "hold = mu * normal_force / k * Real(2.0)",
+    m("friction-disc-radius", PDK + "residual.py", "hold = mu * normal_force / k",
+      "hold = mu * normal_force / k * Real(2.0)",
       "test_friction.py"),
-    # --- residual, combine, Chebyshev weights, reductions, guard (kernels/global_step.py)
-    m("residual-inertia-energy", GLOBAL, "vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)",
+    # --- residual, combine, Chebyshev weights, reductions, guard (solvers/pd/kernels/)
+    m("residual-inertia-energy", PDK + "residual.py", "vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)",
       "vertex_energy[i] = m * wp.dot(d, d)", "test_solver.py"),
-    m("combine-momentum-weight", GLOBAL, "(qi - q_previous[i]) * (omega - Real(1.0)))",
+    m("combine-momentum-weight", PDK + "combine.py", "(qi - q_previous[i]) * (omega - Real(1.0)))",
       "(qi - q_previous[i]) * (omega - Real(1.0)) * Real(0.9))", "test_chebyshev_weights.py"),
-    m("chebyshev-first-omega", GLOBAL, "omega = Real(2.0) / (Real(2.0) - rho * rho)",
+    m("chebyshev-first-omega", PDK + "combine.py", "omega = Real(2.0) / (Real(2.0) - rho * rho)",
       "omega = Real(4.0) / (Real(4.0) - rho * rho)", "test_chebyshev_weights.py",
       "a wrong first ω that still converges"),
-    m("chebyshev-recurrence", GLOBAL, "omega = Real(4.0) / (Real(4.0) - rho * rho * omega)",
+    m("chebyshev-recurrence", PDK + "combine.py", "omega = Real(4.0) / (Real(4.0) - rho * rho * omega)",
       "omega = Real(4.0) / (Real(4.0) - rho * omega)", "test_chebyshev_weights.py"),
-    m("chebyshev-delay-off-by-one", GLOBAL, "if chebyshev == 0 or since < delay:",
+    m("chebyshev-delay-off-by-one", PDK + "combine.py", "if chebyshev == 0 or since < delay:",
       "if chebyshev == 0 or since < delay - 1:", "test_chebyshev_weights.py"),
-    m("reduction-blocks-overwrite", GLOBAL, "wp.tile_store(out, wp.tile_sum(tile), offset=out_offset + b)",
+    m("reduction-blocks-overwrite", PDK + "reductions.py",
+      "wp.tile_store(out, wp.tile_sum(tile), offset=out_offset + b)",
       "wp.tile_store(out, wp.tile_sum(tile), offset=out_offset)", "test_solver.py",
       "every block's sum lands in the first block's slot"),
-    m("reduction-pair-wrong-array", GLOBAL, "wp.tile_store(b_out, wp.tile_sum(tb), offset=b)",
+    m("reduction-pair-wrong-array", PDK + "reductions.py", "wp.tile_store(b_out, wp.tile_sum(tb), offset=b)",
       "wp.tile_store(b_out, wp.tile_sum(ta), offset=b)", "test_solver.py"),
-    m("guard-keeps-rho", GLOBAL, "wp.max(Real(1.0) - lost * (Real(1.0) - rho), Real(0.0))",
+    m("guard-keeps-rho", PDK + "convergence.py", "wp.max(Real(1.0) - lost * (Real(1.0) - rho), Real(0.0))",
       "wp.max(Real(1.0) - (Real(1.0) - rho), Real(0.0))", "test_solver.py"),
     # --- global steps (solvers/pd/steps/)
     m("step-jacobi-unrelaxed", PD + "steps/jacobi.py", "relaxed = True", "relaxed = False", "test_solver.py"),
@@ -134,11 +136,11 @@ MUTATIONS: list[Mutation] = [
     m("tuning-worst-probe", PD + "tuning.py", "best = candidates[int(np.argmin(scores))]",
       "best = candidates[int(np.argmax(scores))]", "test_tuning.py"),
     # --- Anderson's safeguard, the coarse correction
-    m("anderson-safeguard-accepts-all", ANDERSON, "        if change < Real(0.0):",
+    m("anderson-safeguard-accepts-all", PDK + "anderson.py", "        if change < Real(0.0):",
       "        if change < Real(1.0e30):", "test_anderson.py"),
-    m("coarse-residual-without-stiffness", K + "coarse.py", "r = increment[i] * (m + diagonal[i])",
+    m("coarse-residual-without-stiffness", PDK + "coarse.py", "r = increment[i] * (m + diagonal[i])",
       "r = increment[i] * m", "test_coarse.py"),
-    m("coarse-increment-sign", K + "coarse.py", "increment[i] = increment[i] - ad / (m + diagonal[i])",
+    m("coarse-increment-sign", PDK + "coarse.py", "increment[i] = increment[i] - ad / (m + diagonal[i])",
       "increment[i] = increment[i] + ad / (m + diagonal[i])", "test_coarse.py"),
     # --- patch frames and the free-form field
     m("field-value-power", K + "patches.py", "value = value + amplitudes[i] * q * q * q",
