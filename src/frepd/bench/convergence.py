@@ -50,6 +50,8 @@ def stretch_and_twist(rest: np.ndarray, stretch: float = 1.3, twist: float = 0.8
 
 
 def build_model(rest: np.ndarray, tets: np.ndarray, stiffness: float, device: str, precision: str):
+    """The Model of one solid of tetrahedra ``tets`` over ``rest`` (N×3, m) with PD ``stiffness`` (Pa), density
+    1000 kg/m³ and no gravity, on ``device`` in ``precision`` ("float32" or "float64")."""
     builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
     builder.add_solid(rest, tets, Material(stiffness=stiffness, density=1000.0))
     return builder.finalize(device=device, precision=precision)
@@ -68,6 +70,8 @@ def reference_energy(rest, tets, deformed, stiffness: float, device: str,
 
 
 def iterations_to(energy: np.ndarray, e_star: float) -> dict[str, int | None]:
+    """Per tolerance of TOLERANCES, the first iteration whose relative energy gap (ε - ε*) / (ε₀ - ε*) is below
+    it, or None if none is; ``energy`` (J) per iteration, ``e_star`` (J) the converged energy ε*."""
     gap = (energy - e_star) / (energy[0] - e_star)
     out = {}
     for tol in TOLERANCES:

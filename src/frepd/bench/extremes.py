@@ -1,4 +1,4 @@
-"""The extreme-parameter grid of issue 10 at small size: a 162-tet box and a 128-triangle shell,
+"""The extreme-parameter grid at small size: a 162-tet box and a 128-triangle shell,
 E = 1e3 … 1e9 Pa, dt = 1/600 … 1/10 s, dropped, inverted, crushed and pulled-apart starts, with
 the Chebyshev and the direct global step. One row per case: finite or not, failed steps, energy
 bounded, inverted elements and height ratio at the end. tests/test_extreme.py builds its cases
@@ -136,8 +136,8 @@ def shell(youngs_modulus: float, start: str = "drop", device: str = "cpu", preci
 
 def spot(youngs_modulus: float, start: str = "drop", device: str = "cpu", precision: str = "float32") -> Case:
     """The bundled spot tet mesh (9621 tets) scaled to 1 m across, ν = 0.3, 1000 kg/m³, dropped
-    from 5 cm above a ground with friction 0.5 (the case of issue 10: at 1 GPa and h = 0.1 s the
-    Chebyshev step once crushed it to 17 % of its height). Only the "drop" start."""
+    from 5 cm above a ground with friction 0.5: a stiff, large-step case (1 GPa, h = 0.1 s) for the
+    Chebyshev step's height ratio. Only the "drop" start."""
     import frepd
     from frepd.io.meshes import load_tet_mesh
 

@@ -1,4 +1,4 @@
-"""The cost of one local/global iteration (issue 7's speed benchmark): CPU or device time per
+"""The cost of one local/global iteration (the speed benchmark): CPU or device time per
 iteration and per tet-iteration of the default Chebyshev step, with the convergence check every 8
 iterations or every one, and the affine coarse correction on or off, measured side by side."""
 

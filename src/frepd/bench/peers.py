@@ -47,7 +47,7 @@ TOLERANCES = ("1e-2", "1e-3")
 SOLVERS = ("frepd:direct", "frepd:chebyshev", "frepd:direct+anderson", "frepd:chebyshev+anderson", "newton:vbd",
            "newton:xpbd")
 ANDERSON_WINDOW = 5  # Peng et al.'s m
-# Newton's default soft_body_relaxation (0.9) diverges on this case (issue 9); 0.5 is stable.
+# Newton's default soft_body_relaxation (0.9) diverges on this case; 0.5 is stable.
 XPBD_RELAXATION = 0.5
 GRID_POINTS = 12
 TIMED_REPEATS = 3
@@ -129,6 +129,8 @@ class NewtonRunner:
         self.control = self.model.control()
 
     def run(self, k: int) -> tuple[np.ndarray, float, float]:
+        """Positions (N×3, m) after a step of k iterations from the deformed start, and the step's wall-clock
+        and CPU ms."""
         a, b = self.model.state(), self.model.state()
         a.particle_q.assign(self.deformed)
         a.particle_qd.zero_()

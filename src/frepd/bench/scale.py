@@ -165,6 +165,8 @@ class LocalKernels:
                               device=model.device)
 
     def separate(self) -> None:
+        """Launch the strain and the volume projections as two project_tets kernels (into ``slots`` and
+        ``energy``)."""
         import warp as wp
 
         m, c = self.model, self.c
@@ -175,6 +177,8 @@ class LocalKernels:
                               k * self.strain.count, m.slot_offsets[g.kind]])
 
     def fused(self) -> None:
+        """Launch the strain and volume projections as one project_strain_volume kernel (into ``slots`` and
+        ``energy``)."""
         import warp as wp
 
         m, s, v = self.model, self.model.device_groups["strain"], self.model.device_groups["volume"]
@@ -252,6 +256,7 @@ class Variant:
         self.runs, self.cpu_ms, self.separate_ms, self.fused_ms = [], [], [], []
 
     def step(self):
+        """One PD step of DT s from ``start`` into ``out``; returns the solver's StepStats."""
         return self.solver.step(self.start, self.out, None, DT)
 
     def measure_once(self) -> None:
@@ -265,6 +270,10 @@ class Variant:
             self.fused_ms.append(timed(self.local.fused, self.model.device))
 
     def row(self, copy_bandwidth_gbps: float) -> dict:
+        """The result row of this case: sizes; ms and ns per (tet-)iteration of the median and the fastest step;
+        process CPU ms (CPU devices only); the local/global split; build, warm-up and tuning ms; bytes per
+        iteration, GB/s and the fraction of ``copy_bandwidth_gbps`` (GB/s) they reach; with a volume group, the
+        separate and fused local-kernel ms."""
         m, k = self.model, self.iterations
         median = self.runs[int(np.argsort([r.total_ms for r in self.runs])[len(self.runs) // 2])]
         ms = median.total_ms / k

@@ -44,6 +44,8 @@ class PatchField:
 
     @property
     def field_arrays(self) -> list:
+        """[centers, shapes, amplitudes]: the perturbation arrays (sorted by patch) that the patch kernels take
+        after the CSR offsets."""
         return [self.centers, self.shapes, self.amplitudes]
 
     def update_frames(self, q: wp.array | np.ndarray) -> None:

@@ -28,6 +28,7 @@ MAX_RELATIVE_SIZE = 10.0
 
 
 def empty_perturbations() -> dict[str, np.ndarray]:
+    """Perturbation columns with no rows, one per name of PERTURBATION_FIELDS."""
     return {"patch": np.zeros(0, np.int64), "barycentric": np.zeros((0, 3)), "height": np.zeros(0),
             "radii": np.zeros((0, 3)), "angle": np.zeros(0), "amplitude": np.zeros(0)}
 
@@ -48,10 +49,12 @@ class PatchObject:
 
     @property
     def patch_count(self) -> int:
+        """Number of patches P (base triangles)."""
         return len(self.triangles)
 
     @property
     def perturbation_count(self) -> int:
+        """Number of perturbations K."""
         return len(self.perturbations["patch"])
 
     # -- frames ---------------------------------------------------------------------------
@@ -65,6 +68,7 @@ class PatchObject:
         return e1, np.cross(n, e1), n
 
     def inradius(self) -> np.ndarray:
+        """Inradius of every base triangle (P,), m."""
         X = self.vertices[self.triangles]
         a, b, c = (np.linalg.norm(X[:, (k + 1) % 3] - X[:, k], axis=1) for k in range(3))
         area = 0.5 * np.linalg.norm(np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]), axis=1)
@@ -258,6 +262,8 @@ class PatchObject:
         return X.mean(axis=1) + c / twice_area * np.sqrt(twice_area)
 
     def frame_rest_inverse(self) -> np.ndarray:
+        """Dm⁻¹ of every patch (P×3×3, 1/m): the inverse of the rest edge matrix [X2 - X1, X3 - X1, apex - X1]
+        (:meth:`rest_apex`) that the frames Φ use."""
         X = self.vertices[self.triangles]
         Dm = np.stack([X[:, 1] - X[:, 0], X[:, 2] - X[:, 0], self.rest_apex() - X[:, 0]], axis=2)
         return np.linalg.inv(Dm)

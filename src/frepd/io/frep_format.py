@@ -65,6 +65,8 @@ class PerturbationSpec(BaseModel):
 
 
 class FrepSpec(BaseModel):
+    """A whole .frep file: format tag, version, kind, base mesh, perturbations and an optional material."""
+
     model_config = _STRICT
     format: Literal["frep"]
     version: int

@@ -14,6 +14,9 @@ import numpy as np
 
 
 def run_tetgen(V: np.ndarray, F: np.ndarray, quality: bool) -> tuple[np.ndarray, np.ndarray]:
+    """TetGen's constrained tetrahedralization of the closed surface V (N×3, m) with faces F (M×3 vertex
+    indices), the surface never split; ``quality`` adds inner Steiner points for element quality. Returns (nodes
+    K×3 in V's units, tets T×4)."""
     import tetgen
 
     nodes, elems, *_ = tetgen.TetGen(V, F.astype(np.int32)).tetrahedralize(
@@ -37,6 +40,8 @@ RUNNERS = {"tetgen": run_tetgen, "ftetwild": run_ftetwild}
 
 
 def main(argv: list[str]) -> int:
+    """Run the mesher of argv = [MESHER, IN.npz, OUT.npz] (see the module docstring); returns the exit code, 0
+    also when the library refused the surface (OUT then holds ``error``)."""
     mesher, source, target = argv
     data = np.load(source)
     try:

@@ -267,6 +267,7 @@ def evaluate(
     centers: wp.array(dtype=Vec3), shapes: wp.array(dtype=Mat33), amplitudes: wp.array(dtype=Real),
     values: wp.array(dtype=Real), gradients: wp.array(dtype=Vec3),
 ):
+    """F' (``values``) and ∇F' (``gradients``) at rest-space points (m), point i in patch patch_of_point[i]."""
     i = wp.tid()
     p = patch_of_point[i]
     X = points[i]
@@ -282,6 +283,8 @@ def heights_at(
     centers: wp.array(dtype=Vec3), shapes: wp.array(dtype=Mat33), amplitudes: wp.array(dtype=Real),
     out: wp.array(dtype=Real),
 ):
+    """Surface height h (m, along the patch normal) over each point of a base triangle, point i in patch
+    patch_of_point[i] (:func:`surface_height`)."""
     i = wp.tid()
     p = patch_of_point[i]
     out[i] = surface_height(points[i], origins[p], normals[p], heights[p], offsets[p], offsets[p + 1],

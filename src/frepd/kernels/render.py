@@ -28,6 +28,7 @@ EDGE_OVERLAP = wp.constant(Real(16.0 * (1.2e-7 if precision_of(__name__) == "flo
 
 @wp.func
 def to_f32(v: Vec3) -> wp.vec3f:
+    """v as a float32 vector (Warp's BVH and mesh queries take float32)."""
     return wp.vec3f(float(v[0]), float(v[1]), float(v[2]))
 
 
@@ -112,12 +113,15 @@ def hit_patch(
 
 @wp.func
 def sky(d: Vec3) -> Vec3:
+    """Sky colour (RGB in [0, 1]) along unit direction d: near-white straight down to blue straight up."""
     a = wp.clamp(Real(0.5) * (d[1] + Real(1.0)), Real(0.0), Real(1.0))
     return Vec3(Real(0.93), Real(0.95), Real(0.98)) * (Real(1.0) - a) + Vec3(Real(0.45), Real(0.62), Real(0.86)) * a
 
 
 @wp.func
 def blinn_phong(base: Vec3, n: Vec3, view: Vec3, light: Vec3, lit: Real) -> Vec3:
+    """Blinn-Phong colour of ``base`` with unit normal n, seen along unit ``view`` (from the eye), lit from unit
+    ``light`` (towards the light) with visibility ``lit`` (0 … 1)."""
     diffuse = wp.max(wp.dot(n, light), Real(0.0)) * lit
     h = wp.normalize(light - view)
     specular = wp.pow(wp.max(wp.dot(n, h), Real(0.0)), Real(48.0)) * lit * Real(0.35)
@@ -155,6 +159,9 @@ def ground_color(x: Vec3, footprint: Vec2, scale: Real) -> Vec3:
 
 @wp.struct
 class PatchScene:
+    """The deformed patches as the ray caster reads them: BVH of the prism bounds, rest base mesh (m), prism
+    normals and heights (m), CSR perturbations, frames Φ and one colour per patch."""
+
     bvh: wp.uint64
     rest: wp.array(dtype=Vec3)
     triangles: wp.array(dtype=wp.vec3i)
@@ -172,6 +179,10 @@ class PatchScene:
 
 @wp.struct
 class View:
+    """Camera and light: eye (m), its unit forward/right/up axes, tan of half the vertical field of view, unit
+    direction to the light, ground height (m) and has_ground, checker cell (m), shadows (0/1), shadow-ray offset
+    eps (m)."""
+
     eye: Vec3
     forward: Vec3
     right: Vec3
@@ -227,6 +238,7 @@ def trace_patches(scene: PatchScene, o: Vec3, d: Vec3, t_max: Real):
 
 @wp.func
 def patch_normal(scene: PatchScene, p: int, x: Vec3) -> Vec3:
+    """Unit normal -G⁻ᵀ∇F' of patch p's deformed surface at world point x (m)."""
     tri = scene.triangles[p]
     X1 = scene.rest[tri[0]]
     Ginv = scene.frame_inverse[p]
@@ -248,6 +260,7 @@ def trace_mesh(mesh: wp.uint64, has_mesh: int, o: Vec3, d: Vec3, t_max: Real):
 
 @wp.func
 def mesh_normal(mesh: wp.uint64, normals: wp.array(dtype=Vec3), face: int, u: Real, v: Real) -> Vec3:
+    """Unit normal at hit (u, v) of triangle ``face``, interpolated from the vertex ``normals``."""
     i0 = wp.mesh_get_index(mesh, face * 3 + 0)
     i1 = wp.mesh_get_index(mesh, face * 3 + 1)
     i2 = wp.mesh_get_index(mesh, face * 3 + 2)
@@ -256,6 +269,7 @@ def mesh_normal(mesh: wp.uint64, normals: wp.array(dtype=Vec3), face: int, u: Re
 
 @wp.func
 def ground_hit(view: View, o: Vec3, d: Vec3) -> Real:
+    """Ray parameter t (m for a unit d) of o + t d on the ground plane, met from above, or NO_HIT."""
     if view.has_ground != 0 and d[1] < Real(0.0):
         t = (view.ground - o[1]) / d[1]
         if t > Real(0.0):
@@ -286,6 +300,7 @@ def patches_visible(scene: PatchScene, view: View, x: Vec3) -> Real:
 
 @wp.func
 def mesh_visible(mesh: wp.uint64, has_mesh: int, view: View, x: Vec3) -> Real:
+    """As :func:`patches_visible`, for a triangle mesh: 1 if the light is visible from x, else 0."""
     if view.shadows != 0:
         ts, fs, us, vs = trace_mesh(mesh, has_mesh, x, view.light, Real(NO_HIT))
         if fs >= 0:
@@ -303,6 +318,7 @@ def facing(n: Vec3, d: Vec3) -> Vec3:
 
 @wp.func
 def ground_shade(view: View, x: Vec3, footprint: Vec2, lit: Real) -> Vec3:
+    """Colour of ground point x: the filtered checker (footprint in m) darkened where ``lit`` is 0."""
     return ground_color(x, footprint, view.checker) * (Real(0.55) + Real(0.45) * (Real(0.35) + Real(0.65) * lit))
 
 

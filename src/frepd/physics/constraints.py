@@ -27,6 +27,7 @@ class ConstraintGroup:
 
     @property
     def count(self) -> int:
+        """Number of constraints M in the group."""
         return len(self.weights)
 
 

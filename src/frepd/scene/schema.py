@@ -48,6 +48,8 @@ class Section(BaseModel):
 
 
 class Simulation(Section):
+    """[simulation]: frame rate, time step, length, gravity, damping, device and precision of the run."""
+
     fps: Positive = Field(30.0, description="Frames per second of the output (1/s).")
     substeps: int = Field(2, gt=0, description="PD steps per frame; the time step is 1 / (fps · substeps) s.")
     dt: Positive | None = Field(None, description="Time step (s); instead of substeps, 1 / (fps · dt) must be whole.")
@@ -74,6 +76,8 @@ class Simulation(Section):
 
 
 class Solver(Section):
+    """[solver]: the global-step method and its iteration, acceleration and convergence settings."""
+
     method: Literal[METHODS] = Field("chebyshev", description="Global step.")
     iterations: int = Field(64, gt=0, description="Local/global iterations per step.")
     rho: Literal["auto"] | Annotated[float, Field(ge=0, lt=1)] = Field(
@@ -95,6 +99,8 @@ class Solver(Section):
 
 
 class Perturbations(Section):
+    """Random free-form perturbations of a plain mesh's patches: how many, how large, which seed."""
+
     per_patch: int | None = Field(None, ge=0, le=MAX_PER_PATCH, description="Perturbations on every patch.")
     count: int | None = Field(None, ge=0, description=f"Total perturbations, spread evenly over the patches (at most "
                                                       f"{MAX_PER_PATCH} per patch).")
@@ -110,6 +116,8 @@ class Perturbations(Section):
 
 
 class Transform(Section):
+    """Placement of a source in the world, applied in field order: centre, size, scale, rotate, translate, bottom."""
+
     center: bool = Field(False, description="First move the bounding-box centre of the source to the origin.")
     size: Positive | None = Field(None, description="Then scale uniformly to this longest bounding-box side (m).")
     scale: Positive | Annotated[tuple[Positive, Positive, Positive], Field()] = Field(
@@ -120,6 +128,8 @@ class Transform(Section):
 
 
 class Material(Section):
+    """Elastic material: E and ν or a raw PD stiffness, density, shell thickness and bending, strain/volume limits."""
+
     youngs_modulus: Positive | None = Field(None, description="Young's modulus E (Pa).")
     poisson_ratio: Annotated[float, Field(gt=-1, lt=0.5)] = Field(0.3, description="Poisson ratio ν.")
     stiffness: Positive | None = Field(None, description="Raw PD stiffness s (Pa) instead of E and ν.")
@@ -137,11 +147,15 @@ class Material(Section):
 
 
 class SphereRegion(Section):
+    """A ball in world space: centre and radius (m)."""
+
     center: Vec3 = Field(description="Centre (m).")
     radius: Positive = Field(description="Radius (m).")
 
 
 class Region(Section):
+    """The vertices a pin or handle holds: those in a box or a sphere (world, m), or listed by index."""
+
     box: tuple[Vec3, Vec3] | None = Field(None, description="[[x0,y0,z0],[x1,y1,z1]] corners (m, world).")
     sphere: SphereRegion | None = Field(None, description="{center, radius} (m, world).")
     indices: list[Annotated[int, Field(ge=0)]] | None = Field(None, description="Vertex indices of the object.")
@@ -154,6 +168,8 @@ class Region(Section):
 
 
 class Key(Section):
+    """A keyframe of a handle or a moving collider: time (s), offset (m) and rotation (degrees) from the start."""
+
     t: NonNegative = Field(description="Time of the key (s).")
     translate: Vec3 = Field((0.0, 0.0, 0.0), description="Offset from the start position (m).")
     rotate_deg: Vec3 = Field((0.0, 0.0, 0.0), description="Rotation about x, y, z (degrees) about the centre.")
@@ -166,11 +182,15 @@ def _increasing(keys: list[Key]) -> list[Key]:
 
 
 class Pin(Section):
+    """[[objects.pins]]: vertices held at their rest positions for the whole run."""
+
     name: str = Field("pin", description="Shown in messages.")
     region: Region = Field(description="The pinned vertices.")
 
 
 class Handle(Section):
+    """[[objects.handles]]: vertices pulled by soft attachments (N/m) along a keyframed motion until release (s)."""
+
     name: str = Field("handle", description="Shown in messages.")
     region: Region = Field(description="The held vertices.")
     weight: Positive = Field(1.0e4, description="Attachment weight per vertex (N/m).")
@@ -184,6 +204,8 @@ class Handle(Section):
 
 
 class Object(Section):
+    """[[objects]]: a deformable object: source, kind, perturbations, placement, material, velocity, pins, handles."""
+
     name: str | None = Field(None, pattern=r"^[A-Za-z0-9_][A-Za-z0-9_. -]*$", max_length=64,
                              description="Name (default: objectN); letters, digits, '_', '-', '.' and spaces: it "
                                          "names the run's objects/NAME.frep.")
@@ -200,16 +222,22 @@ class Object(Section):
 
 
 class ColliderBase(Section):
+    """What every collider has: its Coulomb friction coefficient."""
+
     friction: NonNegative = Field(0.5, description="Coulomb friction coefficient.")
 
 
 class Ground(ColliderBase):
+    """A static ground plane: its height (m) along its upward normal."""
+
     kind: Literal["ground"]
     height: float = Field(0.0, description="Plane offset along the normal (m).")
     normal: Vec3 = Field((0.0, 1.0, 0.0), description="Upward normal.")
 
 
 class Moving(ColliderBase):
+    """What the rigid colliders share: centre (m) and orientation (degrees) at t = 0, and keyframed motion."""
+
     center: Vec3 = Field(description="Centre at t = 0 (m).")
     rotate_deg: Vec3 = Field((0.0, 0.0, 0.0), description="Orientation at t = 0, about x, y, z (degrees).")
     keys: list[Key] = Field(default_factory=list, description="Motion (offset and rotation from t = 0) over time.")
@@ -221,22 +249,30 @@ class Moving(ColliderBase):
 
 
 class Sphere(Moving):
+    """A rigid sphere collider: its radius (m)."""
+
     kind: Literal["sphere"]
     radius: Positive = Field(description="Radius (m).")
 
 
 class Box(Moving):
+    """A rigid box collider: its half extents (m) along its local axes."""
+
     kind: Literal["box"]
     half_extents: tuple[Positive, Positive, Positive] = Field(description="Half sizes along local x, y, z (m).")
 
 
 class Capsule(Moving):
+    """A rigid capsule collider: radius (m) and half length of its axis segment along local y (m)."""
+
     kind: Literal["capsule"]
     radius: Positive = Field(description="Radius (m).")
     half_height: Positive = Field(description="Half length of the axis segment, along local y (m).")
 
 
 class MeshCollider(ColliderBase):
+    """A static collider from a closed surface mesh file, placed by a transform."""
+
     kind: Literal["mesh"]
     source: str = Field(description="A closed surface mesh (relative to the scene file); static.")
     transform: Transform = Field(default_factory=Transform, description="Placement in the world.")
@@ -247,6 +283,8 @@ COLLIDER_KINDS = ("ground", "sphere", "box", "capsule", "mesh")
 
 
 class CameraSection(Section):
+    """[camera]: eye and target (m) or automatic framing along a direction, up vector, vertical fov (degrees)."""
+
     eye: Vec3 | None = Field(None, description="Camera position (m); without it the camera frames the scene.")
     target: Vec3 | None = Field(None, description="Point looked at (m).")
     up: Vec3 = Field((0.0, 1.0, 0.0), description="Up direction.")
@@ -261,6 +299,8 @@ class CameraSection(Section):
 
 
 class Render(Section):
+    """[render]: image size (pixels), exact or tessellated-mesh rendering, and the frames of the video."""
+
     width: ImageSide = Field(480, description="Image width (pixels; odd sizes are fine).")
     height: ImageSide = Field(360, description="Image height (pixels).")
     mode: Literal["exact", "mesh"] = Field("exact", description="Exact ray casting or the tessellated mesh.")
@@ -269,12 +309,16 @@ class Render(Section):
 
 
 class MeshOutput(Section):
+    """[output.meshes]: tessellated meshes written every N-th frame: file format and tessellation level."""
+
     every: int = Field(1, ge=1, description="Write every N-th frame.")
     format: Literal["obj", "ply", "glb"] = Field("obj", description="File type.")
     level: int = Field(3, ge=1, le=16, description="Tessellation level (L² triangles per patch).")
 
 
 class Output(Section):
+    """[output]: what a run writes: video, PNG frames, meshes, USD and checkpoints."""
+
     video: bool = Field(True, description="Write video.mp4.")
     frames: int = Field(0, ge=0, description="Write frames/frame_XXXX.png every N-th frame and the last (0 = none).")
     meshes: MeshOutput | None = Field(None, description="Write meshes/frame_XXXX_NAME.EXT.")
@@ -284,6 +328,8 @@ class Output(Section):
 
 
 class Scene(Section):
+    """A scene file: description, simulation, solver, objects, colliders, camera, render and output sections."""
+
     description: str = Field("", description="One line shown by frepd run --list.")
     simulation: Simulation = Field(default_factory=Simulation)
     solver: Solver = Field(default_factory=Solver)

@@ -23,6 +23,9 @@ class RecordedLaunches:
         self._commands: dict[str, tuple] = {}
 
     def launch(self, key: str, kernel, dim, inputs: list, outputs: list, block_dim: int | None = None) -> None:
+        """wp.launch of ``kernel`` over ``dim`` threads with ``inputs`` then ``outputs`` (``block_dim`` None:
+        Warp's default): the first launch under ``key`` records the command, later ones reset only the arguments
+        that changed and launch it again."""
         args = [*inputs, *outputs]
         entry = self._commands.get(key)
         if entry is None:
@@ -63,15 +66,18 @@ class GraphCache:
         return known
 
     def get(self, key):
+        """The graph captured under ``key`` (now the most recently used), or None."""
         graph = self._graphs.get(key)
         if graph is not None:
             self._graphs.move_to_end(key)
         return graph
 
     def put(self, key, graph) -> None:
+        """Keep ``graph`` under ``key`` as the most recently used, dropping the oldest beyond ``capacity``."""
         self._remember(self._graphs, key, graph)
 
     def clear(self) -> None:
+        """Forget every graph and every key seen."""
         self._graphs.clear()
         self._seen.clear()
 

@@ -27,6 +27,8 @@ class LocalStep:
         self.fuse = fuse
 
     def run(self, q: wp.array, control: Control) -> None:
+        """Project every constraint at iterate q (N×3, m), the attachments to the targets in ``control``: writes
+        the right-hand-side slots into ``slots`` and each constraint's energy (J) into ``constraint_energy``."""
         m = self.model
         offsets, offset = {}, 0
         for group in m.groups:

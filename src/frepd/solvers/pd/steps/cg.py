@@ -30,6 +30,9 @@ def _reduced_matrix(model: Model, dt: float, held: np.ndarray):
 
 
 class ConjugateGradient(GlobalStep):
+    """Warp's Jacobi-preconditioned CG, ``cg_iterations`` iterations per global step, on the system with the
+    held vertices eliminated."""
+
     name = "cg"
     reduced = True
     capturable = False  # warp.optim.linear.cg checks its residual on the host
@@ -41,10 +44,14 @@ class ConjugateGradient(GlobalStep):
         self._dt = None
 
     def prepare(self, model: Model, dt: float) -> None:
+        """Build (or take from the cache) the reduced matrix and its diagonal preconditioner for steps of ``dt``
+        s on ``model``, with the pinned vertices held."""
         self._model, self._dt = model, dt
         self._matrices.get(model, dt, None)
 
     def solve(self, rhs: wp.array, increment: wp.array, contact_state: wp.array) -> None:
+        """Overwrite ``increment`` with CG's δ from δ = 0 for A_ff δ_f = rhs_f; the rows of the held vertices
+        (pinned, or ``contact_state`` != 0) are identity, so δ = rhs there (:meth:`GlobalStep.solve`)."""
         matrix, M = self._matrices.get(self._model, self._dt, contact_state)
         increment.zero_()
         cg(matrix, rhs, increment, tol=1e-12, maxiter=self.cg_iterations, M=M, check_every=0, use_cuda_graph=False)

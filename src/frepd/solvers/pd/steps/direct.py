@@ -22,6 +22,8 @@ def _factorise(model: Model, dt: float, held: np.ndarray):
 
 
 class Direct(GlobalStep):
+    """Exact global step by a sparse LU of A_ff on the host, one per held set, model version and dt."""
+
     name = "direct"
     reduced = True
     capturable = False
@@ -34,12 +36,16 @@ class Direct(GlobalStep):
         self._setup_ms = 0.0
 
     def prepare(self, model: Model, dt: float) -> None:
+        """Factorise A_ff for steps of ``dt`` s on ``model`` with the pinned vertices held (cached), timed into
+        :attr:`setup_ms`."""
         t0 = time.perf_counter()
         self._model, self._dt = model, dt
         self._factors.get(model, dt, None)
         self._setup_ms = 1e3 * (time.perf_counter() - t0)
 
     def solve(self, rhs: wp.array, increment: wp.array, contact_state: wp.array) -> None:
+        """Overwrite ``increment`` with the exact move: δ_f = A_ff⁻¹ rhs_f on the free rows, δ = rhs (the
+        displacement to the targets) on the held rows (pinned, or ``contact_state`` != 0)."""
         free, lu = self._factors.get(self._model, self._dt, contact_state)
         delta = rhs.numpy().astype(np.float64)  # held rows: the displacement to their targets
         delta[free] = lu.solve(delta[free])
@@ -47,4 +53,5 @@ class Direct(GlobalStep):
 
     @property
     def setup_ms(self) -> float:
+        """Time of the last :meth:`prepare` (factorisation or cache hit), ms."""
         return self._setup_ms

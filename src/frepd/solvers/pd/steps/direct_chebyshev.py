@@ -4,6 +4,8 @@ from frepd.solvers.pd.steps.direct import Direct
 
 
 class DirectChebyshev(Direct):
+    """The exact global step with Chebyshev acceleration; ρ from a probe of the direct solver's gradient decay."""
+
     name = "direct+chebyshev"
     chebyshev = True
     tuning = "direct"

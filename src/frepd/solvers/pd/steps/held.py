@@ -22,6 +22,9 @@ class HeldSetCache:
         self._entries: OrderedDict = OrderedDict()
 
     def get(self, model: Model, dt: float, contact_state: wp.array | None):
+        """What ``build`` returns for ``model`` and steps of ``dt`` s with the pinned vertices held, and those
+        with ``contact_state`` > 0 when given and the model has colliders; built on first use, the least
+        recently used beyond ``capacity`` dropped."""
         held = model.internal_pinned_mask  # a fresh array, in the device arrays' order
         if contact_state is not None and model.collider_count:
             held |= contact_state.numpy() > 0
