@@ -7,7 +7,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from frepd.solvers.pd.plan import CONVERGED_RATIO, SLACK, StepPlan
+from frepd.precision import precision_of
+from frepd.solvers.pd.plan import CONVERGED_RATIO, GUARD_BACK, SLACK, StepPlan
 
 
 @dataclass
@@ -22,7 +23,9 @@ class StepStats:
     became non-finite, the guard ran out of restarts, or non-finite values were replaced — then
     ``failed`` is set and a run stops —, or the iterations ran past the best iterate (diverging at
     the end, or ending above the best objective by more than the slack: a very stiff step that K
-    iterations cannot converge) — then the step is only not ``converged``. ``energy`` /
+    iterations cannot converge) — then the step is only not ``converged`` —, or the step ended at
+    its floor above the tolerance: the gradient did not fall by 10 % over its last 64 iterations
+    (a tolerance-driven step stops there; docs/design.md, "Convergence test"). ``energy`` /
     ``gradient_norm`` hold the values at each convergence check (every ``check_every`` iterations
     and the last) when the solver records histories."""
 
@@ -65,6 +68,7 @@ def step_stats(sched: np.ndarray, layout, plan: StepPlan, method: str, weight: f
     scale = max(g0, weight)
     settled = gradient <= (plan.tolerance or CONVERGED_RATIO) * scale if scale > 0 else True
     reason, failed = None, False
+    stalled = int(sched[g.SCHED_STALLED_CHECKS])
     if sched[g.SCHED_SANITIZED]:
         reason = "non-finite positions or velocities were replaced by the start of the step (zero velocity)"
         failed = True
@@ -82,6 +86,8 @@ def step_stats(sched: np.ndarray, layout, plan: StepPlan, method: str, weight: f
         else:
             why = f"the objective ended at {sched[g.SCHED_ENERGY]:.6g} J, above the best by more than {SLACK:g}"
         reason = f"{why}; kept the best iterate (iteration {best}, objective {energy:.6g} J)"
+    elif not settled and (sched[g.SCHED_AT_FLOOR] or stalled >= floor_checks(plan)):
+        reason = floor_reason(gradient / scale, stalled, plan, precision_of(layout.__name__))
     return StepStats(
         method=method, iterations=iterations, objective=float(energy), gradient_ratio=ratio,
         rho=float(sched[g.SCHED_RHO]), gamma=float(sched[g.SCHED_GAMMA]),
@@ -91,3 +97,18 @@ def step_stats(sched: np.ndarray, layout, plan: StepPlan, method: str, weight: f
         total_ms=total_ms, converged=reason is None and bool(settled),
         failed=failed, reason=reason,
     )
+
+
+def floor_checks(plan: StepPlan) -> int:
+    """Checks without progress after which a step sits at its floor (the params' PARAM_BACK)."""
+    return -(-GUARD_BACK // plan.check_every)
+
+
+def floor_reason(ratio: float, stalled: int, plan: StepPlan, precision: str) -> str:
+    """The reason of a step that ended at its floor: the gradient ratio (of its scale) it stayed
+    at over the last ``stalled`` checks."""
+    verb = "stopped" if plan.tolerance is not None else "ended"
+    return (f"{verb} at the rounding floor of {precision}: the gradient stayed at {ratio:.3g} of its scale, above "
+            f"the tolerance {plan.tolerance or CONVERGED_RATIO:g}, over the last {stalled} checks "
+            f"({stalled * plan.check_every} iterations) without falling by 10 % (or the iteration is too slow "
+            "for this step)")

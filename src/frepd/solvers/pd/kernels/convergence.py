@@ -15,6 +15,9 @@ reductions = load("reductions", precision_of(__name__))
 # The guard restarts only when a rise has undone this fraction of the sequence's progress: well
 # above the ripple of a healthy Chebyshev sequence.
 GUARD_LOST_FRACTION = 0.15
+# A check makes progress when the gradient norm falls below this fraction of its value at the
+# last progress; PARAM_BACK checks (64 iterations) without progress put a step at its floor.
+FLOOR_PROGRESS = 0.9
 
 
 @wp.func
@@ -134,15 +137,32 @@ def restart_sequence(c: int, finite: bool, sched: wp.array(dtype=Real)):
 
 
 @wp.func
+def track_floor(g: Real, c: int, finite: bool, sched: wp.array(dtype=Real)):
+    """Count the checks since ‖∇ε‖ last fell below FLOOR_PROGRESS of its value then (a restart of
+    the guard starts the count again): where rounding, not the iteration, sets the gradient, it
+    wanders around its floor and the count grows."""
+    if c == 0 or sched[layout.SCHED_RESTART_PENDING] != Real(0.0) or (
+            finite and g < Real(FLOOR_PROGRESS) * sched[layout.SCHED_FLOOR_GRADIENT]):
+        sched[layout.SCHED_FLOOR_GRADIENT] = g
+        sched[layout.SCHED_STALLED_CHECKS] = Real(0.0)
+    else:
+        sched[layout.SCHED_STALLED_CHECKS] = sched[layout.SCHED_STALLED_CHECKS] + Real(1.0)
+
+
+@wp.func
 def stop_test(k: int, g: Real, finite: bool, sched: wp.array(dtype=Real), params: wp.array(dtype=Real),
               running: wp.array(dtype=wp.int32)):
-    """Stop the loop at the tolerance or at the iteration limit. The tolerance is relative to the
-    larger of the first gradient and the weight of the object: a resting object starts near its
-    solution, and its tiny first gradient is no yardstick."""
+    """Stop the loop at the tolerance, at its floor (:func:`track_floor`; with a tolerance only)
+    or at the iteration limit. The tolerance is relative to the larger of the first gradient and
+    the weight of the object: a resting object starts near its solution, and its tiny first
+    gradient is no yardstick."""
     tolerance = params[layout.PARAM_TOLERANCE]
     if tolerance > Real(0.0) and finite and sched[layout.SCHED_RESTART_PENDING] == Real(0.0):
         if g <= tolerance * wp.max(sched[layout.SCHED_START_GRADIENT], params[layout.PARAM_FORCE_SCALE]):
             sched[layout.SCHED_STOPPED] = Real(1.0)
+            running[0] = 0
+        elif sched[layout.SCHED_STALLED_CHECKS] >= params[layout.PARAM_BACK]:
+            sched[layout.SCHED_AT_FLOOR] = Real(1.0)
             running[0] = 0
     if Real(k) >= params[layout.PARAM_MAX_ITERATIONS]:
         running[0] = 0
@@ -161,7 +181,7 @@ def check(
     """A convergence check of the current iterate q_k: ε(q_k) and ‖∇ε(q_k)‖ from the block
     partials, into the histories; best-iterate bookkeeping; the divergence guard
     (:func:`diverging`, :func:`restart_sequence`: restarts when ε is not finite or diverges,
-    gives up and stops the loop after ``max_restarts``); the stop test."""
+    gives up and stops the loop after ``max_restarts``); the floor count; the stop test."""
     block, lane = wp.tid()
     e_tile = reductions.total_of(energy_partials)
     r_tile = reductions.total_of(residual_partials)
@@ -187,6 +207,7 @@ def check(
     sched[layout.SCHED_RISES] = Real(rises)
     sched[layout.SCHED_ENERGY] = e
     sched[layout.SCHED_GRADIENT] = g
+    track_floor(g, c, finite, sched)
     stop_test(k, g, finite, sched, params, running)
 
 

@@ -50,7 +50,10 @@ SCHED_PREDICTION_ENERGY = wp.constant(24)  # objective of the prediction as the 
 SCHED_SHIFTED_ENERGY = wp.constant(25)  # objective of the shifted start (see shifted_start)
 SCHED_SEQUENCE_FIRST_CHECK = wp.constant(26)  # first history entry of the current Chebyshev sequence
 SCHED_SEQUENCE_MIN_CHECK = wp.constant(27)  # history entry of the sequence minimum (before the first: its start)
-SCHED_SIZE = 28
+SCHED_FLOOR_GRADIENT = wp.constant(28)  # gradient norm when it last fell by FLOOR_PROGRESS (see track_floor)
+SCHED_STALLED_CHECKS = wp.constant(29)  # checks since then: the step sits at its floor after PARAM_BACK of them
+SCHED_AT_FLOOR = wp.constant(30)  # a tolerance-driven step stopped at its floor, above the tolerance
+SCHED_SIZE = 31
 
 # Layout of the per-step parameters ``params`` (set from the host before each step).
 PARAM_RHO = wp.constant(0)
@@ -68,7 +71,8 @@ PARAM_FORCE_SCALE = wp.constant(8)  # ‖(m_i g)‖, N: the tolerance is relativ
 # ½ M h² |g|², J (the objective of one step's fall): the slack is relative to max(|ε|, this), so
 # rounding noise of a near-zero objective (free fall) is not divergence
 PARAM_ENERGY_SCALE = wp.constant(9)
-PARAM_BACK = wp.constant(10)  # guard: checks before the sequence minimum that a late rise is compared with
+PARAM_BACK = wp.constant(10)  # guard: checks before the sequence minimum that a late rise is compared with;
+# also the checks without progress after which a step sits at its floor
 # guard: a late rise must also exceed this fraction of max(|ε_min|, energy scale): above float
 # rounding without colliders, the slack with them (contact makes the objective wander)
 PARAM_RISE_FLOOR = wp.constant(11)
