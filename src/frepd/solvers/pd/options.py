@@ -13,6 +13,12 @@ from frepd.solvers.pd.steps import GLOBAL_STEPS, GlobalStep
 
 METHODS = tuple(GLOBAL_STEPS)
 MIN_TUNE_ITERATIONS = 200  # probe runs of the automatic ρ take at least this many iterations
+# With no iteration count, tolerance or limit given, a step iterates to this tolerance, at most
+# this many iterations (docs/benchmarks.md, "Convergence of the main job"; a stiff nearly
+# incompressible cantilever needs the limit, docs/design.md, "Convergence test").
+DEFAULT_ITERATIONS = 64
+DEFAULT_TOLERANCE = 1e-2
+DEFAULT_MAX_ITERATIONS = 256
 
 
 def positive_int(name: str, value, minimum: int = 1) -> int:
@@ -71,7 +77,10 @@ class SolverOptions:
     ``method``: the global step, one of ``METHODS``. ``iterations``: local/global iterations per
     step; with a ``tolerance`` the step instead stops once ‖∇ε‖ falls to ``tolerance`` times the
     larger of ‖∇ε₀‖ and the weight ‖(m_i g)‖ (N), after at most ``max_iterations`` (None:
-    ``iterations``). ``check_every``: iterations between convergence checks.
+    ``iterations``). Given none of the three, a step is tolerance-driven: ``tolerance``
+    DEFAULT_TOLERANCE, ``max_iterations`` DEFAULT_MAX_ITERATIONS (``iterations``
+    DEFAULT_ITERATIONS sizes the tuning probes); given ``iterations`` alone, exactly that many.
+    ``check_every``: iterations between convergence checks.
     ``rho``/``gamma``: the Chebyshev ρ in [0, 1) and the relaxation γ in (0, 2), or "auto"
     (tuned, docs/design.md, "Global step"). ``delay``: plain iterations before a Chebyshev
     sequence starts. ``guard``: restart a diverging sequence from the best iterate with a
@@ -83,7 +92,7 @@ class SolverOptions:
     only). ``anderson``: the window of Anderson acceleration (0: off)."""
 
     method: str = "chebyshev"
-    iterations: int = 64
+    iterations: int | None = None
     rho: float | str = "auto"
     gamma: float | str = "auto"
     delay: int = 10
@@ -100,6 +109,11 @@ class SolverOptions:
     anderson: int = 0
 
     def __post_init__(self):
+        if self.iterations is None and self.tolerance is None and self.max_iterations is None:
+            object.__setattr__(self, "tolerance", DEFAULT_TOLERANCE)
+            object.__setattr__(self, "max_iterations", DEFAULT_MAX_ITERATIONS)
+        if self.iterations is None:
+            object.__setattr__(self, "iterations", DEFAULT_ITERATIONS)
         checked = {
             "method": method(self.method),
             "iterations": positive_int("iterations", self.iterations),

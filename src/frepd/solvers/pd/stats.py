@@ -19,13 +19,14 @@ class StepStats:
     positions written to state_out; ``gradient_ratio`` = ‖∇ε‖/‖∇ε₀‖ there. ``converged``: the
     gradient norm reached the tolerance (the solver's ``tolerance``, or 1e-2 without one)
     relative to the larger of ‖∇ε₀‖ and the object's weight ‖(m_i g)‖. ``reason`` (one sentence)
-    says why state_out holds the best iterate of the step instead of the last one: the objective
-    became non-finite, the guard ran out of restarts, or non-finite values were replaced — then
-    ``failed`` is set and a run stops —, or the iterations ran past the best iterate (diverging at
-    the end, or ending above the best objective by more than the slack: a very stiff step that K
-    iterations cannot converge) — then the step is only not ``converged`` —, or the step ended at
-    its floor above the tolerance: the gradient did not fall by 10 % over its last 64 iterations
-    (a tolerance-driven step stops there; docs/design.md, "Convergence test"). ``energy`` /
+    says why a step is not ``converged``: state_out holds the best iterate of the step instead of
+    the last one because the objective became non-finite, the guard ran out of restarts, or
+    non-finite values were replaced — then ``failed`` is set and a run stops —, or because the
+    iterations ran past the best iterate (diverging at the end, or ending above the best
+    objective by more than the slack); or the step ended at its floor above the tolerance (the
+    gradient did not fall by 10 % over its last 64 iterations: the rounding floor of the
+    precision, docs/design.md, "Convergence test"); or its iterations ran out above the
+    tolerance. ``energy`` /
     ``gradient_norm`` hold the values at each convergence check (every ``check_every`` iterations
     and the last) when the solver records histories."""
 
@@ -86,8 +87,11 @@ def step_stats(sched: np.ndarray, layout, plan: StepPlan, method: str, weight: f
         else:
             why = f"the objective ended at {sched[g.SCHED_ENERGY]:.6g} J, above the best by more than {SLACK:g}"
         reason = f"{why}; kept the best iterate (iteration {best}, objective {energy:.6g} J)"
-    elif not settled and (sched[g.SCHED_AT_FLOOR] or stalled >= floor_checks(plan)):
+    elif not settled and stalled >= floor_checks(plan):
         reason = floor_reason(gradient / scale, stalled, plan, precision_of(layout.__name__))
+    elif not settled:
+        reason = (f"the {iterations} iterations ran out with the gradient at {gradient / scale:.3g} of its scale, "
+                  f"above the tolerance {plan.tolerance or CONVERGED_RATIO:g}")
     return StepStats(
         method=method, iterations=iterations, objective=float(energy), gradient_ratio=ratio,
         rho=float(sched[g.SCHED_RHO]), gamma=float(sched[g.SCHED_GAMMA]),
@@ -107,8 +111,7 @@ def floor_checks(plan: StepPlan) -> int:
 def floor_reason(ratio: float, stalled: int, plan: StepPlan, precision: str) -> str:
     """The reason of a step that ended at its floor: the gradient ratio (of its scale) it stayed
     at over the last ``stalled`` checks."""
-    verb = "stopped" if plan.tolerance is not None else "ended"
-    return (f"{verb} at the rounding floor of {precision}: the gradient stayed at {ratio:.3g} of its scale, above "
+    return (f"ended at the rounding floor of {precision}: the gradient stayed at {ratio:.3g} of its scale, above "
             f"the tolerance {plan.tolerance or CONVERGED_RATIO:g}, over the last {stalled} checks "
             f"({stalled * plan.check_every} iterations) without falling by 10 % (or the iteration is too slow "
             "for this step)")

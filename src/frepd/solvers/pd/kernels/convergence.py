@@ -152,17 +152,15 @@ def track_floor(g: Real, c: int, finite: bool, sched: wp.array(dtype=Real)):
 @wp.func
 def stop_test(k: int, g: Real, finite: bool, sched: wp.array(dtype=Real), params: wp.array(dtype=Real),
               running: wp.array(dtype=wp.int32)):
-    """Stop the loop at the tolerance, at its floor (:func:`track_floor`; with a tolerance only)
-    or at the iteration limit. The tolerance is relative to the larger of the first gradient and
-    the weight of the object: a resting object starts near its solution, and its tiny first
-    gradient is no yardstick."""
+    """Stop the loop at the tolerance or at the iteration limit, not at the floor
+    (:func:`track_floor`): past the gradient's floor the slow modes still converge (a stiff
+    cantilever's tip, docs/design.md, "Convergence test"). The tolerance is relative to the
+    larger of the first gradient and the weight of the object: a resting object starts near its
+    solution, and its tiny first gradient is no yardstick."""
     tolerance = params[layout.PARAM_TOLERANCE]
     if tolerance > Real(0.0) and finite and sched[layout.SCHED_RESTART_PENDING] == Real(0.0):
         if g <= tolerance * wp.max(sched[layout.SCHED_START_GRADIENT], params[layout.PARAM_FORCE_SCALE]):
             sched[layout.SCHED_STOPPED] = Real(1.0)
-            running[0] = 0
-        elif sched[layout.SCHED_STALLED_CHECKS] >= params[layout.PARAM_BACK]:
-            sched[layout.SCHED_AT_FLOOR] = Real(1.0)
             running[0] = 0
     if Real(k) >= params[layout.PARAM_MAX_ITERATIONS]:
         running[0] = 0

@@ -52,8 +52,7 @@ SCHED_SEQUENCE_FIRST_CHECK = wp.constant(26)  # first history entry of the curre
 SCHED_SEQUENCE_MIN_CHECK = wp.constant(27)  # history entry of the sequence minimum (before the first: its start)
 SCHED_FLOOR_GRADIENT = wp.constant(28)  # gradient norm when it last fell by FLOOR_PROGRESS (see track_floor)
 SCHED_STALLED_CHECKS = wp.constant(29)  # checks since then: the step sits at its floor after PARAM_BACK of them
-SCHED_AT_FLOOR = wp.constant(30)  # a tolerance-driven step stopped at its floor, above the tolerance
-SCHED_SIZE = 31
+SCHED_SIZE = 30
 
 # Layout of the per-step parameters ``params`` (set from the host before each step).
 PARAM_RHO = wp.constant(0)
