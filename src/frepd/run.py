@@ -118,6 +118,7 @@ class RunDirectory:
         self.iterations: list[int] = []
         self.gradient_ratios: list[float] = []
         self.unconverged = 0
+        self.at_floor = 0
         self.last_stats = None
         self.pictures = self._pictures() if self.output.video or self.output.frames else None
         self.video = None
@@ -184,6 +185,7 @@ class RunDirectory:
             self.iterations += [s.iterations for s in stats]
             self.gradient_ratios += [s.gradient_ratio for s in stats]
             self.unconverged += sum(not s.converged for s in stats)
+            self.at_floor += sum(not s.converged and "rounding floor" in (s.reason or "") for s in stats)
             self.last_stats = stats[-1]
         if render_ms is not None:
             self.render_ms.append(render_ms)
@@ -273,14 +275,18 @@ class RunDirectory:
                          "tets": int(0 if o.tets is None else len(o.tets)), "patches": o.patch_count,
                          "perturbations": o.perturbation_count} for o in sim.objects],
             "device": str(sim.model.device), "precision": s.simulation.precision, "method": s.solver.method,
-            "iterations": s.solver.iterations, "rho": sim.parameters[0] if sim.parameters else None,
+            "iterations": s.solver.iterations, "tolerance": sim.solver.options.tolerance,
+            "max_iterations": sim.solver.options.iteration_limit, "rho": sim.parameters[0] if sim.parameters else None,
             "gamma": sim.parameters[1] if sim.parameters else None, "fps": sim.fps, "substeps": sim.substeps,
             "dt": sim.dt, "image": [s.render.width, s.render.height],
             "mean_sim_ms_per_frame": float(np.mean(self.sim_ms)) if self.sim_ms else 0.0,
             "mean_render_ms_per_frame": float(np.mean(self.render_ms)) if self.render_ms else 0.0,
             "mean_iterations": float(np.mean(self.iterations)) if self.iterations else 0.0,
-            # steps the solver did not report converged: the object may come out softer than its material
+            # steps whose gradient did not reach the tolerance (1e-2 without one) of its scale,
+            # max(‖∇ε₀‖, weight): the object's stiffness may differ from its material's; of them, those
+            # that ended at the rounding floor of the precision (StepStats.reason)
             "unconverged_steps": self.unconverged,
+            "unconverged_at_floor": self.at_floor,
             "max_gradient_ratio": float(max(self.gradient_ratios)) if self.gradient_ratios else None,
             "final_energy": None if self.last_stats is None else float(self.last_stats.objective),
             "lowest_point_m": float(q[:, 1].min()),

@@ -90,8 +90,9 @@ def run_command(source: str, out: Path, frames: int | None, device: str | None, 
     if summary["inverted_elements"]:
         err_console.print(f"[yellow]warning:[/] {summary['inverted_elements']} elements are inverted at the end: the "
                           f"steps did not keep the material's stiffness ({summary['unconverged_steps']} steps "
-                          f"ended unconverged after {summary['iterations']} iterations); raise solver.iterations "
-                          "or use the direct global step", soft_wrap=True, highlight=False)
+                          f"ended unconverged within {summary['max_iterations']} iterations); raise "
+                          "solver.max_iterations (solver.iterations without a tolerance) or use the "
+                          "direct+chebyshev global step", soft_wrap=True, highlight=False)
     if not quiet:
         console.print(f"wrote {out}/: {summary['frames']} frames, {summary['mean_sim_ms_per_frame']:.0f} ms "
                       f"simulation and {summary['mean_render_ms_per_frame']:.0f} ms rendering per frame on "
