@@ -24,7 +24,7 @@ class StepStats:
     non-finite values were replaced — then ``failed`` is set and a run stops —, or because the
     iterations ran past the best iterate (diverging at the end, or ending above the best
     objective by more than the slack); or the step ended at its floor above the tolerance (the
-    gradient did not fall by 10 % over its last 64 iterations: the rounding floor of the
+    gradient did not fall by 10 % over its last 64 iterations, or half of them: the rounding floor of the
     precision, docs/design.md, "Convergence test"); or its iterations ran out above the
     tolerance. ``energy`` /
     ``gradient_norm`` hold the values at each convergence check (every ``check_every`` iterations
@@ -104,8 +104,9 @@ def step_stats(sched: np.ndarray, layout, plan: StepPlan, method: str, weight: f
 
 
 def floor_checks(plan: StepPlan) -> int:
-    """Checks without progress after which a step sits at its floor (the params' PARAM_BACK)."""
-    return -(-GUARD_BACK // plan.check_every)
+    """Checks without progress after which a step sits at its floor: those of GUARD_BACK (64)
+    iterations, or of half the step's iterations when it has fewer than 128."""
+    return max(2, -(-min(GUARD_BACK, plan.iterations // 2) // plan.check_every))
 
 
 def floor_reason(ratio: float, stalled: int, plan: StepPlan, precision: str) -> str:
