@@ -15,19 +15,29 @@ from frepd.precision import kernel_module, types_of
 from frepd.reorder import inverse_permutation
 
 
-class State:
-    """Positions ``q`` (N×3, m) and velocities ``v`` (N×3, m/s) on the model's device, in the
-    model's internal vertex order; ``vertex_rank`` (N,) maps them back: the user's vertex u is
-    internal vertex ``vertex_rank[u]``."""
+def origin_of(positions: np.ndarray) -> np.ndarray:
+    """The model origin (3,) m of points ``positions`` (N×3, m): the centre of their bounding box
+    rounded to whole metres, so that a scene moved by whole metres keeps its device coordinates."""
+    if len(positions) == 0:
+        return np.zeros(3)
+    return np.round(0.5 * (positions.min(axis=0) + positions.max(axis=0)))
 
-    def __init__(self, q: wp.array, v: wp.array, vertex_rank: np.ndarray):
+
+class State:
+    """Positions ``q`` (N×3, m, relative to ``origin``) and velocities ``v`` (N×3, m/s) on the
+    model's device, in the model's internal vertex order; ``vertex_rank`` (N,) maps them back:
+    the user's vertex u is internal vertex ``vertex_rank[u]``. ``origin`` (3,) m, float64 on the
+    host: the model's origin (docs/design.md, "Precision")."""
+
+    def __init__(self, q: wp.array, v: wp.array, vertex_rank: np.ndarray, origin: np.ndarray):
         self.q = q
         self.v = v
         self.vertex_rank = vertex_rank
+        self.origin = origin
 
     def positions(self) -> np.ndarray:
-        """Positions (N×3, m, float64) in the user's vertex order."""
-        return self.q.numpy()[self.vertex_rank].astype(np.float64)
+        """Positions (N×3, m, float64, absolute) in the user's vertex order."""
+        return self.q.numpy()[self.vertex_rank].astype(np.float64) + self.origin
 
     def velocities(self) -> np.ndarray:
         """Velocities (N×3, m/s, float64) in the user's vertex order."""
@@ -38,20 +48,23 @@ class Control:
     """Time-varying inputs: targets of hard pins (N×3, only pinned rows matter) and of soft
     attachments (A×3), both in m. Set them each step or fill them from keyframes. The device
     arrays are in the model's internal order (``vertex_order``: internal vertex i is the user's
-    vertex ``vertex_order[i]``); the setters take the user's order."""
+    vertex ``vertex_order[i]``) and relative to the model's ``origin``; the setters take the
+    user's order and absolute positions."""
 
-    def __init__(self, pin_targets: wp.array, attachment_targets: wp.array, vertex_order: np.ndarray):
+    def __init__(self, pin_targets: wp.array, attachment_targets: wp.array, vertex_order: np.ndarray,
+                 origin: np.ndarray):
         self.pin_targets = pin_targets
         self.attachment_targets = attachment_targets
         self.vertex_order = vertex_order
+        self.origin = origin
 
     def set_pin_targets(self, targets: np.ndarray) -> None:
         """Targets (N×3, m) of the pinned vertices, one row per vertex in the user's order."""
-        self.pin_targets.assign(np.asarray(targets, dtype=np.float64)[self.vertex_order])
+        self.pin_targets.assign(np.asarray(targets, dtype=np.float64)[self.vertex_order] - self.origin)
 
     def set_attachment_targets(self, targets: np.ndarray) -> None:
         """Targets (A×3, m) of the soft attachments, in the order they were added."""
-        self.attachment_targets.assign(np.asarray(targets, dtype=np.float64).reshape(-1, 3))
+        self.attachment_targets.assign(np.asarray(targets, dtype=np.float64).reshape(-1, 3) - self.origin)
 
 
 class Model:
@@ -100,6 +113,9 @@ class Model:
         self.vertex_order = np.asarray(vertex_order, dtype=np.int64)
         self.vertex_rank = inverse_permutation(self.vertex_order)
         self.rest_positions = rest_positions
+        # device positions are relative to it: float32 spacing then follows the object's size and
+        # motion, not its distance from 0 (docs/design.md, "Precision")
+        self.origin = origin_of(rest_positions)
         self.masses = masses
         self.contact_offsets = np.zeros(len(masses)) if contact_offsets is None else contact_offsets
         self.internal_rest_positions = rest_positions[self.vertex_order]
@@ -172,7 +188,7 @@ class Model:
         meshes = []
         for verts, faces in c["meshes"]:
             mesh = wp.Mesh(
-                points=wp.array(verts, dtype=wp.vec3f, device=self.device),
+                points=wp.array(np.asarray(verts, np.float64) - self.origin, dtype=wp.vec3f, device=self.device),
                 indices=wp.array(faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=self.device),
                 support_winding_number=True,
             )
@@ -188,7 +204,7 @@ class Model:
         }
         self._plane_normals = self._collider_pose["sizes"].copy()  # a plane's size is its normal
         self.collider_kinds = self._array(np.asarray(c["kinds"], dtype=np.int32).reshape(-1), wp.int32)
-        self.collider_positions = self._array(self._collider_pose["positions"], t.Vec3)
+        self.collider_positions = self._array(self._collider_pose["positions"] - self.origin, t.Vec3)
         self.collider_rotations = self._array(self._collider_pose["rotations"], t.Mat33)
         self.collider_sizes = self._array(self._collider_pose["sizes"], t.Vec3)
         self.collider_velocities = self._array(self._collider_pose["velocities"], t.Vec3)
@@ -219,7 +235,7 @@ class Model:
         if int(self._colliders_host["kinds"][index]) == ColliderKind.PLANE:
             pose["sizes"][index] = pose["rotations"][index] @ self._plane_normals[index]
             self.collider_sizes.assign(pose["sizes"])
-        self.collider_positions.assign(pose["positions"])
+        self.collider_positions.assign(pose["positions"] - self.origin)
         self.collider_velocities.assign(pose["velocities"])
 
     # -- pins and weights -----------------------------------------------------------------
@@ -364,7 +380,8 @@ class Model:
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
             raise FrepdInputError("state positions and velocities must be finite (found NaN or inf)")
         t, order = self.types, self.vertex_order
-        return State(self._array(q[order], t.Vec3), self._array(v[order], t.Vec3), self.vertex_rank)
+        return State(self._array(q[order] - self.origin, t.Vec3), self._array(v[order], t.Vec3), self.vertex_rank,
+                     self.origin)
 
     def attachment_targets_at(self, time: float) -> np.ndarray:
         """Targets (A×3, m) of the soft attachments at ``time`` (s), from their keyframes."""
@@ -380,9 +397,10 @@ class Model:
         """A Control with pins at their rest positions and attachments at their keyframes."""
         t = self.types
         return Control(
-            self._array(self.internal_rest_positions, t.Vec3),
-            self._array(self.attachment_targets_at(time), t.Vec3),
+            self._array(self.internal_rest_positions - self.origin, t.Vec3),
+            self._array(self.attachment_targets_at(time) - self.origin, t.Vec3),
             self.vertex_order,
+            self.origin,
         )
 
     def update_control(self, control: Control, time: float) -> None:

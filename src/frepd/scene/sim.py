@@ -179,12 +179,12 @@ class SceneSim:
 
     # -- checkpoints ----------------------------------------------------------------------
     def checkpoint(self) -> dict[str, np.ndarray]:
-        """Everything that determines the future: positions, velocities (raw device precision,
-        user's vertex order, like everything else in it), frame, (ρ, γ), attachment vertices,
-        weights and targets."""
+        """Everything that determines the future: positions (absolute, float64: exact), velocities
+        (raw device precision), both in the user's vertex order like everything else in it, frame,
+        (ρ, γ), attachment vertices, weights and targets."""
         rho, gamma = self.tune()
         rank, a = self.model.vertex_rank, self.attachments
-        return {"q": self.state.q.numpy()[rank], "v": self.state.v.numpy()[rank], "frame": np.int64(self.frame),
+        return {"q": self.state.positions(), "v": self.state.v.numpy()[rank], "frame": np.int64(self.frame),
                 "rho": np.float64(rho), "gamma": np.float64(gamma),
                 "attach_vertices": a.vertices.copy(), "attach_weights": a.weights.copy(),
                 "attach_targets": a.targets.copy(), "grabbed": np.asarray(self.grabs.used, bool)}

@@ -106,11 +106,11 @@ def capture_frame(sim, number: int, stats: list, sim_ms: float, sim_cpu_ms: floa
     if group is not None:
         active = group.weights > 0
         attached = q[model.attachment_vertices[active]]
-        targets = sim.control.attachment_targets.numpy().astype(np.float64).reshape(-1, 3)[active]
+        targets = sim.control.attachment_targets.numpy().astype(np.float64).reshape(-1, 3)[active] + model.origin
     return SimFrame(
         number=number, time=float(sim.time), positions=q, stats=stats, sim_ms=sim_ms, sim_cpu_ms=sim_cpu_ms,
         pins=q[model.pinned_mask], attached=attached, attachment_targets=targets,
-        collider_positions=model.collider_positions.numpy().astype(np.float64).reshape(-1, 3),
+        collider_positions=model.collider_positions.numpy().astype(np.float64).reshape(-1, 3) + model.origin,
         collider_rotations=model.collider_rotations.numpy().astype(np.float64).reshape(-1, 3, 3),
         grab_positions={slot: sim.grab_position(slot) for slot in sim.held_grabs()},
     )
