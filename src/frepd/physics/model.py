@@ -188,7 +188,7 @@ class Model:
         meshes = []
         for verts, faces in c["meshes"]:
             mesh = wp.Mesh(
-                points=wp.array(np.asarray(verts, np.float64) - self.origin, dtype=wp.vec3f, device=self.device),
+                points=wp.array(verts, dtype=wp.vec3f, device=self.device),
                 indices=wp.array(faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=self.device),
                 support_winding_number=True,
             )
@@ -204,6 +204,7 @@ class Model:
         }
         self._plane_normals = self._collider_pose["sizes"].copy()  # a plane's size is its normal
         self.collider_kinds = self._array(np.asarray(c["kinds"], dtype=np.int32).reshape(-1), wp.int32)
+        # relative to the origin; a mesh collider's points stay in the frame its pose places
         self.collider_positions = self._array(self._collider_pose["positions"] - self.origin, t.Vec3)
         self.collider_rotations = self._array(self._collider_pose["rotations"], t.Mat33)
         self.collider_sizes = self._array(self._collider_pose["sizes"], t.Vec3)
