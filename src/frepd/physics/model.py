@@ -15,19 +15,10 @@ from frepd.precision import kernel_module, types_of
 from frepd.reorder import inverse_permutation
 
 
-def origin_of(positions: np.ndarray) -> np.ndarray:
-    """The model origin (3,) m of points ``positions`` (N×3, m): the centre of their bounding box
-    rounded to whole metres, so that a scene moved by whole metres keeps its device coordinates."""
-    if len(positions) == 0:
-        return np.zeros(3)
-    return np.round(0.5 * (positions.min(axis=0) + positions.max(axis=0)))
-
-
 class State:
-    """Positions ``q`` (N×3, m, relative to ``origin``) and velocities ``v`` (N×3, m/s) on the
-    model's device, in the model's internal vertex order; ``vertex_rank`` (N,) maps them back:
-    the user's vertex u is internal vertex ``vertex_rank[u]``. ``origin`` (3,) m, float64 on the
-    host: the model's origin (docs/design.md, "Precision")."""
+    """Positions ``q`` (N×3, m, relative to the model's ``origin``, (3,) m float64) and velocities
+    ``v`` (N×3, m/s) on the model's device, in the model's internal vertex order; ``vertex_rank``
+    (N,) maps them back: the user's vertex u is internal vertex ``vertex_rank[u]``."""
 
     def __init__(self, q: wp.array, v: wp.array, vertex_rank: np.ndarray, origin: np.ndarray):
         self.q = q
@@ -51,8 +42,7 @@ class Control:
     vertex ``vertex_order[i]``) and relative to the model's ``origin``; the setters take the
     user's order and absolute positions."""
 
-    def __init__(self, pin_targets: wp.array, attachment_targets: wp.array, vertex_order: np.ndarray,
-                 origin: np.ndarray):
+    def __init__(self, pin_targets: wp.array, attachment_targets: wp.array, vertex_order: np.ndarray, origin):
         self.pin_targets = pin_targets
         self.attachment_targets = attachment_targets
         self.vertex_order = vertex_order
@@ -113,9 +103,9 @@ class Model:
         self.vertex_order = np.asarray(vertex_order, dtype=np.int64)
         self.vertex_rank = inverse_permutation(self.vertex_order)
         self.rest_positions = rest_positions
-        # device positions are relative to it: float32 spacing then follows the object's size and
-        # motion, not its distance from 0 (docs/design.md, "Precision")
-        self.origin = origin_of(rest_positions)
+        # device positions are relative to the rest bounding box's centre in whole metres: float32 spacing
+        # follows the object, not its distance from 0 (docs/design.md, "Precision")
+        self.origin = np.round(0.5 * (rest_positions.min(axis=0) + rest_positions.max(axis=0))) if len(masses) else 0.0
         self.masses = masses
         self.contact_offsets = np.zeros(len(masses)) if contact_offsets is None else contact_offsets
         self.internal_rest_positions = rest_positions[self.vertex_order]
