@@ -125,6 +125,7 @@ class RunDirectory:
         self.resumed_from = None
 
     def write_static(self) -> None:
+        """Write what does not change during the run: scene.json and every object's .frep file."""
         from frepd.io.frep_format import save_frep
 
         write_json_atomic(self.out / "scene.json", self.scene.model_dump(mode="json"))
@@ -133,6 +134,8 @@ class RunDirectory:
                 save_frep(obj, tmp, material=spec.material.model_dump(exclude_none=True))
 
     def resume(self, checkpoint: Path) -> None:
+        """Continue from ``checkpoint`` (.npz): the simulator's state, the stored frames and the stats
+        lines up to it; a checkpoint of another scene is refused (FrepdInputError)."""
         with np.load(checkpoint) as data:
             if str(data["fingerprint"]) != fingerprint(self.scene):
                 raise _different_scene(self.out)
@@ -155,6 +158,7 @@ class RunDirectory:
                 self.video.append(self.pictures.render(q, frame / self.sim.fps))
 
     def close_video(self) -> None:
+        """Finish video.mp4 (its writer renames the temporary file into place)."""
         if self.video is not None:
             self.video.close()  # the writer renames its temporary file into place
             self.video = None
@@ -199,6 +203,7 @@ class RunDirectory:
             self.checkpoint()
 
     def write_stats(self) -> None:
+        """Write stats.jsonl, one JSON line per frame so far (atomically)."""
         write_text_atomic(self.out / "stats.jsonl", "\n".join(self.lines) + "\n")
 
     def _write_meshes(self, q, frame: int, meshes) -> None:
@@ -213,11 +218,13 @@ class RunDirectory:
         return scene_pictures(self.scene, sim.objects, sim.object_ranges, sim.camera, sim.ground, str(sim.model.device))
 
     def pictures_or_fields(self) -> Pictures:
+        """The run's picture maker (its renderer and surfaces), made on first use."""
         if self.pictures is None:
             self.pictures = self._pictures()
         return self.pictures
 
     def write_states(self) -> None:
+        """Write states.npz: every frame's positions (frames×N×3, m), fps and the objects' ranges and names."""
         ranges = np.asarray([[r.start, r.stop] for r in self.sim.object_ranges], dtype=np.int64)
         with atomic_path(self.out / "states.npz") as tmp:
             np.savez_compressed(tmp, frames=np.stack(self.history), fps=self.sim.fps, object_ranges=ranges,
@@ -235,6 +242,7 @@ class RunDirectory:
                 old.unlink()
 
     def write_usd(self) -> None:
+        """Write scene.usda: the tessellated surfaces of every frame, time-sampled."""
         from frepd.io.export import write_usd_animation
 
         level = self.output.usd_level
@@ -260,6 +268,7 @@ class RunDirectory:
         return summary
 
     def summary(self, status: str, reason: str | None) -> dict:
+        """The run's summary.json document for ``status`` (finished, failed, interrupted) and ``reason``."""
         sim, q = self.sim, self.history[-1]
         s = self.scene
         files = {"scene": "scene.json", "objects": [f"objects/{o.name}.frep" for o in sim.objects],

@@ -1,4 +1,4 @@
-"""``frepd bench frames | scale | peers``: the performance benchmarks of issue 9."""
+"""``frepd bench frames | scale | peers``: the performance benchmarks."""
 
 from __future__ import annotations
 

@@ -58,6 +58,7 @@ def write_tet_slots(B: Mat33, G: Mat33, P: Mat33, w: Real, base: int, slots: wp.
 
 @wp.func
 def half_squared_distance(G: Mat33, P: Mat33, w: Real) -> Real:
+    """Energy w/2 ‖G - P‖² (J) of a constraint with weight w at G, projected to P."""
     d = G - P
     return Real(0.5) * w * wp.ddot(d, d)
 
@@ -146,6 +147,10 @@ def project_tets(
     slots: wp.array(dtype=Vec3),
     energy: wp.array(dtype=Real),
 ):
+    """Local step of the tets (one thread each): G = Ds Dm⁻¹ at positions q (m), projected by ``mode``
+    (STRAIN: the strain limits' clamped rotation, VOLUME: the volume-limited one), forces
+    w (P - G) c_j (N) to the tet's four slots from ``slot_offset + 4c`` and energy w/2 ‖G - P‖² (J)
+    to ``energy[offset + c]``."""
     c = wp.tid()
     B = dm_inv[c]
     G = tet_gradient(q, tets[c], B)
@@ -255,6 +260,9 @@ def project_triangles(
     slots: wp.array(dtype=Vec3),
     energy: wp.array(dtype=Real),
 ):
+    """Local step of the shell membranes (one thread per triangle): the 3×2 deformation gradient at
+    positions q (m) projected to the strain limits, forces (N) to the triangle's three slots and
+    the energy (J) to ``energy[offset + c]``."""
     c = wp.tid()
     tri = tris[c]
     e1 = q[tri[1]] - q[tri[0]]
@@ -316,6 +324,8 @@ def project_attachments(
     slots: wp.array(dtype=Vec3),
     energy: wp.array(dtype=Real),
 ):
+    """Local step of the soft attachments: vertex ``vertices[c]`` pulled to ``targets[c]`` (m) with
+    weight ``weights[c]`` (N/m); force -w (q - target) (N) to its slot, energy w/2 ‖q - target‖² (J)."""
     c = wp.tid()
     target = targets[c]
     d = q[vertices[c]] - target

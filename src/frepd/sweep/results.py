@@ -22,6 +22,7 @@ COLUMNS_AFTER = (*FIGURES, "run_dir")
 
 
 def have_pyarrow() -> bool:
+    """Whether pyarrow is installed (the table is then Parquet, else CSV)."""
     try:
         import pyarrow  # noqa: F401
     except ImportError:

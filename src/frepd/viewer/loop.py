@@ -1,14 +1,13 @@
 """The viewer's two worker threads and what they hand over.
 
-The simulation thread steps a scene simulation (the :class:`frepd.scene.SceneSim` interface:
-``step_frame()``, ``positions()``, ``objects``, ``object_ranges``, ``grab/grab_point/move_grab/release``,
-``held_grabs``, ``grab_position``, ``reset()``, ``model``, ``solver``, ``control``) at its own
-rate and publishes every frame into a lock-protected latest-frame slot. Everything that changes the
-simulation (grabs, controls, reset) is queued as a command and run on that thread between
-frames, so the simulation is never touched by two threads at once and the viewer never waits
-for it. The tessellation thread takes the latest frame, tessellates every object at the level
-the user picked (normals from the exact field) and publishes the meshes into a second slot.
-Warp releases the GIL inside its kernels, so the two threads use both CPU cores."""
+The simulation thread steps a :class:`frepd.scene.SceneSim` at its own rate and publishes every
+frame into a lock-protected latest-frame slot. Everything that changes the simulation (grabs,
+controls, reset) is queued as a command and run on that thread between frames, so the
+simulation is never touched by two threads at once and the viewer never waits for it. The
+tessellation thread takes the latest frame, tessellates every object at the level the user
+picked (normals from the exact field) and publishes the meshes into a second slot; it holds the
+solver's capture lock while it launches. Warp releases the GIL inside its kernels, so the two
+threads use both CPU cores."""
 
 from __future__ import annotations
 
@@ -40,6 +39,7 @@ class LatestSlot:
         self._version = 0
 
     def put(self, value) -> None:
+        """Store ``value`` as the newest one and wake the threads waiting for it."""
         with self._cond:
             self._value = value
             self._version += 1
@@ -65,11 +65,13 @@ class RateMeter:
         self._times: list[float] = []
 
     def tick(self, now: float) -> None:
+        """Count an event at time ``now`` (s, perf_counter)."""
         self._times.append(now)
         while self._times and self._times[0] < now - RATE_WINDOW_S:
             self._times.pop(0)
 
     def rate(self, now: float) -> float:
+        """Events per second over the last RATE_WINDOW_S seconds before ``now`` (0 with fewer than two)."""
         recent = [t for t in self._times if t >= now - RATE_WINDOW_S]
         if len(recent) < 2:
             return 0.0
@@ -155,6 +157,7 @@ class SimulationLoop:
         self._wake.set()
 
     def set_paused(self, paused: bool) -> None:
+        """Pause or resume the simulation thread (resuming clears the last error)."""
         self.paused = paused
         if not paused:
             self.error = None
@@ -165,6 +168,7 @@ class SimulationLoop:
         return self._rate.rate(time.perf_counter())
 
     def start(self) -> None:
+        """Start the simulation thread."""
         self._thread = threading.Thread(target=self._run, name="frepd-simulation", daemon=True)
         self._thread.start()
 
@@ -315,10 +319,12 @@ class SurfaceMesher:
         self._rate.tick(time.perf_counter())
 
     def start(self) -> None:
+        """Start the tessellation thread."""
         self._thread = threading.Thread(target=self._run, name="frepd-tessellation", daemon=True)
         self._thread.start()
 
     def stop(self, timeout: float = 10.0) -> None:
+        """Stop the thread after its current mesh (waits at most ``timeout`` s)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
@@ -334,9 +340,8 @@ class SurfaceMesher:
 
 
 def start_tessellation(loop: SimulationLoop, mesher: SurfaceMesher) -> None:
-    """Tessellate every frame of ``loop``: on the mesher's own thread on a CPU; on the
-    simulation thread on a GPU, where it is cheap and where a second thread could launch into
-    the solver's CUDA graph capture (Warp's current stream is per device, not per thread)."""
+    """Tessellate every frame of ``loop``: on the mesher's own thread on a CPU; on the simulation
+    thread on a GPU, where it is cheap (and Warp's current stream is per device, not per thread)."""
     if mesher.surfaces[0].field.device.is_cuda:
         loop.on_frame = mesher.update
     else:
@@ -347,10 +352,9 @@ def measure_rate(sim, level: int, seconds: float | None = None, device: str = "c
                  frames: int | None = None) -> dict:
     """Run ``sim`` unpaced on the simulation thread with tessellation at ``level`` on its own
     thread for ``seconds`` or ``frames`` simulated frames, whichever ends first (after one
-    warm-up frame), and return frames per second of both and their mean milliseconds
-    (simulation per frame and per step, tessellation per frame). On a
-    busy machine the wall times include waiting for a core; the threads' CPU times do not, and
-    ``idle_rate_fps`` = 1000 / the larger CPU time per frame is the rate with a core each."""
+    warm-up frame); returns frames per second of both and their mean ms (simulation per frame
+    and per step, tessellation per frame). Wall times include waiting for a busy core; the
+    threads' CPU times do not: ``idle_rate_fps`` = 1000 / the larger CPU ms per frame."""
     loop = SimulationLoop(sim, realtime=False, paused=True)
     mesher = SurfaceMesher(sim.objects, sim.object_ranges, loop.frames, level, device)
     loop.publish(sim.step_frame())  # warm-up: kernels load, ρ/γ are tuned

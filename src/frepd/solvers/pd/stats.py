@@ -47,6 +47,7 @@ class StepStats:
     gradient_norm: list[float] = field(default_factory=list)
 
     def to_dict(self, history: bool = False) -> dict:
+        """The statistics as a JSON-ready dict; the per-check histories only with ``history``."""
         d = asdict(self)
         if not history:
             d.pop("energy")

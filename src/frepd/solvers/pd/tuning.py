@@ -59,6 +59,7 @@ class Tuning:
     cached: bool = False
 
     def to_dict(self) -> dict:
+        """The tuning as a JSON-ready dict (what the disk cache stores)."""
         return asdict(self)
 
     @classmethod

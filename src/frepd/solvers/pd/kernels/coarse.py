@@ -46,11 +46,13 @@ MIN_HELD = 3
 
 @wp.func
 def weights(w: Vec3):
+    """The affine weights (1, x, y, z) of a vertex at rest coordinates w (m, about the object's centre)."""
     return Vec4(Real(1.0), w[0], w[1], w[2])
 
 
 @wp.func
 def is_free(i: int, pinned: wp.array(dtype=wp.int32), contact_state: wp.array(dtype=wp.int32)):
+    """Whether vertex i is neither pinned nor held by a collider (it moves with the coarse modes)."""
     return pinned[i] == 0 and contact_state[i] == 0
 
 

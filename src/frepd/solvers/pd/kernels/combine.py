@@ -88,5 +88,6 @@ def swap(a: wp.array(dtype=Vec3), b: wp.array(dtype=Vec3)):
 
 @wp.kernel
 def copy_vec3(src: wp.array(dtype=Vec3), dst: wp.array(dtype=Vec3)):
+    """dst[i] = src[i] for every vertex (a copy that a captured graph can replay)."""
     i = wp.tid()
     dst[i] = src[i]
