@@ -7,29 +7,18 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 import frepd
+from frepd.scene.objects import box_grid
 
 E, DENSITY, GRAVITY, DT = 1e8, 1000.0, (0.0, -9.81, 0.0), 1 / 200
 # heavier damping than the 20/s of the reference case settles in 0.6 s instead of 2 s; the
 # fixed point (v = 0, the static equilibrium) does not depend on it
 DAMPING, STEPS = 100.0, 120
-KUHN = [(0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)]
 
 
 def bar(cells=(20, 2, 2), size=(1.0, 0.1, 0.1)) -> tuple[np.ndarray, np.ndarray]:
     """A box from the origin to ``size`` (m) of cells[0] × cells[1] × cells[2] cubes, 6 tets each."""
-    axes = [np.linspace(0.0, s, c + 1) for s, c in zip(size, cells, strict=True)]
-    vertices = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    index = lambda c: (c[0] * (cells[1] + 1) + c[1]) * (cells[2] + 1) + c[2]  # noqa: E731
-    tets = []
-    for cell in np.ndindex(*cells):
-        for order in KUHN:
-            corner = list(cell)
-            path = [index(corner)]
-            for axis in order:
-                corner[axis] += 1
-                path.append(index(corner))
-            tets.append(path)
-    return vertices, np.asarray(tets)
+    vertices, tets = box_grid(cells, size)
+    return vertices + 0.5 * np.asarray(size), tets
 
 
 def fem_displacement(vertices, tets, nu: float, pinned, gravity=GRAVITY) -> np.ndarray:

@@ -7,32 +7,16 @@ import pytest
 
 import frepd
 from frepd.scene import SceneSim, bundled_scenes, load_scene
+from frepd.scene.objects import box_grid
 from frepd.solvers.pd import PDSolver
 
 DT = 1 / 60
 
 
-def block_grid(cells=(4, 2, 4), size=(0.2, 0.1, 0.2)) -> tuple[np.ndarray, np.ndarray]:
-    """A box of cells[0]×cells[1]×cells[2] cubes of 6 tets each (Kuhn subdivision), centred at 0."""
-    axes = [np.linspace(-0.5, 0.5, c + 1) * s for c, s in zip(cells, size, strict=True)]
-    points = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    index = np.arange(len(points)).reshape([c + 1 for c in cells])
-    tets = []
-    for cell in np.ndindex(*cells):
-        for order in ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0)):
-            corner = list(cell)
-            path = [index[tuple(corner)]]
-            for axis in order:
-                corner[axis] += 1
-                path.append(index[tuple(corner)])
-            tets.append(path)
-    return points, np.asarray(tets)
-
-
 def resting_block(precision: str, shift=(0.0, 0.0, 0.0)):
     """The soft block (0.2 × 0.1 × 0.2 m, E = 1 MPa, ν = 0.3, 1000 kg/m³) standing on the ground,
     block and ground moved by ``shift`` (m)."""
-    rest, tets = block_grid()
+    rest, tets = box_grid((4, 2, 4), (0.2, 0.1, 0.2))
     shift = np.asarray(shift, dtype=np.float64)
     builder = frepd.ModelBuilder()
     builder.add_solid(rest + [0.0, 0.05, 0.0] + shift, tets,

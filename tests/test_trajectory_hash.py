@@ -11,8 +11,8 @@ compared with the recorded float64 fingerprint (sums of positions and speeds) to
 
 import hashlib
 import json
+import os
 import platform
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -112,8 +112,5 @@ def record() -> None:
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import os
-
     os.environ.setdefault("FREPD_CACHE_DIR", "")
     record()
