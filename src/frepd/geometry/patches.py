@@ -268,13 +268,17 @@ class PatchObject:
         Dm = np.stack([X[:, 1] - X[:, 0], X[:, 2] - X[:, 0], self.rest_apex() - X[:, 0]], axis=2)
         return np.linalg.inv(Dm)
 
-    def add_to(self, builder, material) -> range:
+    def add_to(self, builder, material, contact: bool = True, self_contact: bool = True) -> range:
         """Add the base mesh to a ModelBuilder: the tetrahedra (solid) or the triangles (shell),
         with contact offsets that keep the free-form surface between the vertices out of the
-        colliders (:meth:`vertex_clearance`; plus half the thickness of a shell)."""
+        colliders and other surfaces (:meth:`vertex_clearance`; plus half the thickness of a
+        shell); ``contact`` / ``self_contact``: whether it touches other bodies / itself. Returns
+        its particle range."""
         clearance = self.vertex_clearance()
         if self.kind == "solid":
-            return builder.add_solid(self.vertices, self.tets, material, name=self.name, contact_offset=clearance)
+            return builder.add_solid(self.vertices, self.tets, material, name=self.name, contact_offset=clearance,
+                                     contact=contact, self_contact=self_contact)
         return builder.add_shell(self.vertices, self.triangles, material, name=self.name,
-                                 contact_offset=clearance + 0.5 * material.thickness)
+                                 contact_offset=clearance + 0.5 * material.thickness, contact=contact,
+                                 self_contact=self_contact)
 

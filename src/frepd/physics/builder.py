@@ -14,6 +14,7 @@ from frepd.physics.constraints import AttachmentTrack, ConstraintGroup
 from frepd.physics.elements import hinge_coefficients, hinges_of, tet_coefficients, triangle_rest_frames
 from frepd.physics.materials import Material
 from frepd.physics.model import Model
+from frepd.physics.surface_contact import Body, ContactSettings
 from frepd.precision import check_device, check_precision, init_warp
 from frepd.topology import boundary_faces, tet_rest_frames
 
@@ -54,6 +55,8 @@ class ModelBuilder:
         self.contact_offsets: list[np.ndarray] = []
         self._pins: list[np.ndarray] = []
         self._tets, self._tris, self._surface = [], [], []
+        self.bodies: list[Body] = []
+        self.contact = ContactSettings()
         self._groups: dict[str, list[dict]] = {}
         self._tracks: list[tuple[int, int, np.ndarray, np.ndarray]] = []
         self._attachment_count = 0
@@ -100,12 +103,25 @@ class ModelBuilder:
             {"vertices": vertices, "coefficients": coefficients, "weights": weights, **data}
         )
 
+    def set_contact(self, settings: ContactSettings) -> None:
+        """Contact between the bodies and within each (default: ``ContactSettings()``, both on)."""
+        self.contact = settings
+
+    def _add_body(self, name: str, start: int, count: int, surface: np.ndarray, contact: bool,
+                  self_contact: bool) -> None:
+        rows = sum(len(f) for f in self._surface)
+        self._surface.append(surface)
+        self.bodies.append(Body(name, range(start, start + count), range(rows, rows + len(surface)), bool(contact),
+                                bool(self_contact)))
+
     # -- bodies ---------------------------------------------------------------------------
-    def add_solid(self, vertices, tets, material: Material, name: str = "solid", contact_offset=0.0) -> range:
+    def add_solid(self, vertices, tets, material: Material, name: str = "solid", contact_offset=0.0,
+                  contact: bool = True, self_contact: bool = True) -> range:
         """Add a tetrahedral solid: vertices (N×3, m), tets (M×4). Winding is made positive.
         ``contact_offset`` (m, one number or one per vertex): the clearance contact keeps between
-        each vertex and the colliders (a surface drawn beyond the vertices, e.g. a free-form
-        patch's bumps). Returns the range of its particle indices."""
+        each vertex and the colliders and other surfaces (a surface drawn beyond the vertices, e.g.
+        a free-form patch's bumps). ``contact`` / ``self_contact``: whether it touches other bodies
+        / itself (see :meth:`set_contact`). Returns the range of its particle indices."""
         X, start = self._add_particles(vertices, name, contact_offset)
         T = _indices(f"{name} tetrahedron", tets, 4, len(X))
         if len(T) == 0:
@@ -115,7 +131,7 @@ class ModelBuilder:
         coef = tet_coefficients(dm_inv)
         glob = T + start
         self._tets.append(glob)
-        self._surface.append(boundary_faces(T) + start)
+        self._add_body(name, start, len(X), boundary_faces(T) + start, contact, self_contact)
         self._add_group("strain", glob, coef, material.strain_weight_density * volume,
                         dm_inv=dm_inv, limits=np.tile(material.strain_limits, (len(T), 1)))
         wv = material.volume_weight_density
@@ -136,10 +152,11 @@ class ModelBuilder:
         return self.add_solid(vertices, tets, material, name=str(path))
 
     def add_shell(self, vertices, triangles, material: Material, name: str = "shell",
-                  bending: bool = True, contact_offset=None) -> range:
+                  bending: bool = True, contact_offset=None, contact: bool = True, self_contact: bool = True) -> range:
         """Add a shell: vertices (N×3, m), triangles (M×3); membrane strain + hinge bending.
         ``contact_offset`` (m, one number or one per vertex) as for :meth:`add_solid`; default
-        half the material's thickness, so the mid-surface stays that far from the colliders."""
+        half the material's thickness, so the mid-surface stays that far from the colliders;
+        ``contact`` / ``self_contact`` as for :meth:`add_solid`."""
         X, start = self._add_particles(vertices, name,
                                        0.5 * material.thickness if contact_offset is None else contact_offset)
         F = _indices(f"{name} triangle", triangles, 3, len(X))
@@ -152,7 +169,7 @@ class ModelBuilder:
         coef[:, 2, :2] = dm_inv[:, 1]
         coef[:, 0, :2] = -dm_inv.sum(axis=1)
         self._tris.append(F + start)
-        self._surface.append(F + start)
+        self._add_body(name, start, len(X), F + start, contact, self_contact)
         self._add_group("membrane", F + start, coef,
                         material.strain_weight_density * material.thickness * area,
                         dm_inv=dm_inv, limits=np.tile(material.strain_limits, (len(F), 1)))
@@ -303,7 +320,8 @@ class ModelBuilder:
             colliders=self.colliders,
             surface_triangles=np.concatenate(self._surface) if self._surface else np.zeros((0, 3), np.int64),
             tets=np.concatenate(self._tets) if self._tets else np.zeros((0, 4), np.int64),
-            vertex_order=order, contact_offsets=np.concatenate(self.contact_offsets),
+            vertex_order=order, contact_offsets=np.concatenate(self.contact_offsets), bodies=self.bodies,
+            contact=self.contact,
         )
 
     @staticmethod

@@ -11,6 +11,7 @@ import warp as wp
 from frepd.errors import FrepdInputError
 from frepd.physics.colliders import ColliderKind
 from frepd.physics.constraints import CONSTRAINT_KINDS, AttachmentTrack, ConstraintGroup
+from frepd.physics.surface_contact import Body, ContactSettings, ContactSurface
 from frepd.precision import kernel_module, types_of
 from frepd.reorder import inverse_permutation
 
@@ -92,11 +93,14 @@ class Model:
         tets: np.ndarray,
         vertex_order: np.ndarray,
         contact_offsets: np.ndarray | None = None,
+        bodies: list[Body] | None = None,
+        contact: ContactSettings | None = None,
     ):
         """``rest_positions``, ``masses``, ``pinned``, ``surface_triangles``, ``tets`` and
         ``contact_offsets`` (N,, m: the clearance contact keeps between each vertex and every
-        collider; default 0) in the user's order; ``groups`` in the internal order
-        ``vertex_order`` (see the class)."""
+        collider or other surface; default 0) in the user's order; ``groups`` in the internal order
+        ``vertex_order`` (see the class). ``bodies``: the objects (default one of everything),
+        ``contact``: contact between and within them (default on)."""
         self.device = wp.get_device(device)
         self.precision = precision
         self.types = types_of(precision)
@@ -117,6 +121,8 @@ class Model:
         self.surface_triangles = surface_triangles
         self.tets = tets
         self.particle_count = len(rest_positions)
+        self.bodies = bodies or [Body("body", range(len(masses)), range(len(surface_triangles)))]
+        self.contact = contact or ContactSettings()
         self.version = 0
         self._colliders_host = colliders
         self._collider_meshes = []
@@ -228,6 +234,11 @@ class Model:
             self.collider_sizes.assign(pose["sizes"])
         self.collider_positions.assign(pose["positions"] - self.origin)
         self.collider_velocities.assign(pose["velocities"])
+
+    def contact_surface(self, edge_length: float) -> ContactSurface:
+        """The contact surface of the bodies (internal order); ``edge_length`` (m) a typical edge."""
+        offsets = self.contact_offsets[self.vertex_order]
+        return ContactSurface(self.bodies, self.surface_triangles, self.vertex_rank, offsets, self.contact, edge_length)
 
     # -- pins and weights -----------------------------------------------------------------
     @property

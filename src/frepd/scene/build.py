@@ -56,9 +56,10 @@ def build_scene(scene, device: str, grab_slots: int = 0) -> BuiltScene:
                                                                                     strict=True))]
     handles = scene_handles(scene, objects)
     builder = ModelBuilder(gravity=sim.gravity, damping=sim.damping)
+    builder.set_contact(scene.contact.settings())
     ranges = []
     for i, (spec, obj) in enumerate(zip(scene.objects, objects, strict=True)):
-        particles = obj.add_to(builder, material(spec.material))
+        particles = obj.add_to(builder, material(spec.material), contact=spec.contact, self_contact=spec.self_contact)
         ranges.append(particles)
         for local in pins[i]:
             builder.pin(local + particles.start)

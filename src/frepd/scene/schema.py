@@ -220,6 +220,8 @@ class Object(Section):
     velocity: Vec3 = Field((0.0, 0.0, 0.0), description="Initial velocity (m/s).")
     pins: list[Pin] = Field(default_factory=list, description="Hard pins (held at rest).")
     handles: list[Handle] = Field(default_factory=list, description="Keyframed soft handles.")
+    contact: bool = Field(True, description="Touch the other objects (with [contact] enabled).")
+    self_contact: bool = Field(True, description="Touch itself (with [contact] self_contact).")
 
 
 class ColliderBase(Section):
@@ -328,14 +330,34 @@ class Output(Section):
     checkpoint_every: int = Field(30, ge=0, description="Write a checkpoint every N frames (0 = none).")
 
 
+class Contact(Section):
+    """[contact]: contact between the objects and within each (the colliders always act)."""
+
+    enabled: bool = Field(True, description="Objects touch each other (each object's contact too).")
+    self_contact: bool = Field(True, description="Objects touch themselves (each object's self_contact too).")
+    friction: NonNegative = Field(0.3, description="Coulomb friction coefficient between objects.")
+    thickness: NonNegative = Field(2.0e-4, description="Gap kept between two drawn surfaces (m).")
+    margin: Positive = Field(6.0e-4, description="Beyond the gap, where the contact force starts (m).")
+    stiffness: Positive = Field(2.0, description="Contact weight in Jacobi diagonals of the two sides in series.")
+    capacity: int = Field(32, ge=1, le=1024, description="Candidate pairs kept per surface primitive.")
+
+    def settings(self):
+        """The physics ContactSettings of this section."""
+        from frepd.physics.surface_contact import ContactSettings
+
+        return ContactSettings(**self.model_dump())
+
+
 class Scene(Section):
-    """A scene file: description, simulation, solver, objects, colliders, camera, render and output sections."""
+    """A scene file: description, simulation, solver, objects, colliders, contact, camera, render and output
+    sections."""
 
     description: str = Field("", description="One line shown by frepd run --list.")
     simulation: Simulation = Field(default_factory=Simulation)
     solver: Solver = Field(default_factory=Solver)
     objects: list[Object] = Field(min_length=1, description="The deformable objects.")
     colliders: list[Collider] = Field(default_factory=list, description="What the objects meet.")
+    contact: Contact = Field(default_factory=Contact)
     camera: CameraSection = Field(default_factory=CameraSection)
     render: Render = Field(default_factory=Render)
     output: Output = Field(default_factory=Output)

@@ -12,6 +12,7 @@ from frepd.solvers.pd.buffers import StepBuffers, median_edge_length
 from frepd.solvers.pd.launches import RecordedLaunches
 from frepd.solvers.pd.local_step import LocalStep
 from frepd.solvers.pd.steps import GlobalStep
+from frepd.solvers.pd.surface_contact import SurfaceContact
 
 # a held vertex rests on its collider (and lifts its body in the shifted first iterate) when its
 # contact target and its normal motion over the step apart from the fall (h v) are both within
@@ -32,6 +33,7 @@ class IterationLaunches:
         self.local_step: LocalStep | None = None
         self._colliders = None  # the contact kernels' Colliders struct, built at first use
         self._squash_depth = SQUASH_LAYERS * median_edge_length(model)
+        self.surface_contact = SurfaceContact(model, launches)
 
     def use(self, buffers: StepBuffers) -> None:
         """Launch on ``buffers`` from now on."""
@@ -61,7 +63,7 @@ class IterationLaunches:
 
     def combine(self, q: wp.array, q_previous: wp.array, q_start: wp.array, dt: float, step: GlobalStep) -> None:
         """The Chebyshev combine into q_previous, with the contact of that new iterate in the same
-        pass when the model has colliders."""
+        pass when the model has colliders, then clamped to the surface contact's bounds."""
         m, b = self.model, self.buffers
         combine = [q_previous, q, b.jacobi_increment, b.best, b.sched, int(step.relaxed)]
         if m.collider_count:
@@ -70,17 +72,20 @@ class IterationLaunches:
         else:
             self.launches.launch("combine", self.kernels.combine.combine, m.particle_count, inputs=combine,
                                  outputs=[])
+        self.surface_contact.clamp(q_previous)
 
     # -- evaluation and checks ------------------------------------------------------------
     def evaluate(self, q: wp.array, q_start: wp.array, control: Control, dt: float) -> None:
         """Local step and residual at iterate q: residual (the reduced steps' right-hand side),
         Jacobi increment, energy terms."""
-        m, b = self.model, self.buffers
+        m, b, sc = self.model, self.buffers, self.surface_contact
         self.local_step.run(q, control)
+        sc.evaluate(q, q_start, dt)
         self.launches.launch("residual", self.kernels.residual.residual, m.particle_count,
                              inputs=[q, b.prediction, q_start, m.mass, m.types.Real(1.0 / (dt * dt)),
                                      m.types.Real(dt), m.pinned, control.pin_targets, b.contacts,
-                                     m.collider_velocities, m.inc_offsets, m.inc_slot, b.slots, m.diagonal],
+                                     m.collider_velocities, m.inc_offsets, m.inc_slot, b.slots, m.diagonal, sc.force, sc.weight,
+                                     sc.energy],
                              outputs=[b.rhs, b.jacobi_increment, b.vertex_energy, b.residual_sq])
 
     def _reduce(self) -> None:
@@ -128,8 +133,10 @@ class IterationLaunches:
                                  inputs=[b.prediction, m.pinned, b.contacts, m.vertex_component, b.component_shift,
                                          b.component_lift, m.types.Real(self._squash_depth), cur],
                                  outputs=[b.shifted_start])
+            self.surface_contact.clamp(b.shifted_start)
             self.evaluate(b.shifted_start, state_in.q, control, dt)
             self._objective_into(self.kernels.layout.SCHED_SHIFTED_ENERGY)
             self.launches.launch("pick start", f.pick_start, m.particle_count,
                                  inputs=[b.shifted_start, b.sched, b.contacts], outputs=[cur, prev])
+            self.surface_contact.clamp(cur)
         self.evaluate(cur, state_in.q, control, dt)

@@ -152,6 +152,7 @@ class PDSolver:
         if plan.checks() > self.buffers.history_capacity:
             self._allocate(plan.checks())
         plan.step.prepare(m, dt)  # factorise outside the timed region
+        self.jobs.surface_contact.maintain()
         if plan.coarse:
             self.coarse_correction.prepare()
         self.buffers.params.assign(pack_parameters(plan, m, self._weight, self._options.guard_window, dt,
@@ -187,6 +188,7 @@ class PDSolver:
         b, layout = self.buffers, self.kernels.layout
         sched = b.sched.numpy().astype(np.float64)
         stats = step_stats(sched, layout, plan, self.method, self._weight, total_ms, timers)
+        stats.contact = self.jobs.surface_contact.read_summary()
         if plan.history:
             count = min(int(sched[layout.SCHED_CHECKS]), b.history_capacity)
             stats.energy = b.energy_history.numpy()[:count].astype(np.float64).tolist()
@@ -210,6 +212,12 @@ class PDSolver:
                           m.types.Real(dt)],
                   outputs=[b.prediction, cur, prev, b.contacts.state])
         self.jobs.contact(cur, prev, state_in.q, dt)
+        self.jobs.surface_contact.begin(state_in.q)
+        self.jobs.surface_contact.clamp(cur)
+        import os
+        if os.environ.get("HACK"):
+            wp.launch(k.combine.copy_vec3, m.particle_count, device=m.device, inputs=[state_in.q, cur])
+            wp.launch(k.combine.copy_vec3, m.particle_count, device=m.device, inputs=[state_in.q, prev])
         wp.launch(k.prediction.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
         self.jobs.first_iterate(state_in, control, dt)
         self.jobs.check(cur)
@@ -262,6 +270,7 @@ class PDSolver:
         cur, prev = prev, cur
         if anderson is not None:
             anderson.mix(prev, cur, b.jacobi_increment, b.contacts.state, b.sched)
+            jobs.surface_contact.clamp(cur)
         t1 = time.perf_counter()
         jobs.evaluate(cur, state_in.q, control, dt)
         if anderson is not None:
@@ -279,6 +288,7 @@ class PDSolver:
                   inputs=[state_in.q, last, b.best, b.params, b.sched,
                           m.types.Real(math.exp(-m.damping * dt)), m.types.Real(1.0 / dt)],
                   outputs=[state_out.q, state_out.v])
+        self.jobs.surface_contact.summarize(state_out.q)
 
     def _anderson_for(self, step: GlobalStep) -> Anderson | None:
         """The solver's own steps are accelerated, not the tuning's probe runs."""

@@ -28,7 +28,10 @@ class StepStats:
     precision, docs/design.md, "Convergence test"); or its iterations ran out above the
     tolerance. ``energy`` /
     ``gradient_norm`` hold the values at each convergence check (every ``check_every`` iterations
-    and the last) when the solver records histories."""
+    and the last) when the solver records histories. ``contact``: the step's contact between
+    surfaces (None without it): ``pairs`` closer than their gap plus margin, ``min_clearance`` (m,
+    the smallest distance between two drawn surfaces of a pair), ``bound_hits`` (updates a
+    displacement bound held), ``overflows`` (candidate lists that ran out of room), ``detections``."""
 
     method: str
     iterations: int
@@ -45,6 +48,7 @@ class StepStats:
     reason: str | None = None
     energy: list[float] = field(default_factory=list)
     gradient_norm: list[float] = field(default_factory=list)
+    contact: dict | None = None
 
     def to_dict(self, history: bool = False) -> dict:
         """The statistics as a JSON-ready dict; the per-check histories only with ``history``."""

@@ -51,6 +51,9 @@ def residual(
     inc_slot: wp.array(dtype=wp.int32),
     slots: wp.array(dtype=Vec3),
     diagonal: wp.array(dtype=Real),
+    surface_force: wp.array(dtype=Vec3),
+    surface_weight: wp.array(dtype=Real),
+    surface_energy: wp.array(dtype=Real),
     correction: wp.array(dtype=Vec3),
     increment: wp.array(dtype=Vec3),
     vertex_energy: wp.array(dtype=Real),
@@ -70,7 +73,10 @@ def residual(
     accelerates that move like any other (Chebyshev included). Its normal part pushing into the
     collider is balanced, and friction balances the tangential part up to μ times that: only the
     tangential excess over the friction cone counts into the gradient norm (all of r once it
-    pulls away from the collider)."""
+    pulls away from the collider).
+
+    Contact between surfaces adds its forces, weights (to the Jacobi diagonal) and energies
+    (``surface_*``: surface_forces.surface_forces; zeros without it)."""
     i = wp.tid()
     if pinned[i] != 0:
         correction[i] = pin_targets[i] - q[i]
@@ -81,15 +87,16 @@ def residual(
     m = mass[i] * inv_dt2
     qi = q[i]
     d = qi - s[i]
-    force = Vec3()
+    force = surface_force[i]
     for e in range(inc_offsets[i], inc_offsets[i + 1]):
         force = force + slots[inc_slot[e]]
     r = force - d * m
-    vertex_energy[i] = Real(0.5) * m * wp.dot(d, d)
+    vertex_energy[i] = Real(0.5) * m * wp.dot(d, d) + surface_energy[i]
+    k = m + diagonal[i] + surface_weight[i]
     rr = wp.dot(r, r)
     if contacts.state[i] > 0:
         n = contacts.normal[i]
-        target = friction_point(contacts.target[i], r, n, m + diagonal[i], contacts.friction[i], q_start[i],
+        target = friction_point(contacts.target[i], r, n, k, contacts.friction[i], q_start[i],
                                 collider_velocities[contacts.state[i] - 1], dt)
         correction[i] = target - qi
         increment[i] = correction[i]
@@ -99,6 +106,6 @@ def residual(
             excess = wp.max(wp.length(r - n * rn) + contacts.friction[i] * rn, Real(0.0))
             rr = excess * excess
     else:
-        increment[i] = r / (m + diagonal[i])
+        increment[i] = r / k
         correction[i] = r
     residual_sq[i] = rr
