@@ -52,6 +52,18 @@ def beam() -> PatchObject:
     return solid_object(V, T, "beam")
 
 
+def block() -> PatchObject:
+    """A 0.2 m × 0.1 m × 0.2 m solid block (4×2×4 cubes)."""
+    V, T = box_grid((4, 2, 4), (0.2, 0.1, 0.2))
+    return solid_object(V, T, "block")
+
+
+def bar() -> PatchObject:
+    """A 0.6 m × 0.04 m × 0.04 m solid bar along x (24×2×2 cubes)."""
+    V, T = box_grid((24, 2, 2), (0.6, 0.04, 0.04))
+    return solid_object(V, T, "bar")
+
+
 def organ() -> PatchObject:
     """A kidney-like solid, 0.16 m × 0.07 m × 0.10 m: a 8×4×6 box grid mapped smoothly onto an
     ellipsoid and bent about its short axis, so the surface is round and free of sharp edges."""
@@ -82,6 +94,8 @@ def spot(kind: str) -> PatchObject:
 BUNDLED_OBJECTS: dict[str, tuple[Callable[[str], PatchObject], tuple[str, ...], bool]] = {
     "spot": (spot, ("solid", "shell"), False),
     "beam": (lambda kind: beam(), ("solid",), False),
+    "block": (lambda kind: block(), ("solid",), False),
+    "bar": (lambda kind: bar(), ("solid",), False),
     "organ": (lambda kind: organ(), ("solid",), False),
     "sheet": (lambda kind: sheet(), ("shell",), False),
     **{f"paper-test-{n}": ((lambda kind, n=n: paper_test_object(n)), ("shell",), True) for n in (1, 2, 3)},

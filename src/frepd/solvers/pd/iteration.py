@@ -133,10 +133,9 @@ class IterationLaunches:
                                  inputs=[b.prediction, m.pinned, b.contacts, m.vertex_component, b.component_shift,
                                          b.component_lift, m.types.Real(self._squash_depth), cur],
                                  outputs=[b.shifted_start])
-            self.surface_contact.clamp(b.shifted_start)
             self.evaluate(b.shifted_start, state_in.q, control, dt)
             self._objective_into(self.kernels.layout.SCHED_SHIFTED_ENERGY)
             self.launches.launch("pick start", f.pick_start, m.particle_count,
                                  inputs=[b.shifted_start, b.sched, b.contacts], outputs=[cur, prev])
-            self.surface_contact.clamp(cur)
+        self.surface_contact.clamp(cur)  # the candidates were compared unclamped; the one kept is made safe
         self.evaluate(cur, state_in.q, control, dt)

@@ -213,11 +213,6 @@ class PDSolver:
                   outputs=[b.prediction, cur, prev, b.contacts.state])
         self.jobs.contact(cur, prev, state_in.q, dt)
         self.jobs.surface_contact.begin(state_in.q)
-        self.jobs.surface_contact.clamp(cur)
-        import os
-        if os.environ.get("HACK"):
-            wp.launch(k.combine.copy_vec3, m.particle_count, device=m.device, inputs=[state_in.q, cur])
-            wp.launch(k.combine.copy_vec3, m.particle_count, device=m.device, inputs=[state_in.q, prev])
         wp.launch(k.prediction.reset_schedule, 1, device=m.device, inputs=[b.params], outputs=[b.sched, b.running])
         self.jobs.first_iterate(state_in, control, dt)
         self.jobs.check(cur)

@@ -66,7 +66,9 @@ class SurfaceContact:
         self.boxes = [wp.zeros(count, dtype=wp.vec3f, device=m.device)
                       for count in (len(host.triangles),) * 2 + (len(host.edges),) * 2 + (len(host.vertices),) * 2]
         self._launch_boxes(s, self._array(m.internal_rest_positions - m.origin, t.Vec3))
-        bvhs = [wp.Bvh(self.boxes[2 * k], self.boxes[2 * k + 1]) for k in range(3)]
+        # grouped by body: a query searches only the bodies its primitive may touch
+        groups = (s.triangle_body, s.edge_body, s.vertex_body)
+        bvhs = [wp.Bvh(self.boxes[2 * k], self.boxes[2 * k + 1], groups=groups[k]) for k in range(3)]
         s.triangle_bvh, s.edge_bvh, s.point_bvh = (b.id for b in bvhs)
         return s, bvhs
 
@@ -138,15 +140,17 @@ class SurfaceContact:
         launch("body bounds", k.set_body_bounds, len(h.bodies),
                inputs=[self.surface, self.pairs, self.model.types.Real(h.largest_gap)], outputs=[])
 
-    def clamp(self, q: wp.array) -> None:
-        """Clamp iterate q to the bounds; where one held, detect again there (a device-side branch)."""
+    def clamp(self, q: wp.array, redetect: bool = True) -> None:
+        """Clamp iterate q to the bounds; where one held and ``redetect``, detect again there (a
+        device-side branch)."""
         if not self.active:
             return
         args = [q, self.surface, self.pairs]
         self.launches.launch("body motion", self.proximity.body_motion, len(self.host.bodies), inputs=args, outputs=[])
         self.launches.launch("contact clamp", self.proximity.clamp_to_bounds, len(self.host.vertices),
                              inputs=[q, self.model.pinned, self.surface, self.pairs], outputs=[])
-        wp.capture_if(self.pairs.bound_hit, lambda: self.detect(q))
+        if redetect:
+            wp.capture_if(self.pairs.bound_hit, lambda: self.detect(q))
 
     def evaluate(self, q: wp.array, q_start: wp.array, dt: float) -> None:
         """The contact forces, weights and energies at iterate q of a step from q_start."""

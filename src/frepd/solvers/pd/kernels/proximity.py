@@ -16,6 +16,7 @@ Real, Vec3 = T.Real, T.Vec3
 # positions rounded into them miss no pair within the query distance
 BOX_PAD_FRACTION = wp.constant(1.0e-5)
 BOX_PAD = wp.constant(1.0e-6)
+UNBOUNDED = wp.constant(1.0e30)  # a slack or bound with nothing to limit it (m)
 
 
 @wp.struct
@@ -262,6 +263,15 @@ def edge_pair_distance(surface: Surface, q: wp.array(dtype=Vec3), e: int, f: int
 
 # -- detection ----------------------------------------------------------------------------
 @wp.func
+def group_root(surface: Surface, bvh: wp.uint64, b: int, c: int):
+    """The root of body c's primitives in a BVH grouped by body, or -2 when body b cannot touch
+    body c (or c has no contact surface): then its subtree is not searched."""
+    if surface.body_vertex_offsets[c + 1] == surface.body_vertex_offsets[c] or not bodies_touch(surface, b, c):
+        return -2
+    return wp.bvh_get_group_root(bvh, c)
+
+
+@wp.func
 def query_box(lower: Vec3, upper: Vec3, grow: Real):
     """The float32 box [lower, upper] grown by ``grow`` (m), padded against rounding."""
     lo = wp.vec3f(float(lower[0]), float(lower[1]), float(lower[2]))
@@ -308,26 +318,30 @@ def detect_vertex_triangles(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pa
     s = wp.tid()
     x = q[surface.vertex[s]]
     lo, hi = query_box(x, x, surface.query)
-    query = wp.bvh_query_aabb(surface.triangle_bvh, lo, hi)
     t = int(0)
     count = int(0)
     slack = surface.free_slack
-    cross = surface.free_slack
-    while wp.bvh_query_next(query, t):
-        tri = surface.triangle[t]
-        d = point_triangle_distance(x, q[tri[0]], q[tri[1]], q[tri[2]])
-        if d >= surface.query or not vertex_triangle_counts(surface, s, t):
+    cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
+    for group in range(surface.body_self.shape[0]):
+        root = group_root(surface, surface.triangle_bvh, surface.vertex_body[s], group)
+        if root == -2:
             continue
-        gap = vertex_triangle_gap(surface, surface.vertex[s], t)
-        pair = pair_slack(d, gap)
-        slack = wp.min(slack, pair)
-        if surface.vertex_body[s] != surface.triangle_body[t]:
-            cross = wp.min(cross, pair)
-        if d >= gap + surface.keep:
-            continue
-        if count < surface.capacity:
-            pairs.vertex_triangles[s, count] = t
-        count += 1
+        query = wp.bvh_query_aabb(surface.triangle_bvh, lo, hi, root)
+        while wp.bvh_query_next(query, t):
+            tri = surface.triangle[t]
+            d = point_triangle_distance(x, q[tri[0]], q[tri[1]], q[tri[2]])
+            if d >= surface.query or not vertex_triangle_counts(surface, s, t):
+                continue
+            gap = vertex_triangle_gap(surface, surface.vertex[s], t)
+            pair = pair_slack(d, gap)
+            slack = wp.min(slack, pair)
+            if surface.vertex_body[s] != surface.triangle_body[t]:
+                cross = wp.min(cross, pair)
+            if d >= gap + surface.keep:
+                continue
+            if count < surface.capacity:
+                pairs.vertex_triangles[s, count] = t
+            count += 1
     pairs.vertex_count[s] = count
     pairs.vertex_slack[s] = slack
     pairs.vertex_cross[s] = cross
@@ -343,25 +357,29 @@ def detect_triangle_vertices(q: wp.array(dtype=Vec3), surface: Surface, pairs: P
     b = q[tri[1]]
     c = q[tri[2]]
     lo, hi = query_box(wp.min(a, wp.min(b, c)), wp.max(a, wp.max(b, c)), surface.query)
-    query = wp.bvh_query_aabb(surface.point_bvh, lo, hi)
     s = int(0)
     count = int(0)
     slack = surface.free_slack
-    cross = surface.free_slack
-    while wp.bvh_query_next(query, s):
-        d = point_triangle_distance(q[surface.vertex[s]], a, b, c)
-        if d >= surface.query or not vertex_triangle_counts(surface, s, t):
+    cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
+    for group in range(surface.body_self.shape[0]):
+        root = group_root(surface, surface.point_bvh, surface.triangle_body[t], group)
+        if root == -2:
             continue
-        gap = vertex_triangle_gap(surface, surface.vertex[s], t)
-        pair = pair_slack(d, gap)
-        slack = wp.min(slack, pair)
-        if surface.vertex_body[s] != surface.triangle_body[t]:
-            cross = wp.min(cross, pair)
-        if d >= gap + surface.keep:
-            continue
-        if count < surface.capacity:
-            pairs.triangle_vertices[t, count] = s
-        count += 1
+        query = wp.bvh_query_aabb(surface.point_bvh, lo, hi, root)
+        while wp.bvh_query_next(query, s):
+            d = point_triangle_distance(q[surface.vertex[s]], a, b, c)
+            if d >= surface.query or not vertex_triangle_counts(surface, s, t):
+                continue
+            gap = vertex_triangle_gap(surface, surface.vertex[s], t)
+            pair = pair_slack(d, gap)
+            slack = wp.min(slack, pair)
+            if surface.vertex_body[s] != surface.triangle_body[t]:
+                cross = wp.min(cross, pair)
+            if d >= gap + surface.keep:
+                continue
+            if count < surface.capacity:
+                pairs.triangle_vertices[t, count] = s
+            count += 1
     pairs.triangle_count[t] = count
     pairs.triangle_slack[t] = slack
     pairs.triangle_cross[t] = cross
@@ -374,37 +392,41 @@ def detect_edges(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
     e = wp.tid()
     edge = surface.edge[e]
     lo, hi = query_box(wp.min(q[edge[0]], q[edge[1]]), wp.max(q[edge[0]], q[edge[1]]), surface.query)
-    query = wp.bvh_query_aabb(surface.edge_bvh, lo, hi)
     f = int(0)
     count = int(0)
     slack = surface.free_slack
-    cross = surface.free_slack
+    cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
     a0 = q[edge[0]]
     a1 = q[edge[1]]
     middle = (a0 + a1) * Real(0.5)
     half = Real(0.5) * wp.length(a1 - a0)
-    while wp.bvh_query_next(query, f):
-        other = surface.edge[f]
-        if f == e or other[0] == edge[0] or other[0] == edge[1] or other[1] == edge[0] or other[1] == edge[1]:
-            continue  # (adjacent edges never pair: edge_edge_counts)
-        b0 = q[other[0]]
-        b1 = q[other[1]]
-        # a lower bound of the distance from the midpoints rejects most candidates cheaply
-        if wp.length((b0 + b1) * Real(0.5) - middle) - half - Real(0.5) * wp.length(b1 - b0) >= surface.query:
+    for group in range(surface.body_self.shape[0]):
+        root = group_root(surface, surface.edge_bvh, surface.edge_body[e], group)
+        if root == -2:
             continue
-        d = edge_pair_distance(surface, q, e, f)
-        if d >= surface.query or not edge_edge_counts(surface, e, f):
-            continue
-        gap = edge_edge_gap(surface, e, f)
-        pair = pair_slack(d, gap)
-        slack = wp.min(slack, pair)
-        if surface.edge_body[e] != surface.edge_body[f]:
-            cross = wp.min(cross, pair)
-        if d >= gap + surface.keep:
-            continue
-        if count < surface.capacity:
-            pairs.edge_edges[e, count] = f
-        count += 1
+        query = wp.bvh_query_aabb(surface.edge_bvh, lo, hi, root)
+        while wp.bvh_query_next(query, f):
+            other = surface.edge[f]
+            if f == e or other[0] == edge[0] or other[0] == edge[1] or other[1] == edge[0] or other[1] == edge[1]:
+                continue  # (adjacent edges never pair: edge_edge_counts)
+            b0 = q[other[0]]
+            b1 = q[other[1]]
+            # a lower bound of the distance from the midpoints rejects most candidates cheaply
+            if wp.length((b0 + b1) * Real(0.5) - middle) - half - Real(0.5) * wp.length(b1 - b0) >= surface.query:
+                continue
+            d = edge_pair_distance(surface, q, e, f)
+            if d >= surface.query or not edge_edge_counts(surface, e, f):
+                continue
+            gap = edge_edge_gap(surface, e, f)
+            pair = pair_slack(d, gap)
+            slack = wp.min(slack, pair)
+            if surface.edge_body[e] != surface.edge_body[f]:
+                cross = wp.min(cross, pair)
+            if d >= gap + surface.keep:
+                continue
+            if count < surface.capacity:
+                pairs.edge_edges[e, count] = f
+            count += 1
     pairs.edge_count[e] = count
     pairs.edge_slack[e] = slack
     pairs.edge_cross[e] = cross
@@ -436,7 +458,7 @@ def set_bounds(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
 def body_boxes(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
     """The box of every body's surface vertices at iterate q (one thread per body)."""
     b = wp.tid()
-    lower = Vec3(Real(1.0e30), Real(1.0e30), Real(1.0e30))
+    lower = Vec3(Real(UNBOUNDED), Real(UNBOUNDED), Real(UNBOUNDED))
     upper = -lower
     for k in range(surface.body_vertex_offsets[b], surface.body_vertex_offsets[b + 1]):
         x = q[surface.vertex[surface.body_vertices[k]]]
@@ -459,7 +481,7 @@ def set_body_bounds(surface: Surface, pairs: Pairs, largest_gap: Real):
     with other bodies, counting a body whose box is farther than the query distance at its box
     distance (less the largest gap); unbounded with no other body it could touch."""
     b = wp.tid()
-    nearest = Real(1.0e30)
+    nearest = Real(UNBOUNDED)
     if surface.body_other[b] != 0 and surface.body_vertex_offsets[b + 1] > surface.body_vertex_offsets[b]:
         for c in range(surface.body_self.shape[0]):
             if c != b and surface.body_other[c] != 0 and surface.body_vertex_offsets[c + 1] > surface.body_vertex_offsets[c]:
