@@ -79,11 +79,13 @@ def reference_pairs(vertices, triangles):
 
 @st.composite
 def soups(draw):
-    """Triangles on a small integer grid (many touching, coplanar and shared corners), scaled and
-    shifted by powers of two so that float64 arithmetic stays exact."""
+    """Triangles on a small integer grid (many touching, coplanar and shared corners; a third of
+    the soups flat), scaled and shifted by powers of two so that float64 arithmetic stays exact."""
     size = draw(st.integers(1, 4))
-    count = draw(st.integers(3, 9))
+    count = draw(st.integers(3, 14))
     points = np.array(draw(st.lists(st.tuples(*[st.integers(0, size)] * 3), min_size=count, max_size=count)), float)
+    if draw(st.integers(0, 2)) == 0:
+        points[:, 2] = 0.0  # all in one plane: the coplanar cases
     triples = draw(st.lists(st.lists(st.integers(0, count - 1), min_size=3, max_size=3, unique=True),
                             min_size=1, max_size=9))
     T = np.array(triples).reshape(-1, 3)
@@ -196,6 +198,16 @@ def test_neighbours_count_only_away_from_what_they_share():
     assert len(intersecting_pairs(V, [[0, 1, 2], [1, 2, 5]])) == 0  # an edge, a crease
     assert len(intersecting_pairs(V, [[0, 1, 2], [0, 5, 7]])) == 0  # a corner, apart elsewhere
     assert len(intersecting_pairs(V, [[0, 1, 2], [0, 5, 6]])) == 1  # a corner, crossing elsewhere
+
+
+def test_coplanar_triangles_count_where_they_overlap():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.1, 0.1, 0], [0.6, 0.1, 0], [0.1, 0.6, 0], [-0.5, 0.5, 0],
+                  [0.5, -0.5, 0], [-0.5, -0.5, 0], [2, 2, 0], [3, 2, 0], [2, 3, 0]])
+    assert len(intersecting_pairs(V, [[0, 1, 2], [3, 4, 5]])) == 1  # one inside the other
+    assert len(intersecting_pairs(V, [[0, 1, 2], [6, 7, 8]])) == 1  # edges crossing
+    assert len(intersecting_pairs(V, [[0, 1, 2], [9, 10, 11]])) == 0  # apart in the plane
+    V[3:6, 2] = 1e-3
+    assert len(intersecting_pairs(V, [[0, 1, 2], [3, 4, 5]])) == 0  # parallel, 1 mm apart
 
 
 def test_translation_keeps_a_well_separated_result():
