@@ -3,9 +3,9 @@ between two bodies, and whether a scene starts with bodies crossing or nested.
 
 The independent reference for the solver's contact (docs/design.md, "Contact"): numpy only, no
 Warp, no code shared with the contact kernels. Broad phase: a k-d tree (scipy) over the centres
-of the triangles' boxes. Narrow phase, vectorized: each edge of one triangle against the other triangle,
-both ways, by signed volumes, or by a 2-D separating-axis test where the edge lies in the other
-triangle's plane; two closed triangles meet exactly when one of these six tests hits.
+of the triangles' boxes. Narrow phase, vectorized: each edge of one triangle against the other
+triangle, both ways, by signed volumes, or by a 2-D separating-axis test where the edge lies in
+the other triangle's plane; two closed triangles meet exactly when one of these six tests hits.
 
 Triangles that share vertex indices count only where they meet away from what they share. With
 one shared corner, that reduces to the two edges opposite it (from the shared corner, a segment
@@ -241,11 +241,12 @@ def _point_segment(x: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def _segment_interiors(p1, q1, p2, q2) -> np.ndarray:
     """Distances (K,) m between the segments p1q1 and p2q2 (K×3 each) where their closest points
-    lie inside both and the segments are not parallel, inf elsewhere."""
+    lie inside both, inf elsewhere (where rounding misplaces them, the distance of a real pair of
+    points: never too small)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e, b, c, f = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2), _dot(d1, r), _dot(d2, r)
     denom = a * e - b * b
-    valid = denom > 1e-12 * a * e
+    valid = denom > 0
     denom = np.where(valid, denom, 1.0)
     s, t = (b * f - c * e) / denom, (a * f - b * c) / denom
     valid &= (s >= 0) & (s <= 1) & (t >= 0) & (t <= 1)
@@ -315,11 +316,11 @@ def _nested(V: np.ndarray, T: np.ndarray, B: np.ndarray, names: list[str]):
     ids = np.unique(B)
     members = {b: np.flatnonzero(B == b) for b in ids}
     closed = [b for b in ids if _is_closed(T[members[b]])]
+    boxes = {b: (corners[members[b]].min(axis=(0, 1)), corners[members[b]].max(axis=(0, 1))) for b in closed}
     for inner in ids:
         x = V[T[members[inner][0], 0]]
         for outer in closed:
-            box = corners[members[outer]].reshape(-1, 3)
-            if outer == inner or (x < box.min(axis=0)).any() or (x > box.max(axis=0)).any():
+            if outer == inner or (x < boxes[outer][0]).any() or (x > boxes[outer][1]).any():
                 continue
             if abs(_winding_number(x, corners[members[outer]])) > 0.5:
                 return names[inner], names[outer], x
