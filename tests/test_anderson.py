@@ -10,6 +10,7 @@ from frepd.bench.convergence import normalize, stretch_and_twist
 from frepd.errors import FrepdInputError
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
+from frepd.physics.surface_contact import ContactSettings
 from frepd.solvers.pd import PDSolver
 
 DT = 1.0 / 30.0
@@ -23,6 +24,7 @@ def case():
     rest, tets = box_tets(3, (1.0, 2.0, 1.0))
     rest = normalize(rest)
     builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, Material(youngs_modulus=1e5, poisson_ratio=0.3, density=1000.0))
     model = builder.finalize(device="cpu", precision="float64")
     start = stretch_and_twist(rest)
@@ -117,6 +119,7 @@ def test_resting_on_the_ground(method):
     iterations ends, at an objective no higher than the plain one with the same iterations."""
     rest, tets = box_tets(3, (0.4, 0.4, 0.4))
     builder = ModelBuilder(gravity=(0.0, -9.81, 0.0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest + np.array([0.0, 0.21, 0.0]), tets,
                       Material(youngs_modulus=1e5, poisson_ratio=0.3, density=1000.0))
     builder.add_ground(height=0.0)
@@ -163,6 +166,7 @@ def test_chebyshev_step_three_times_fewer_iterations_on_spot(spot_tets):
     vertices, tets = spot_tets
     rest = normalize(vertices)
     builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, Material(youngs_modulus=1e5, poisson_ratio=0.3, density=1000.0))
     model = builder.finalize(device="cpu", precision="float64")
     start = stretch_and_twist(rest)

@@ -7,6 +7,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 import frepd
+from frepd.physics.surface_contact import ContactSettings
 from frepd.scene.objects import box_grid
 
 E, DENSITY, GRAVITY, DT = 1e8, 1000.0, (0.0, -9.81, 0.0), 1 / 200
@@ -65,6 +66,7 @@ def test_default_solver_settles_at_the_fem_deflection(nu, within):
     pinned = np.flatnonzero(vertices[:, 0] < 1e-9)
     tip = vertices[:, 0] > 1 - 1e-9
     builder = frepd.ModelBuilder(gravity=GRAVITY, damping=DAMPING)
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(vertices, tets, frepd.Material(youngs_modulus=E, poisson_ratio=nu, density=DENSITY))
     builder.pin(pinned)
     model = builder.finalize("cpu")

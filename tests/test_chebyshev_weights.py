@@ -14,6 +14,7 @@ from reference import svd_polar
 
 import frepd
 from frepd.bench.convergence import DT, stretch_and_twist
+from frepd.physics.surface_contact import ContactSettings
 
 
 def chebyshev_weights(rho: float, delay: int, count: int) -> list[float]:
@@ -43,6 +44,7 @@ def test_weights_follow_the_closed_form():
 def box():
     rest, tets = box_tets(2, size=(1.0, 0.6, 0.4))
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
     model = builder.finalize("cpu", "float64", vertex_order="none")
     return model, stretch_and_twist(rest, 1.2, 0.5)

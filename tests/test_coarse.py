@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import frepd
+from frepd.physics.surface_contact import ContactSettings
 from frepd.solvers.pd.coarse import CoarseCorrection
 from frepd.solvers.pd.launches import RecordedLaunches
 
@@ -18,6 +19,7 @@ DT = 1 / 60
 
 def two_boxes(precision="float64", device="cpu", shifts=(0.0, 2.0)):
     builder = frepd.ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     for shift in shifts:
         rest, tets = box_tets(3, size=(0.5, 1.0, 0.4))
         builder.add_solid(rest + [shift, 0.6, 0.0], tets, frepd.Material(youngs_modulus=1e6, density=1000))
@@ -155,6 +157,7 @@ def tall_block_on_ground(coarse: bool, youngs_modulus: float = 1e9):
     rest, tets = box_tets(6, size=(0.3, 1.0, 0.3))
     rest = rest - rest.min(0) + [0.0, 0.01, 0.0]
     builder = frepd.ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(youngs_modulus=youngs_modulus, poisson_ratio=0.3, density=1000))
     builder.add_ground(0.0, friction=0.5)
     model = builder.finalize("cpu")

@@ -6,6 +6,7 @@ import pytest
 from conftest import box_tets
 
 import frepd
+from frepd.physics.surface_contact import ContactSettings
 
 LIMIT = 512
 
@@ -15,6 +16,7 @@ def resting_block(precision: str, youngs_modulus: float = 1e8):
     rest, tets = box_tets(3, size=(0.2, 0.1, 0.2))
     rest[:, 1] -= rest[:, 1].min()
     builder = frepd.ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(youngs_modulus=youngs_modulus, poisson_ratio=0.3, density=1000))
     builder.add_ground(0.0)
     return builder.finalize("cpu", precision)

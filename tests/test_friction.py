@@ -6,6 +6,7 @@ import pytest
 from conftest import box_tets
 
 import frepd
+from frepd.physics.surface_contact import ContactSettings
 
 MU = 0.3
 G = 9.81
@@ -18,6 +19,7 @@ def block_on_incline(degrees, mu=MU, precision="float32"):
     rest, tets = box_tets(2, size=(0.2, 0.2, 0.2))
     rest = rest + [0.0, 0.1, 0.0]
     builder = frepd.ModelBuilder(gravity=(G * np.sin(theta), -G * np.cos(theta), 0.0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(youngs_modulus=1e6, poisson_ratio=0.3, density=1000))
     builder.add_ground(0.0, friction=mu)
     return builder.finalize("cpu", precision), rest

@@ -11,11 +11,13 @@ from reference import svd_polar
 
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
+from frepd.physics.surface_contact import ContactSettings
 from frepd.precision import kernel_module
 
 
 def _model(solids, precision="float64"):
     builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     for offset, material in solids:
         X, T = box_tets(3)
         builder.add_solid(X + offset, T, material)

@@ -14,6 +14,7 @@ from conftest import box_tets
 
 import frepd
 from frepd.bench.convergence import DT, normalize, stretch_and_twist
+from frepd.physics.surface_contact import ContactSettings
 from frepd.scene import SceneSim, load_scene
 
 pytestmark = pytest.mark.slow  # long steps: hundreds to thousands of iterations each
@@ -24,6 +25,7 @@ LATE_ITERATIONS = 768
 
 def solid(rest, tets, material, precision):
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, material)
     return builder.finalize("cpu", precision)
 
@@ -142,6 +144,7 @@ def test_guard_is_silent_on_a_block_resting_with_friction():
     rest, tets = box_tets(3, size=(0.2, 0.2, 0.2))
     rest = rest + [0.0, 0.1, 0.0]
     builder = frepd.ModelBuilder(gravity=(9.81 * np.sin(theta), -9.81 * np.cos(theta), 0.0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(youngs_modulus=1e5, poisson_ratio=0.3, density=1000))
     builder.add_ground(0.0, friction=0.5)
     model = builder.finalize("cpu", "float32")

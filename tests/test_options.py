@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 import frepd
 from frepd.bench.convergence import DT, stretch_and_twist
 from frepd.errors import FrepdInputError
+from frepd.physics.surface_contact import ContactSettings
 from frepd.scene.schema import Solver
 from frepd.solvers.pd import METHODS, SolverOptions
 from frepd.solvers.pd.steps import GLOBAL_STEPS
@@ -24,6 +25,7 @@ from frepd.viewer.controls import switch_method
 def box_model(stiffness=1e4):
     rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(stiffness=stiffness, density=1000))
     return builder.finalize("cpu", "float64"), stretch_and_twist(rest, 1.3, 0.8)
 

@@ -8,6 +8,7 @@ from reference import strain_energy
 
 import frepd
 from frepd.bench.convergence import DT, normalize, stretch_and_twist
+from frepd.physics.surface_contact import ContactSettings
 
 ITERATIONS = {"jacobi": 3000, "chebyshev": 600, "direct+chebyshev": 200, "cg": 300}
 
@@ -15,6 +16,7 @@ ITERATIONS = {"jacobi": 3000, "chebyshev": 600, "direct+chebyshev": 200, "cg": 3
 def box_model(stiffness=1e4, precision="float64", n=3):
     rest, tets = box_tets(n, size=(1.0, 0.6, 0.4))
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(stiffness=stiffness, density=1000))
     return builder.finalize("cpu", precision), stretch_and_twist(rest, 1.3, 0.8)
 
@@ -53,6 +55,7 @@ def test_iterative_steps_reach_direct_fixed_point_with_pins(method):
     """One end pinned (its rows eliminated from the system): the same fixed point as the direct step."""
     rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
     builder.pin(np.flatnonzero(rest[:, 0] < -0.49))
     model = builder.finalize("cpu", "float64")
@@ -72,6 +75,7 @@ def test_one_cg_step_with_enough_inner_iterations_is_the_direct_step(pinned):
     direct step factorises: one global step of each from the same start lands on the same iterate."""
     rest, tets = box_tets(3, size=(1.0, 0.6, 0.4))
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(stiffness=1e4, density=1000))
     if pinned:
         builder.pin(np.flatnonzero(rest[:, 0] < -0.49))
@@ -95,6 +99,7 @@ def iterations_to(energy, e_star, tol):
 
 def spot_model(spot_tets, stiffness, precision):
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(normalize(spot_tets[0]), spot_tets[1], frepd.Material(stiffness=stiffness, density=1000))
     return builder.finalize("cpu", precision)
 
@@ -282,6 +287,7 @@ def test_set_parameters_equals_a_fresh_solver(box_case):
 def hanging_bar(precision="float32"):
     rest, tets = box_tets(3, size=(1.0, 0.2, 0.2))
     builder = frepd.ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(youngs_modulus=3e4, density=500))
     builder.add_attachment([len(rest) - 1], stiffness=100.0)
     builder.pin(np.flatnonzero(rest[:, 0] < -0.49))
@@ -324,6 +330,7 @@ def test_resting_object_needs_few_iterations_with_a_tolerance(method):
     step does."""
     rest, tets = box_tets(3, size=(0.4, 0.4, 0.4))
     builder = frepd.ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest + [0.0, 0.2, 0.0], tets, frepd.Material(youngs_modulus=1e5, density=500))
     builder.add_ground(0.0, friction=0.5)
     model = builder.finalize("cpu", "float32")
@@ -355,6 +362,7 @@ def test_fused_strain_volume_launch_equals_two_launches():
 
     rest, tets = box_tets(2, size=(1.0, 0.6, 0.4))
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(youngs_modulus=1e5, poisson_ratio=0.45, density=1000))
     model = builder.finalize("cpu", "float64")
     assert model.fused_kinds == {"strain": "volume"}
@@ -381,6 +389,7 @@ def test_cpu_graph_equals_eager_launches(method, tolerance):
     a box dropped onto the ground with friction (the fused combine + contact) and pins."""
     rest, tets = box_tets(3, size=(0.4, 0.4, 0.4))
     builder = frepd.ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest + [0.0, 0.21, 0.0], tets, frepd.Material(youngs_modulus=1e5, density=500))
     builder.add_ground(0.0, friction=0.5)
     builder.pin([0])
@@ -406,6 +415,7 @@ def test_graph_captured_only_for_states_that_come_again():
     pair of states the second time is captured and replayed, bitwise the same result."""
     rest, tets = box_tets(2)
     builder = frepd.ModelBuilder(gravity=(0.0, -9.81, 0.0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(youngs_modulus=1e5, density=500))
     builder.pin([0])
     model = builder.finalize("cpu", "float32")

@@ -16,6 +16,7 @@ from conftest import box_tets
 
 import frepd
 from frepd.bench.convergence import DT, stretch_and_twist
+from frepd.physics.surface_contact import ContactSettings
 from frepd.solvers import parameters as params
 from frepd.solvers.pd import tuning as tuning_rules
 from frepd.solvers.pd import tuning_cache
@@ -36,6 +37,7 @@ def box_model(stiffness=1e4, n=3, shift=0.0, pin=False, precision="float32", you
     material = (frepd.Material(youngs_modulus=youngs_modulus, poisson_ratio=0.3, density=1000) if youngs_modulus
                 else frepd.Material(stiffness=stiffness, density=1000))
     builder = frepd.ModelBuilder(gravity=(0, 0, 0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, material)
     if pin:
         builder.pin(np.flatnonzero(rest[:, 0] < -0.49))

@@ -104,6 +104,17 @@ def _remove_run(out: Path) -> None:
             shutil.rmtree(out / folder)
 
 
+def frame_contact(stats: list) -> dict | None:
+    """A frame's contact between surfaces from its steps' StepStats (None without it): the last
+    step's ``pairs``, the smallest ``min_clearance`` (m), and the steps' ``bound_hits``,
+    ``overflows`` and ``detections`` summed."""
+    steps = [s.contact for s in stats if s.contact is not None]
+    if not steps:
+        return None
+    return {"pairs": steps[-1]["pairs"], "min_clearance": min(c["min_clearance"] for c in steps),
+            **{key: sum(c[key] for c in steps) for key in ("bound_hits", "overflows", "detections")}}
+
+
 class RunDirectory:
     """One run directory being written: the frames recorded so far, their stats, pictures,
     meshes and checkpoints, and the summary at the end."""
@@ -194,7 +205,7 @@ class RunDirectory:
         if render_ms is not None:
             self.render_ms.append(render_ms)
         record = {"frame": frame, "time": sim.time, "sim_ms": sim_ms, "render_ms": render_ms,
-                  "steps": [s.to_dict() for s in stats]}
+                  "contact": frame_contact(stats), "steps": [s.to_dict() for s in stats]}
         self.lines.append(json.dumps(record, separators=(",", ":")))
         self.history.append(q)
         self.write_stats()

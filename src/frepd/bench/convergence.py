@@ -18,6 +18,7 @@ from frepd.bench import machine_description
 from frepd.io.meshes import SURFACE_SUFFIXES, load_solid
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
+from frepd.physics.surface_contact import ContactSettings
 from frepd.precision import init_warp
 from frepd.solvers.pd import PDSolver
 
@@ -53,6 +54,7 @@ def build_model(rest: np.ndarray, tets: np.ndarray, stiffness: float, device: st
     """The Model of one solid of tetrahedra ``tets`` over ``rest`` (N×3, m) with PD ``stiffness`` (Pa), density
     1000 kg/m³ and no gravity, on ``device`` in ``precision`` ("float32" or "float64")."""
     builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, Material(stiffness=stiffness, density=1000.0))
     return builder.finalize(device=device, precision=precision)
 
@@ -123,6 +125,7 @@ def dropped_object(rest: np.ndarray, tets: np.ndarray, stiffness: float, device:
     dropped from 0.25 m onto the ground (μ = 0.5) for DROP_STEPS steps of DROP_DT s, K =
     ``iterations`` per step or a ``tolerance`` with that limit: iterations and ms per step."""
     builder = ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest - [0.0, rest[:, 1].min() - 0.25, 0.0], tets,
                       Material(youngs_modulus=stiffness, poisson_ratio=0.3, density=1000.0))
     builder.add_ground(0.0, friction=0.5)

@@ -14,6 +14,8 @@ from importlib import resources
 
 import numpy as np
 
+from frepd.physics.surface_contact import ContactSettings
+
 SIZE = 0.3  # m: the box's edge
 SHELL_WIDTH = 0.5  # m: the square shell's edge
 STARTS = ("drop", "inverted", "crushed", "pulled")
@@ -83,6 +85,7 @@ def box(youngs_modulus: float, start: str = "drop", device: str = "cpu", precisi
     rest, tets = box_grid((3, 3, 3), (SIZE, SIZE, SIZE))
     rest = rest + [0.0, SIZE / 2 + 0.05, 0.0]
     builder = frepd.ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(youngs_modulus=youngs_modulus, poisson_ratio=0.3, density=1000))
     builder.add_ground(0.0, friction=0.5)
     pins = np.flatnonzero(np.abs(rest[:, 0]) > SIZE / 2 - 1e-6) if start == "pulled" else np.zeros(0, int)
@@ -115,6 +118,7 @@ def shell(youngs_modulus: float, start: str = "drop", device: str = "cpu", preci
     a, b, c, d = index[:-1, :-1], index[:-1, 1:], index[1:, 1:], index[1:, :-1]
     triangles = np.stack([np.stack([a, b, c], -1), np.stack([a, c, d], -1)], 2).reshape(-1, 3)
     builder = frepd.ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_shell(rest, triangles, frepd.Material(youngs_modulus=youngs_modulus, thickness=0.002, density=300))
     corners = [int(index[0, 0]), int(index[0, n])]
     builder.pin(corners if start == "pulled" else [])
@@ -147,6 +151,7 @@ def spot(youngs_modulus: float, start: str = "drop", device: str = "cpu", precis
     rest = (rest - rest.min(axis=0)) / np.ptp(rest, axis=0).max()
     rest[:, 1] += 0.05
     builder = frepd.ModelBuilder()
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     builder.add_solid(rest, tets, frepd.Material(youngs_modulus=youngs_modulus, poisson_ratio=0.3, density=1000))
     builder.add_ground(0.0, friction=0.5)
     model = builder.finalize(device, precision)

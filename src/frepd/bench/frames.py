@@ -25,6 +25,7 @@ from frepd.geometry.tessellate import Tessellator
 from frepd.io.frep_format import load_frep
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
+from frepd.physics.surface_contact import ContactSettings
 from frepd.render.camera import Camera
 from frepd.render.renderer import PatchRenderer
 from frepd.solvers.pd import PDSolver
@@ -55,6 +56,7 @@ def run_test(test: int, device: str, precision: str, frames: int, warmup: int) -
     obj, _, _ = load_frep(paper_test_path(test))
     t0 = time.perf_counter()
     builder = ModelBuilder(gravity=(0.0, -9.81, 0.0))
+    builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
     obj.add_to(builder, MATERIAL)
     builder.pin(pinned_edge(obj.vertices))
     model = builder.finalize(device=device, precision=precision)

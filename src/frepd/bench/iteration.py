@@ -13,6 +13,7 @@ import numpy as np
 import warp as wp
 
 from frepd.bench import machine_description
+from frepd.physics.surface_contact import ContactSettings
 from frepd.precision import init_warp
 
 CHECK_EVERY = (8, 1)
@@ -40,6 +41,7 @@ def run_iteration_bench(mesh: str | Path, iterations: int = 64, repeats: int = 5
     runs = {}
     for check_every, coarse in itertools.product(CHECK_EVERY, COARSE):
         builder = frepd.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
         builder.add_solid(vertices, tets, frepd.Material(stiffness=STIFFNESS, density=1000.0))
         model = builder.finalize(device, precision)
         solver = frepd.PDSolver(model, "chebyshev", iterations=iterations, check_every=check_every, rho=0.99,

@@ -40,6 +40,7 @@ from frepd.bench.scale import run_context, timed
 from frepd.errors import FrepdInputError
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
+from frepd.physics.surface_contact import ContactSettings
 
 DT = 1.0 / 30.0
 DENSITY = 1000.0
@@ -72,6 +73,7 @@ class FrepdRunner:
         from frepd.solvers.pd import PDSolver
 
         builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
         builder.add_solid(rest, tets, material)
         self.model = builder.finalize(device=device, precision=precision)
         self.method, self.deformed, self.anderson = method, deformed, anderson

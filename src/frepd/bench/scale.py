@@ -34,6 +34,7 @@ from frepd.bench.convergence import normalize, stretch_and_twist
 from frepd.errors import FrepdInputError
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
+from frepd.physics.surface_contact import ContactSettings
 from frepd.precision import kernel_module
 from frepd.reorder import reorder_mesh
 from frepd.solvers.pd import PDSolver
@@ -234,6 +235,7 @@ class Variant:
         t0 = time.perf_counter()
         rest = normalize(vertices)
         builder = ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        builder.set_contact(ContactSettings(self_contact=False))  # one body: the global step alone
         builder.add_solid(rest, tets, MATERIALS[material])
         self.model = builder.finalize(device=device, precision=precision, vertex_order=vertex_order)
         self.build_ms = 1e3 * (time.perf_counter() - t0)

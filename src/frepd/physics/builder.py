@@ -14,7 +14,7 @@ from frepd.physics.constraints import AttachmentTrack, ConstraintGroup
 from frepd.physics.elements import hinge_coefficients, hinges_of, tet_coefficients, triangle_rest_frames
 from frepd.physics.materials import Material
 from frepd.physics.model import Model
-from frepd.physics.surface_contact import Body, ContactSettings
+from frepd.physics.surface_contact import Body, ContactSettings, check_start
 from frepd.precision import check_device, check_precision, init_warp
 from frepd.topology import boundary_faces, tet_rest_frames
 
@@ -312,13 +312,15 @@ class ModelBuilder:
                 np.concatenate([p["weights"] for p in parts]),
                 data,
             ))
+        surface = np.concatenate(self._surface) if self._surface else np.zeros((0, 3), np.int64)
+        check_start(self.bodies, X, surface, self.contact)
         order = np.arange(len(X)) if vertex_order == "none" else self._reorder(X, groups, vertex_order)
         tracks = [AttachmentTrack(s, c, t, f) for s, c, t, f in self._tracks]
         return Model(
             device=device, precision=precision, rest_positions=X, masses=masses, pinned=pinned,
             groups=groups, attachment_tracks=tracks, gravity=self.gravity, damping=self.damping,
             colliders=self.colliders,
-            surface_triangles=np.concatenate(self._surface) if self._surface else np.zeros((0, 3), np.int64),
+            surface_triangles=surface,
             tets=np.concatenate(self._tets) if self._tets else np.zeros((0, 4), np.int64),
             vertex_order=order, contact_offsets=np.concatenate(self.contact_offsets), bodies=self.bodies,
             contact=self.contact,

@@ -129,3 +129,27 @@ def _csr(keys: np.ndarray, items: np.ndarray, count: int) -> tuple[np.ndarray, n
     np.cumsum(np.bincount(keys, minlength=count), out=offsets[1:])
     return offsets, items[order].astype(np.int32)
 
+
+
+def check_start(bodies: list[Body], positions: np.ndarray, surface_triangles: np.ndarray,
+                settings: ContactSettings) -> None:
+    """Raise FrepdInputError, naming the two bodies and a point, when bodies whose contact is on
+    intersect (or one lies inside another, or one crosses itself with self-contact on) at
+    ``positions`` (N×3 m): the contact's guarantee needs an intersection-free start."""
+    from frepd.intersections import first_intersection
+
+    touching = [b for b in bodies if settings.enabled and (b.contact or (settings.self_contact and b.self_contact))]
+    if not touching or (len(touching) == 1 and not (settings.self_contact and touching[0].self_contact)):
+        return
+    rows = np.concatenate([np.arange(b.triangles.start, b.triangles.stop) for b in touching])
+    owner = np.concatenate([np.full(len(b.triangles), k) for k, b in enumerate(touching)])
+    found = first_intersection(positions, surface_triangles[rows], owner, [b.name for b in touching])
+    if found is None:
+        return
+    a, b, point = found
+    where = f"near ({point[0]:.4g}, {point[1]:.4g}, {point[2]:.4g}) m"
+    if a == b:
+        raise FrepdInputError(f"object '{a}' crosses itself at the start, {where}: fix its mesh, or turn its "
+                              "self_contact off")
+    raise FrepdInputError(f"objects '{a}' and '{b}' intersect at the start, {where}: move them apart (contact "
+                          "needs an intersection-free start), or turn contact off for one of them")

@@ -21,6 +21,8 @@ RESTING_GAP = 0.1
 # a held vertex the prediction pushed deeper than this many median rest edges into its collider
 # is lifted with its body in the shifted first iterate (first_iterate.shifted_start)
 SQUASH_LAYERS = 0.5
+# rounds of clamp and detection that carry a step's first iterate towards its start (_approach)
+APPROACH_ROUNDS = 4
 
 
 class IterationLaunches:
@@ -84,8 +86,8 @@ class IterationLaunches:
         self.launches.launch("residual", self.kernels.residual.residual, m.particle_count,
                              inputs=[q, b.prediction, q_start, m.mass, m.types.Real(1.0 / (dt * dt)),
                                      m.types.Real(dt), m.pinned, control.pin_targets, b.contacts,
-                                     m.collider_velocities, m.inc_offsets, m.inc_slot, b.slots, m.diagonal, sc.force, sc.weight,
-                                     sc.energy],
+                                     m.collider_velocities, m.inc_offsets, m.inc_slot, b.slots, m.diagonal, sc.force,
+                                     sc.weight, sc.energy],
                              outputs=[b.rhs, b.jacobi_increment, b.vertex_energy, b.residual_sq])
 
     def _reduce(self) -> None:
@@ -137,5 +139,18 @@ class IterationLaunches:
             self._objective_into(self.kernels.layout.SCHED_SHIFTED_ENERGY)
             self.launches.launch("pick start", f.pick_start, m.particle_count,
                                  inputs=[b.shifted_start, b.sched, b.contacts], outputs=[cur, prev])
-        self.surface_contact.clamp(cur)  # the candidates were compared unclamped; the one kept is made safe
+        if self.surface_contact.active:
+            self._approach(cur, prev)
         self.evaluate(cur, state_in.q, control, dt)
+
+    def _approach(self, cur: wp.array, prev: wp.array) -> None:
+        """Make the first iterate in ``cur`` safe: clamp it to the contact bounds, and where they
+        held, detect again there and clamp the same start anew, APPROACH_ROUNDS times (so a step's
+        start keeps up to that many bounds' worth of its motion); ``prev`` = ``cur`` after."""
+        copy, n, b = self.kernels.combine.copy_vec3, self.model.particle_count, self.buffers
+        self.launches.launch("keep start", copy, n, inputs=[cur, b.shifted_start], outputs=[])
+        for k in range(APPROACH_ROUNDS):
+            if k:
+                self.launches.launch("restart", copy, n, inputs=[b.shifted_start, cur], outputs=[])
+            self.surface_contact.clamp(cur)
+        self.launches.launch("clamped start", copy, n, inputs=[cur, prev], outputs=[])

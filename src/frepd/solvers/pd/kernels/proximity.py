@@ -475,6 +475,12 @@ def box_distance(lower_a: Vec3, upper_a: Vec3, lower_b: Vec3, upper_b: Vec3):
     return wp.length(wp.max(zero, wp.max(lower_b - upper_a, lower_a - upper_b)))
 
 
+@wp.func
+def has_other_contact(surface: Surface, b: int):
+    """Whether body b has a contact surface and touches other bodies."""
+    return surface.body_other[b] != 0 and surface.body_vertex_offsets[b + 1] > surface.body_vertex_offsets[b]
+
+
 @wp.kernel
 def set_body_bounds(surface: Surface, pairs: Pairs, largest_gap: Real):
     """Each body's bound (m) on its mean motion: BOUND_FRACTION of the smallest slack of its pairs
@@ -482,9 +488,9 @@ def set_body_bounds(surface: Surface, pairs: Pairs, largest_gap: Real):
     distance (less the largest gap); unbounded with no other body it could touch."""
     b = wp.tid()
     nearest = Real(UNBOUNDED)
-    if surface.body_other[b] != 0 and surface.body_vertex_offsets[b + 1] > surface.body_vertex_offsets[b]:
+    if has_other_contact(surface, b):
         for c in range(surface.body_self.shape[0]):
-            if c != b and surface.body_other[c] != 0 and surface.body_vertex_offsets[c + 1] > surface.body_vertex_offsets[c]:
+            if c != b and has_other_contact(surface, c):
                 d = box_distance(pairs.body_lower[b], pairs.body_upper[b], pairs.body_lower[c], pairs.body_upper[c])
                 nearest = wp.min(nearest, wp.max(d, surface.query) - largest_gap)
         for k in range(surface.body_vertex_offsets[b], surface.body_vertex_offsets[b + 1]):
