@@ -81,7 +81,7 @@ def reference_pairs(vertices, triangles):
 def soups(draw):
     """Triangles on a small integer grid (many touching, coplanar and shared corners; a third of
     the soups flat), scaled and shifted by powers of two so that float64 arithmetic stays exact."""
-    size = draw(st.integers(1, 4))
+    size = draw(st.integers(1, 6))
     count = draw(st.integers(3, 14))
     points = np.array(draw(st.lists(st.tuples(*[st.integers(0, size)] * 3), min_size=count, max_size=count)), float)
     if draw(st.integers(0, 2)) == 0:
@@ -202,10 +202,13 @@ def test_neighbours_count_only_away_from_what_they_share():
 
 def test_coplanar_triangles_count_where_they_overlap():
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0.1, 0.1, 0], [0.6, 0.1, 0], [0.1, 0.6, 0], [-0.5, 0.5, 0],
-                  [0.5, -0.5, 0], [-0.5, -0.5, 0], [2, 2, 0], [3, 2, 0], [2, 3, 0]])
+                  [0.5, -0.5, 0], [-0.5, -0.5, 0], [2, 2, 0], [3, 2, 0], [2, 3, 0], [-0.5, 0.1, 0]])
     assert len(intersecting_pairs(V, [[0, 1, 2], [3, 4, 5]])) == 1  # one inside the other
     assert len(intersecting_pairs(V, [[0, 1, 2], [6, 7, 8]])) == 1  # edges crossing
     assert len(intersecting_pairs(V, [[0, 1, 2], [9, 10, 11]])) == 0  # apart in the plane
+    assert len(intersecting_pairs(V, [[0, 1, 2], [0, 4, 5]])) == 1  # a shared corner, one over the other
+    assert len(intersecting_pairs(V, [[0, 1, 2], [0, 6, 8]])) == 0  # a shared corner, side by side
+    assert len(intersecting_pairs(V, [[0, 1, 2], [12, 7, 8]])) == 0  # apart across the corner
     V[3:6, 2] = 1e-3
     assert len(intersecting_pairs(V, [[0, 1, 2], [3, 4, 5]])) == 0  # parallel, 1 mm apart
 

@@ -21,6 +21,7 @@ from frepd.errors import FrepdInputError
 
 COPLANAR_TOLERANCE = 1e-12  # a point this near a plane, relative to twice the pair's largest |coordinate|, is in it
 PAIR_BATCH = 1 << 19  # candidate pairs per vectorized batch: bounds the memory to a few hundred MB
+DISTANCE_BATCH = 1 << 14  # pairs measured at once, nearest boxes first: the rest are skipped once out of reach
 NEXT = np.array([1, 2, 0])  # edge k of a triangle runs from its corner k to its corner NEXT[k]
 NO_PAIRS = np.empty((0, 2), np.int64)
 
@@ -86,10 +87,10 @@ def _plane_sides(origin: np.ndarray, normal: np.ndarray, limit: np.ndarray, X: n
     return (s > limit[:, None]).astype(np.int8) - (s < -limit[:, None])
 
 
-def _intersecting(V: np.ndarray, T: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """Whether each triangle pair (K×2) meets away from the vertices the two share (K,)."""
-    corners = V[T]
-    normal, length, reach = _planes(corners)
+def _intersecting(corners: np.ndarray, planes, T: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Whether each triangle pair (K×2) meets away from the vertices the two share (K,), given
+    every triangle's ``corners`` (M×3×3, m), its ``planes`` (:func:`_planes`) and indices T (M×3)."""
+    normal, length, reach = planes
     hit = np.zeros(len(pairs), bool)
     for s in range(0, len(pairs), PAIR_BATCH):
         i, j = pairs[s : s + PAIR_BATCH].T
@@ -113,6 +114,8 @@ def _intersecting_batch(A, B, TA, TB, side_a, side_b) -> np.ndarray:
     apart = np.abs((side_b * free_b).sum(axis=1)) == free_b.sum(axis=1)
     apart |= np.abs((side_a * free_a).sum(axis=1)) == free_a.sum(axis=1)
     live = (n_shared <= 1) & ~apart
+    flat = np.flatnonzero(live & (n_shared == 0) & (side_a == 0).all(axis=1) & (side_b == 0).all(axis=1))
+    hit[flat], live[flat] = _coplanar_overlap(A[flat], B[flat]), False
     for X, Y, side, free in ((B, A, side_b, free_b), (A, B, side_a, free_a)):
         for u, v in enumerate(NEXT):
             rows = np.flatnonzero(live & ~hit & free[:, u] & free[:, v] & (side[:, u] * side[:, v] <= 0))
@@ -128,6 +131,18 @@ def _folded(A, B, free_a, free_b, side_a, side_b) -> np.ndarray:
     p, q = A[rows, NEXT[ka]], A[rows, NEXT[NEXT[ka]]]
     flat = (side_a[rows, ka] == 0) & (side_b[rows, kb] == 0)
     return flat & (np.einsum("ij,ij->i", np.cross(q - p, c - p), np.cross(q - p, d - p)) > 0)
+
+
+def _coplanar_overlap(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Whether the triangles A and B (K×3×3, m) of one plane overlap: no edge of either has the
+    other wholly strictly outside it (separating axes; the six edge tests, at once)."""
+    apart = np.zeros(len(A), bool)
+    for X, Y in ((A, B), (B, A)):
+        normal = np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0])
+        inward = np.cross(normal[:, None], X[:, NEXT] - X)  # n × edge points into the triangle
+        offset = np.einsum("kej,kevj->kev", inward, Y[:, None] - X[:, :, None])
+        apart |= (offset < 0).all(axis=2).any(axis=1)
+    return ~apart
 
 
 def _segments_hit(p, q, side_p, side_q, tri) -> np.ndarray:
@@ -166,7 +181,7 @@ def intersecting_pairs(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarra
     V, T = _checked(vertices, triangles)
     corners = V[T]
     candidates = _box_pairs(corners.min(axis=1), corners.max(axis=1))
-    pairs = candidates[_intersecting(V, T, candidates)]
+    pairs = candidates[_intersecting(corners, _planes(corners), T, candidates)]
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
@@ -191,13 +206,20 @@ def smallest_distance(vertices: np.ndarray, triangles: np.ndarray, bodies: np.nd
     if not 0 <= max_distance < np.inf:
         raise FrepdInputError(f"max_distance must be a finite distance ≥ 0 in m, not {max_distance}.")
     corners = V[T]
-    pairs = _box_pairs(corners.min(axis=1) - max_distance / 2, corners.max(axis=1) + max_distance / 2)
+    lo, hi, planes = corners.min(axis=1), corners.max(axis=1), _planes(corners)
+    pairs = _box_pairs(lo - max_distance / 2, hi + max_distance / 2)
     pairs = pairs[B[pairs[:, 0]] != B[pairs[:, 1]]]
+    gap = np.maximum(lo[pairs[:, 1]] - hi[pairs[:, 0]], lo[pairs[:, 0]] - hi[pairs[:, 1]]).max(axis=1)
+    order = np.argsort(gap)
+    pairs, gap = pairs[order], gap[order]
     best, where = np.inf, (-1, -1)
-    for s in range(0, len(pairs), PAIR_BATCH):
-        batch = pairs[s : s + PAIR_BATCH]
+    for s in range(0, len(pairs), DISTANCE_BATCH):
+        # the boxes' gap bounds a pair's distance from below: pairs at or past the best cannot beat it
+        batch = pairs[s : s + DISTANCE_BATCH][gap[s : s + DISTANCE_BATCH] < best]
+        if len(batch) == 0:
+            break
         distance = _triangle_distances(corners[batch[:, 0]], corners[batch[:, 1]])
-        distance[_intersecting(V, T, batch)] = 0.0
+        distance[_intersecting(corners, planes, T, batch)] = 0.0
         k = int(np.argmin(distance))
         if distance[k] < best:
             best, where = float(distance[k]), (int(batch[k, 0]), int(batch[k, 1]))
