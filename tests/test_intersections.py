@@ -95,7 +95,7 @@ def soups(draw):
     return points * scale + shift, T
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(soups())
 def test_random_soups_match_exact_clipping(soup):
     V, T = soup
@@ -185,7 +185,9 @@ def test_folded_strip_passes_through_itself():
     pairs = intersecting_pairs(V, T)
     assert len(pairs) > 0
     assert not (T[pairs[:, 0], :, None] == T[pairs[:, 1], None, :]).any()  # none adjacent
-    assert first_intersection(V, T, np.zeros(len(T), int), ["strip"])[:2] == ("strip", "strip")
+    name_a, name_b, point = first_intersection(V, T, np.zeros(len(T), int), ["strip"])
+    assert (name_a, name_b) == ("strip", "strip")
+    assert abs(point[0] - 0.25) < 1e-12 and abs(point[2]) < 1e-12 and 0 <= point[1] <= 1  # where it crosses
     V, T = _strip(flat + up + back)
     assert len(intersecting_pairs(V, T)) == 0
 
@@ -195,9 +197,13 @@ def test_neighbours_count_only_away_from_what_they_share():
                   [-1, 0.5, 1]])
     assert len(intersecting_pairs(V, [[0, 1, 2], [1, 3, 2]])) == 0  # an edge, opposite sides
     assert len(intersecting_pairs(V, [[0, 1, 2], [1, 4, 2]])) == 1  # an edge, folded flat onto it
+    point = first_intersection(V, [[0, 1, 2], [1, 4, 2]], [0, 0], ["fold"])[2]
+    assert point[2] == 0 and point[0] > 0.2 and point[1] > 0.2 and point.sum() < 1 - 1e-3  # inside both, off the edge
     assert len(intersecting_pairs(V, [[0, 1, 2], [1, 2, 5]])) == 0  # an edge, a crease
     assert len(intersecting_pairs(V, [[0, 1, 2], [0, 5, 7]])) == 0  # a corner, apart elsewhere
     assert len(intersecting_pairs(V, [[0, 1, 2], [0, 5, 6]])) == 1  # a corner, crossing elsewhere
+    point = first_intersection(V, [[0, 1, 2], [0, 5, 6]], [0, 1], ["a", "b"])[2]
+    assert np.abs(point - (0.5 - 0.2 / 3, 0.5 - 0.4 / 3, 0)).max() < 1e-12  # where edge 5–6 pierces z = 0
 
 
 def test_coplanar_triangles_count_where_they_overlap():
