@@ -178,8 +178,8 @@ def intersecting_pairs(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarra
     indices, i < j, sorted). Triangles that share vertex indices count only where they meet away
     from what they share (a fold through a neighbour); distinct vertices at one position are not
     shared, so they touch. Coplanar triangles count where they overlap; points within ~1e-12 of
-    the coordinates' size from a plane count as in it. A zero-area triangle has no plane: it
-    counts against every triangle its box touches."""
+    the coordinates' size from a plane count as in it. A zero-area triangle has no plane of its
+    own: it may be reported against a triangle whose plane it reaches inside their common box."""
     V, T = _checked(vertices, triangles)
     corners = V[T]
     candidates = _box_pairs(corners.min(axis=1), corners.max(axis=1))
