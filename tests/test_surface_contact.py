@@ -14,9 +14,10 @@ from frepd.solvers.pd.solver import PDSolver
 
 BLOCK = box_grid((4, 2, 4), (0.2, 0.1, 0.2))
 SOFT = frepd.Material(youngs_modulus=2e5, poisson_ratio=0.3, density=1000)
+DEFAULT = ContactSettings()
 
 
-def two_blocks(lift=0.0055, gravity=(0.0, -9.81, 0.0), settings=ContactSettings(), precision="float32",
+def two_blocks(lift=0.0055, gravity=(0.0, -9.81, 0.0), settings=DEFAULT, precision="float32",
                offset=(0.03, 0.0, 0.02)):
     """A block on the ground and an identical one ``lift`` (m) above it, shifted by ``offset``."""
     V, T = BLOCK

@@ -30,7 +30,7 @@ KERNEL_MODULES = (
     "constraints", "patches", "render",
     *(f"{SOLVER_KERNELS}.{name}" for name in (
         "prediction", "contact", "first_iterate", "residual", "combine", "reductions", "convergence", "finish",
-        "anderson", "coarse", "spectrum", "proximity", "surface_forces")),
+        "anderson", "coarse", "spectrum", "proximity", "detection", "bounds", "surface_forces")),
 )
 
 _TYPES = {

@@ -96,11 +96,9 @@ class Model:
         bodies: list[Body] | None = None,
         contact: ContactSettings | None = None,
     ):
-        """``rest_positions``, ``masses``, ``pinned``, ``surface_triangles``, ``tets`` and
-        ``contact_offsets`` (N,, m: the clearance contact keeps between each vertex and every
-        collider or other surface; default 0) in the user's order; ``groups`` in the internal order
-        ``vertex_order`` (see the class). ``bodies``: the objects (default one of everything),
-        ``contact``: contact between and within them (default on)."""
+        """``rest_positions``, ``masses``, ``pinned``, ``surface_triangles``, ``tets``, ``contact_offsets``
+        (N,, m: each vertex's clearance from colliders and surfaces; default 0) in the user's order;
+        ``groups`` in ``vertex_order``; ``bodies`` (default: one), ``contact`` (default: on)."""
         self.device = wp.get_device(device)
         self.precision = precision
         self.types = types_of(precision)

@@ -37,6 +37,8 @@ class SurfaceContact:
         if not self.active:
             return
         self.proximity = load("proximity", model.precision)
+        self.detection = load("detection", model.precision)
+        self.bounds = load("bounds", model.precision)
         self.forces = load("surface_forces", model.precision)
         self.surface, self._bvhs = self._upload(host)
         self.pairs = self._allocate(host)
@@ -100,7 +102,7 @@ class SurfaceContact:
 
     def _launch_boxes(self, surface, q: wp.array) -> None:
         h = self.host
-        wp.launch(self.proximity.primitive_boxes, max(len(h.triangles), len(h.edges), len(h.vertices)),
+        wp.launch(self.detection.primitive_boxes, max(len(h.triangles), len(h.edges), len(h.vertices)),
                   device=self.model.device, inputs=[q, surface], outputs=self.boxes)
 
     def maintain(self) -> None:
@@ -130,14 +132,15 @@ class SurfaceContact:
         self._detect(q)
 
     def _detect(self, q: wp.array) -> None:
-        k, h, launch = self.proximity, self.host, self.launches.launch
+        k, h, launch = self.detection, self.host, self.launches.launch
         args = [q, self.surface, self.pairs]
         launch("vertex-triangle pairs", k.detect_vertex_triangles, len(h.vertices), inputs=args, outputs=[])
         launch("triangle-vertex pairs", k.detect_triangle_vertices, len(h.triangles), inputs=args, outputs=[])
         launch("edge-edge pairs", k.detect_edges, len(h.edges), inputs=args, outputs=[])
-        launch("contact bounds", k.set_bounds, len(h.vertices), inputs=args, outputs=[])
-        launch("body boxes", k.body_boxes, len(h.bodies), inputs=args, outputs=[])
-        launch("body bounds", k.set_body_bounds, len(h.bodies),
+        bounds = self.bounds
+        launch("contact bounds", bounds.set_bounds, len(h.vertices), inputs=args, outputs=[])
+        launch("body boxes", bounds.body_boxes, len(h.bodies), inputs=args, outputs=[])
+        launch("body bounds", bounds.set_body_bounds, len(h.bodies),
                inputs=[self.surface, self.pairs, self.model.types.Real(h.largest_gap)], outputs=[])
 
     def clamp(self, q: wp.array, redetect: bool = True) -> None:
@@ -146,8 +149,8 @@ class SurfaceContact:
         if not self.active:
             return
         args = [q, self.surface, self.pairs]
-        self.launches.launch("body motion", self.proximity.body_motion, len(self.host.bodies), inputs=args, outputs=[])
-        self.launches.launch("contact clamp", self.proximity.clamp_to_bounds, len(self.host.vertices),
+        self.launches.launch("body motion", self.bounds.body_motion, len(self.host.bodies), inputs=args, outputs=[])
+        self.launches.launch("contact clamp", self.bounds.clamp_to_bounds, len(self.host.vertices),
                              inputs=[q, self.model.pinned, self.surface, self.pairs], outputs=[])
         if redetect:
             wp.capture_if(self.pairs.bound_hit, lambda: self.detect(q))

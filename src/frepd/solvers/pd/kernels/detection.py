@@ -1,0 +1,189 @@
+"""Detection of the contact surface's vertex–triangle and edge–edge pairs (docs/design.md, "Contact
+between bodies"): the BVHs' boxes, and the queries that fill the fixed per-primitive candidate lists
+(each pair from both sides) and measure each primitive's smallest slack."""
+
+import warp as wp
+
+from frepd.precision import precision_of, scalar_types
+from frepd.solvers.pd.kernels import load
+
+T = scalar_types(__name__)
+Real, Vec3 = T.Real, T.Vec3
+proximity = load("proximity", precision_of(__name__))
+Surface, Pairs, UNBOUNDED = proximity.Surface, proximity.Pairs, proximity.UNBOUNDED
+bodies_touch, pair_slack = proximity.bodies_touch, proximity.pair_slack
+point_triangle_distance, edge_pair_distance = proximity.point_triangle_distance, proximity.edge_pair_distance
+vertex_triangle_counts, edge_edge_counts = proximity.vertex_triangle_counts, proximity.edge_edge_counts
+vertex_triangle_gap, edge_edge_gap = proximity.vertex_triangle_gap, proximity.edge_edge_gap
+BOX_PAD_FRACTION, BOX_PAD = proximity.BOX_PAD_FRACTION, proximity.BOX_PAD
+
+
+# -- detection ----------------------------------------------------------------------------
+@wp.func
+def group_root(surface: Surface, bvh: wp.uint64, b: int, c: int):
+    """The root of body c's primitives in a BVH grouped by body, or -2 when body b cannot touch
+    body c (or c has no contact surface): then its subtree is not searched."""
+    if surface.body_vertex_offsets[c + 1] == surface.body_vertex_offsets[c] or not bodies_touch(surface, b, c):
+        return -2
+    return wp.bvh_get_group_root(bvh, c)
+
+
+@wp.func
+def query_box(lower: Vec3, upper: Vec3, grow: Real):
+    """The float32 box [lower, upper] grown by ``grow`` (m), padded against rounding."""
+    lo = wp.vec3f(float(lower[0]), float(lower[1]), float(lower[2]))
+    hi = wp.vec3f(float(upper[0]), float(upper[1]), float(upper[2]))
+    size = wp.max(wp.max(wp.abs(lo[0]), wp.abs(lo[1])), wp.max(wp.abs(lo[2]), wp.max(wp.abs(hi[0]),
+                  wp.max(wp.abs(hi[1]), wp.abs(hi[2])))))
+    pad = float(grow) + BOX_PAD_FRACTION * size + BOX_PAD
+    g = wp.vec3f(pad, pad, pad)
+    return lo - g, hi + g
+
+
+@wp.kernel
+def primitive_boxes(q: wp.array(dtype=Vec3), surface: Surface, triangle_lower: wp.array(dtype=wp.vec3f),
+                    triangle_upper: wp.array(dtype=wp.vec3f), edge_lower: wp.array(dtype=wp.vec3f),
+                    edge_upper: wp.array(dtype=wp.vec3f), point_lower: wp.array(dtype=wp.vec3f),
+                    point_upper: wp.array(dtype=wp.vec3f)):
+    """The BVHs' boxes of every triangle, edge and surface vertex at positions q (thread i serves
+    triangle i, edge i and vertex i where they exist)."""
+    i = wp.tid()
+    if i < surface.triangle.shape[0]:
+        tri = surface.triangle[i]
+        a = q[tri[0]]
+        b = q[tri[1]]
+        c = q[tri[2]]
+        lo, hi = query_box(wp.min(a, wp.min(b, c)), wp.max(a, wp.max(b, c)), Real(0.0))
+        triangle_lower[i] = lo
+        triangle_upper[i] = hi
+    if i < surface.edge.shape[0]:
+        edge = surface.edge[i]
+        lo, hi = query_box(wp.min(q[edge[0]], q[edge[1]]), wp.max(q[edge[0]], q[edge[1]]), Real(0.0))
+        edge_lower[i] = lo
+        edge_upper[i] = hi
+    if i < surface.vertex.shape[0]:
+        x = q[surface.vertex[i]]
+        lo, hi = query_box(x, x, Real(0.0))
+        point_lower[i] = lo
+        point_upper[i] = hi
+
+
+@wp.kernel
+def detect_vertex_triangles(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
+    """For every surface vertex, the triangles within the query distance that it forms a pair with
+    (the first ``capacity`` kept) and the smallest slack of all of them."""
+    s = wp.tid()
+    x = q[surface.vertex[s]]
+    lo, hi = query_box(x, x, surface.query)
+    t = int(0)
+    count = int(0)
+    slack = surface.free_slack
+    cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
+    for group in range(surface.body_self.shape[0]):
+        root = group_root(surface, surface.triangle_bvh, surface.vertex_body[s], group)
+        if root == -2:
+            continue
+        query = wp.bvh_query_aabb(surface.triangle_bvh, lo, hi, root)
+        while wp.bvh_query_next(query, t):
+            tri = surface.triangle[t]
+            d = point_triangle_distance(x, q[tri[0]], q[tri[1]], q[tri[2]])
+            if d >= surface.query or not vertex_triangle_counts(surface, s, t):
+                continue
+            gap = vertex_triangle_gap(surface, surface.vertex[s], t)
+            pair = pair_slack(d, gap)
+            slack = wp.min(slack, pair)
+            if surface.vertex_body[s] != surface.triangle_body[t]:
+                cross = wp.min(cross, pair)
+            if d >= gap + surface.keep:
+                continue
+            if count < surface.capacity:
+                pairs.vertex_triangles[s, count] = t
+            count += 1
+    pairs.vertex_count[s] = count
+    pairs.vertex_slack[s] = slack
+    pairs.vertex_cross[s] = cross
+
+
+@wp.kernel
+def detect_triangle_vertices(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
+    """For every triangle, the surface vertices it forms a pair with: the vertex–triangle pairs
+    again, from the triangle's side (the same test, so the same pairs)."""
+    t = wp.tid()
+    tri = surface.triangle[t]
+    a = q[tri[0]]
+    b = q[tri[1]]
+    c = q[tri[2]]
+    lo, hi = query_box(wp.min(a, wp.min(b, c)), wp.max(a, wp.max(b, c)), surface.query)
+    s = int(0)
+    count = int(0)
+    slack = surface.free_slack
+    cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
+    for group in range(surface.body_self.shape[0]):
+        root = group_root(surface, surface.point_bvh, surface.triangle_body[t], group)
+        if root == -2:
+            continue
+        query = wp.bvh_query_aabb(surface.point_bvh, lo, hi, root)
+        while wp.bvh_query_next(query, s):
+            d = point_triangle_distance(q[surface.vertex[s]], a, b, c)
+            if d >= surface.query or not vertex_triangle_counts(surface, s, t):
+                continue
+            gap = vertex_triangle_gap(surface, surface.vertex[s], t)
+            pair = pair_slack(d, gap)
+            slack = wp.min(slack, pair)
+            if surface.vertex_body[s] != surface.triangle_body[t]:
+                cross = wp.min(cross, pair)
+            if d >= gap + surface.keep:
+                continue
+            if count < surface.capacity:
+                pairs.triangle_vertices[t, count] = s
+            count += 1
+    pairs.triangle_count[t] = count
+    pairs.triangle_slack[t] = slack
+    pairs.triangle_cross[t] = cross
+
+
+@wp.kernel
+def detect_edges(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
+    """For every edge, the edges it forms a pair with (recorded by both, the distance computed in
+    one order)."""
+    e = wp.tid()
+    edge = surface.edge[e]
+    lo, hi = query_box(wp.min(q[edge[0]], q[edge[1]]), wp.max(q[edge[0]], q[edge[1]]), surface.query)
+    f = int(0)
+    count = int(0)
+    slack = surface.free_slack
+    cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
+    a0 = q[edge[0]]
+    a1 = q[edge[1]]
+    middle = (a0 + a1) * Real(0.5)
+    half = Real(0.5) * wp.length(a1 - a0)
+    for group in range(surface.body_self.shape[0]):
+        root = group_root(surface, surface.edge_bvh, surface.edge_body[e], group)
+        if root == -2:
+            continue
+        query = wp.bvh_query_aabb(surface.edge_bvh, lo, hi, root)
+        while wp.bvh_query_next(query, f):
+            other = surface.edge[f]
+            if f == e or other[0] == edge[0] or other[0] == edge[1] or other[1] == edge[0] or other[1] == edge[1]:
+                continue  # (adjacent edges never pair: edge_edge_counts)
+            b0 = q[other[0]]
+            b1 = q[other[1]]
+            # a lower bound of the distance from the midpoints rejects most candidates cheaply
+            if wp.length((b0 + b1) * Real(0.5) - middle) - half - Real(0.5) * wp.length(b1 - b0) >= surface.query:
+                continue
+            d = edge_pair_distance(surface, q, e, f)
+            if d >= surface.query or not edge_edge_counts(surface, e, f):
+                continue
+            gap = edge_edge_gap(surface, e, f)
+            pair = pair_slack(d, gap)
+            slack = wp.min(slack, pair)
+            if surface.edge_body[e] != surface.edge_body[f]:
+                cross = wp.min(cross, pair)
+            if d >= gap + surface.keep:
+                continue
+            if count < surface.capacity:
+                pairs.edge_edges[e, count] = f
+            count += 1
+    pairs.edge_count[e] = count
+    pairs.edge_slack[e] = slack
+    pairs.edge_cross[e] = cross
