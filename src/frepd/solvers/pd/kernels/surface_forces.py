@@ -17,6 +17,15 @@ Real, Vec3 = T.Real, T.Vec3
 proximity = load("proximity", precision_of(__name__))
 Surface, Pairs = proximity.Surface, proximity.Pairs
 
+# -(2 ln ½ + 4(-½)/½ - 1): the barrier's curvature at half the margin per unit κ
+BARRIER_AT_HALF = wp.constant(6.386294361)
+# the clearance the barrier is evaluated at is at least this fraction of the margin (a pair let into
+# its gap by a bound meets a large, finite push out)
+CLEARANCE_FLOOR = wp.constant(1.0e-3)
+# static friction's spring, in units of the pair's weight scale k: a sticking pair creeps by the
+# tangential force over it per step
+STICK = wp.constant(8.0)
+
 
 @wp.func
 def pair_weight(surface: Surface, inv_dt2: Real, a: Real, b: Real):
@@ -43,21 +52,34 @@ def separation(diff: Vec3, fallback: Vec3):
 
 @wp.func
 def pair_force(diff: Vec3, fallback: Vec3, gap: Real, relative_motion: Vec3, k: Real, surface: Surface):
-    """Force (N) on the first side of a pair separated by ``diff`` (m, from the second side to the
-    first) whose relative motion over the step is ``relative_motion`` (m); its energy (J) and
-    whether it is active."""
+    """(force on the first side (N), Jacobi weight (N/m), energy (J), active) of a pair separated by
+    ``diff`` (m, from the second side to the first) whose relative motion over the step is
+    ``relative_motion`` (m), with the weight scale k (N/m).
+
+    Normal: the barrier of incremental potential contact on the clearance c = d - gap below the
+    margin ĉ, b(c) = -κ (c - ĉ)² ln(c / ĉ), κ = k / BARRIER_AT_HALF so that b''(ĉ/2) = k: smooth
+    where it starts (b' = b'' = 0 at ĉ) and unbounded as c -> 0, so a converged step never closes the
+    gap. Friction: Coulomb on the tangential motion, a stick spring STICK·k limited to μ times the normal
+    force; its weight fades in with the normal force (no jump where the pair starts)."""
     d, n = separation(diff, fallback)
-    depth = gap + surface.margin - d
-    if depth <= Real(0.0):
-        return Vec3(), Real(0.0), depth > -surface.margin
-    normal = k * depth
+    margin = surface.margin
+    c = wp.max(d - gap, Real(CLEARANCE_FLOOR) * margin)
+    if c >= margin:
+        return Vec3(), Real(0.0), Real(0.0), False
+    kappa = k / Real(BARRIER_AT_HALF)
+    u = c - margin
+    log = wp.log(c / margin)
+    normal = kappa * (Real(2.0) * u * log + u * u / c)  # -b'(c) >= 0
+    curvature = -kappa * (Real(2.0) * log + Real(4.0) * u / c - u * u / (c * c))
     slip = relative_motion - n * wp.dot(relative_motion, n)
-    friction = slip * (-k)
+    stick = Real(STICK) * k
+    friction = slip * (-stick)
     limit = surface.friction * normal
     length = wp.length(friction)
     if length > limit:
         friction = friction * (limit / length)
-    return n * normal + friction, Real(0.5) * k * depth * depth, True
+    weight = curvature + wp.min(stick, normal / margin)
+    return n * normal + friction, weight, -kappa * u * u * log, True
 
 
 @wp.func
@@ -78,9 +100,9 @@ def vertex_triangle_force(surface: Surface, q: wp.array(dtype=Vec3), q_start: wp
                + vertex_diagonal(surface, inv_dt2, tri[2])) / Real(3.0)
     k = pair_weight(surface, inv_dt2, vertex_diagonal(surface, inv_dt2, p), corners)
     gap = proximity.vertex_triangle_gap(surface, p, t)
-    force, energy, active = pair_force(x - closest, wp.cross(b - a, c - a), gap, (x - q_start[p]) + moved, k,
-                                       surface)
-    return force, w, k, energy, active
+    force, weight, energy, active = pair_force(x - closest, wp.cross(b - a, c - a), gap, (x - q_start[p]) + moved,
+                                               k, surface)
+    return force, w, weight, energy, active
 
 
 @wp.func
@@ -105,8 +127,9 @@ def edge_edge_force(surface: Surface, q: wp.array(dtype=Vec3), q_start: wp.array
     side_b = Real(0.5) * (vertex_diagonal(surface, inv_dt2, b[0]) + vertex_diagonal(surface, inv_dt2, b[1]))
     k = pair_weight(surface, inv_dt2, side_a, side_b)
     gap = proximity.edge_edge_gap(surface, lo, hi)
-    force, energy, active = pair_force(pa - pb, wp.cross(a1 - a0, b1 - b0), gap, motion_a - motion_b, k, surface)
-    return force, u, v, k, energy, active
+    force, weight, energy, active = pair_force(pa - pb, wp.cross(a1 - a0, b1 - b0), gap, motion_a - motion_b, k,
+                                               surface)
+    return force, u, v, weight, energy, active
 
 
 @wp.func
