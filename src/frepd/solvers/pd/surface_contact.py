@@ -52,6 +52,9 @@ class SurfaceContact:
         m, t = self.model, self.model.types
         s = self.proximity.Surface()
         s.vertex, s.vertex_body = self._array(host.vertices, wp.int32), self._array(host.vertex_body, wp.int32)
+        index = np.full(m.particle_count, -1, np.int32)
+        index[host.vertices] = np.arange(len(host.vertices))
+        s.surface_index = self._array(index, wp.int32)
         s.triangle, s.triangle_body = self._array(host.triangles, wp.vec3i), self._array(host.triangle_body, wp.int32)
         s.edge, s.edge_body = self._array(host.edges, wp.vec2i), self._array(host.edge_body, wp.int32)
         s.vertex_triangle_offsets, s.vertex_triangles = (self._array(a, wp.int32) for a in host.vertex_triangles)
@@ -83,7 +86,8 @@ class SurfaceContact:
             setattr(p, f"{name}_{partner}", wp.zeros((count, cap), dtype=wp.int32, device=m.device))
             setattr(p, f"{name}_count", wp.zeros(count, dtype=wp.int32, device=m.device))
             setattr(p, f"{name}_slack", wp.zeros(count, dtype=t.Real, device=m.device))
-            setattr(p, f"{name}_cross", wp.zeros(count, dtype=t.Real, device=m.device))
+            for kind in ("cross", "unlisted", "unlisted_cross"):
+                setattr(p, f"{name}_{kind}", wp.zeros(count, dtype=t.Real, device=m.device))
         count = len(host.vertices)
         p.anchor, p.bound = wp.zeros(count, dtype=t.Vec3, device=m.device), wp.zeros(count, dtype=t.Real,
                                                                                     device=m.device)
@@ -93,8 +97,12 @@ class SurfaceContact:
         p.body_lower, p.body_upper, p.body_shift, p.body_move = (wp.zeros(bodies, dtype=t.Vec3, device=m.device)
                                                                  for _ in range(4))
         p.body_bound = wp.zeros(bodies, dtype=t.Real, device=m.device)
-        p.bound_hit, p.detections = wp.zeros(1, dtype=wp.int32, device=m.device), wp.zeros(1, dtype=wp.int32,
-                                                                                           device=m.device)
+        p.bound_hit, p.stale = wp.zeros(1, dtype=wp.int32, device=m.device), wp.zeros(1, dtype=wp.int32,
+                                                                                      device=m.device)
+        p.detections = wp.zeros(2, dtype=wp.int32, device=m.device)
+        p.origin, p.moved = wp.zeros(count, dtype=t.Vec3, device=m.device), wp.zeros(count, dtype=t.Real,
+                                                                                    device=m.device)
+        p.moved_max = wp.zeros(1, dtype=t.Real, device=m.device)
         self._vertex_active = wp.zeros(count, dtype=wp.int32, device=m.device)
         self._vertex_clearance = wp.zeros(count, dtype=t.Real, device=m.device)
         self._vertex_overflows = wp.zeros(count, dtype=wp.int32, device=m.device)
@@ -137,15 +145,31 @@ class SurfaceContact:
         launch("vertex-triangle pairs", k.detect_vertex_triangles, len(h.vertices), inputs=args, outputs=[])
         launch("triangle-vertex pairs", k.detect_triangle_vertices, len(h.triangles), inputs=args, outputs=[])
         launch("edge-edge pairs", k.detect_edges, len(h.edges), inputs=args, outputs=[])
-        bounds = self.bounds
-        launch("contact bounds", bounds.set_bounds, len(h.vertices), inputs=args, outputs=[])
-        launch("body boxes", bounds.body_boxes, len(h.bodies), inputs=args, outputs=[])
-        launch("body bounds", bounds.set_body_bounds, len(h.bodies),
+        self._set_bounds(q, full=1)
+
+    def _set_bounds(self, q: wp.array, full: int) -> None:
+        bounds, h, launch = self.bounds, self.host, self.launches.launch
+        args = [q, self.surface, self.pairs]
+        launch(f"contact bounds {full}", bounds.set_bounds, len(h.vertices), inputs=[*args, full], outputs=[])
+        launch(f"body boxes {full}", bounds.body_boxes, len(h.bodies), inputs=args, outputs=[])
+        launch(f"body bounds {full}", bounds.set_body_bounds, len(h.bodies),
                inputs=[self.surface, self.pairs, self.model.types.Real(h.largest_gap)], outputs=[])
 
+    def refresh(self, q: wp.array) -> None:
+        """New bounds around iterate q from the candidate lists (no BVH query): the listed pairs
+        measured at q, the others bounded by their slack at the detection less the motion since."""
+        bounds, h, launch = self.bounds, self.host, self.launches.launch
+        args = [q, self.surface, self.pairs]
+        launch("displacement", bounds.displacement, len(h.vertices), inputs=args, outputs=[])
+        launch("largest displacement", bounds.largest_displacement, 1, inputs=[self.surface, self.pairs],
+               outputs=[])
+        launch("vertex slacks", bounds.refresh_vertex_slacks, len(h.vertices), inputs=args, outputs=[])
+        launch("triangle slacks", bounds.refresh_triangle_slacks, len(h.triangles), inputs=args, outputs=[])
+        launch("edge slacks", bounds.refresh_edge_slacks, len(h.edges), inputs=args, outputs=[])
+        self._set_bounds(q, full=0)
+
     def clamp(self, q: wp.array, redetect: bool = True) -> None:
-        """Clamp iterate q to the bounds; where one held and ``redetect``, detect again there (a
-        device-side branch)."""
+        """Clamp iterate q to the bounds; with ``redetect``, :meth:`redetect` there."""
         if not self.active:
             return
         args = [q, self.surface, self.pairs]
@@ -153,7 +177,13 @@ class SurfaceContact:
         self.launches.launch("contact clamp", self.bounds.clamp_to_bounds, len(self.host.vertices),
                              inputs=[q, self.model.pinned, self.surface, self.pairs], outputs=[])
         if redetect:
-            wp.capture_if(self.pairs.bound_hit, lambda: self.detect(q))
+            self.redetect(q)
+
+    def redetect(self, q: wp.array) -> None:
+        """Where a bound held since the last detection or refresh, refresh the bounds around
+        iterate q, and detect again there once the lists are stale (device-side branches)."""
+        wp.capture_if(self.pairs.bound_hit, lambda: self.refresh(q))
+        wp.capture_if(self.pairs.stale, lambda: self.detect(q))
 
     def evaluate(self, q: wp.array, q_start: wp.array, dt: float) -> None:
         """The contact forces, weights and energies at iterate q of a step from q_start."""
@@ -177,10 +207,10 @@ class SurfaceContact:
     def read_summary(self) -> dict | None:
         """The step's contact summary as a dict (None when inactive): pairs within their gap and
         margin, the smallest clearance between drawn surfaces (m), bound hits, overflowing lists,
-        detections."""
+        detections and refreshes of the bounds."""
         if not self.active:
             return None
         s, f = self.summary.numpy().astype(np.float64), self.forces
         return {"pairs": int(s[f.SUMMARY_PAIRS]), "min_clearance": float(s[f.SUMMARY_CLEARANCE]),
                 "bound_hits": int(s[f.SUMMARY_BOUND_HITS]), "overflows": int(s[f.SUMMARY_OVERFLOWS]),
-                "detections": int(s[f.SUMMARY_DETECTIONS])}
+                "detections": int(s[f.SUMMARY_DETECTIONS]), "refreshes": int(s[f.SUMMARY_REFRESHES])}

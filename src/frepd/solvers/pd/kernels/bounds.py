@@ -15,10 +15,11 @@ Surface, Pairs, UNBOUNDED = proximity.Surface, proximity.Pairs, proximity.UNBOUN
 
 
 @wp.kernel
-def set_bounds(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
+def set_bounds(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs, full: int):
     """Each surface vertex's bound (m): BOUND_FRACTION of the smallest slack of the pairs it is in
     (as a vertex, a triangle corner or an edge end), on its motion from its position now (the
-    anchor) beyond its body's mean motion; and the smallest slack of its pairs with other bodies."""
+    anchor) beyond its body's mean motion; and the smallest slack of its pairs with other bodies.
+    ``full``: after a detection (not a refresh), which also sets the origin of the refreshes."""
     s = wp.tid()
     slack = pairs.vertex_slack[s]
     cross = pairs.vertex_cross[s]
@@ -31,9 +32,14 @@ def set_bounds(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
     pairs.bound[s] = Real(BOUND_FRACTION) * wp.max(slack, Real(0.0))
     pairs.cross[s] = cross
     pairs.anchor[s] = q[surface.vertex[s]]
+    if full != 0:
+        pairs.origin[s] = q[surface.vertex[s]]
     if s == 0:
         pairs.bound_hit[0] = 0
-        pairs.detections[0] = pairs.detections[0] + 1
+        if full != 0:
+            pairs.moved_max[0] = Real(0.0)
+            pairs.stale[0] = 0
+        pairs.detections[1 - full] = pairs.detections[1 - full] + 1
 
 
 @wp.kernel
@@ -74,7 +80,9 @@ def set_body_bounds(surface: Surface, pairs: Pairs, largest_gap: Real):
         for c in range(surface.body_self.shape[0]):
             if c != b and has_other_contact(surface, c):
                 d = box_distance(pairs.body_lower[b], pairs.body_upper[b], pairs.body_lower[c], pairs.body_upper[c])
-                nearest = wp.min(nearest, wp.max(d, surface.query) - largest_gap)
+                # pairs beyond the query distance at the detection, less what both sides moved since
+                far = surface.query - Real(2.0) * pairs.moved_max[0]
+                nearest = wp.min(nearest, wp.max(d, far) - largest_gap)
         for k in range(surface.body_vertex_offsets[b], surface.body_vertex_offsets[b + 1]):
             nearest = wp.min(nearest, pairs.cross[surface.body_vertices[k]])
     pairs.body_bound[b] = Real(BOUND_FRACTION) * wp.max(nearest, Real(0.0))
@@ -125,3 +133,93 @@ def clamp_to_bounds(q: wp.array(dtype=Vec3), pinned: wp.array(dtype=wp.int32), s
     if clamped or wp.length(shift) > pairs.body_bound[b]:  # body_motion's test
         q[i] = pairs.anchor[s] + move + deviation
         pairs.hits[s] = pairs.hits[s] + 1
+
+
+# -- refreshes: new bounds from the lists at the current iterate, without a detection ------
+# a refresh finds the lists too old once a surface vertex moved this fraction of the keep distance
+STALE = wp.constant(0.25)
+
+
+@wp.kernel
+def displacement(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
+    """How far every surface vertex moved since the last detection (m)."""
+    s = wp.tid()
+    pairs.moved[s] = wp.length(q[surface.vertex[s]] - pairs.origin[s])
+
+
+@wp.kernel
+def largest_displacement(surface: Surface, pairs: Pairs):
+    """The largest of those (one thread, a fixed order); flags the lists stale beyond STALE."""
+    largest = Real(0.0)
+    for s in range(pairs.moved.shape[0]):
+        largest = wp.max(largest, pairs.moved[s])
+    pairs.moved_max[0] = largest
+    if largest > Real(STALE) * surface.keep:
+        pairs.stale[0] = 1
+
+
+@wp.func
+def moved_of(surface: Surface, pairs: Pairs, particle: int):
+    return pairs.moved[surface.surface_index[particle]]
+
+
+@wp.kernel
+def refresh_vertex_slacks(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
+    """A surface vertex's slacks now: its listed pairs measured at q, the pairs left out bounded by
+    their slack at the detection less what the two sides moved since (at most its own motion and
+    the largest)."""
+    s = wp.tid()
+    lost = pairs.moved[s] + pairs.moved_max[0]
+    slack = pairs.vertex_unlisted[s] - lost
+    cross = pairs.vertex_unlisted_cross[s] - lost
+    x = q[surface.vertex[s]]
+    for j in range(wp.min(pairs.vertex_count[s], surface.capacity)):
+        t = pairs.vertex_triangles[s, j]
+        tri = surface.triangle[t]
+        pair = proximity.pair_slack(proximity.point_triangle_distance(x, q[tri[0]], q[tri[1]], q[tri[2]]),
+                                    proximity.vertex_triangle_gap(surface, surface.vertex[s], t))
+        slack = wp.min(slack, pair)
+        if surface.vertex_body[s] != surface.triangle_body[t]:
+            cross = wp.min(cross, pair)
+    pairs.vertex_slack[s] = slack
+    pairs.vertex_cross[s] = cross
+
+
+@wp.kernel
+def refresh_triangle_slacks(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
+    """A triangle's slacks now (as refresh_vertex_slacks, its own motion the most of its corners')."""
+    t = wp.tid()
+    tri = surface.triangle[t]
+    own = wp.max(moved_of(surface, pairs, tri[0]), wp.max(moved_of(surface, pairs, tri[1]),
+                                                           moved_of(surface, pairs, tri[2])))
+    lost = own + pairs.moved_max[0]
+    slack = pairs.triangle_unlisted[t] - lost
+    cross = pairs.triangle_unlisted_cross[t] - lost
+    for j in range(wp.min(pairs.triangle_count[t], surface.capacity)):
+        s = pairs.triangle_vertices[t, j]
+        pair = proximity.pair_slack(
+            proximity.point_triangle_distance(q[surface.vertex[s]], q[tri[0]], q[tri[1]], q[tri[2]]),
+            proximity.vertex_triangle_gap(surface, surface.vertex[s], t))
+        slack = wp.min(slack, pair)
+        if surface.vertex_body[s] != surface.triangle_body[t]:
+            cross = wp.min(cross, pair)
+    pairs.triangle_slack[t] = slack
+    pairs.triangle_cross[t] = cross
+
+
+@wp.kernel
+def refresh_edge_slacks(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
+    """An edge's slacks now (as refresh_vertex_slacks, its own motion the more of its ends')."""
+    e = wp.tid()
+    ends = surface.edge[e]
+    lost = wp.max(moved_of(surface, pairs, ends[0]), moved_of(surface, pairs, ends[1])) + pairs.moved_max[0]
+    slack = pairs.edge_unlisted[e] - lost
+    cross = pairs.edge_unlisted_cross[e] - lost
+    for j in range(wp.min(pairs.edge_count[e], surface.capacity)):
+        f = pairs.edge_edges[e, j]
+        pair = proximity.pair_slack(proximity.edge_pair_distance(surface, q, e, f), proximity.edge_edge_gap(surface, e, f))
+        slack = wp.min(slack, pair)
+        if surface.edge_body[e] != surface.edge_body[f]:
+            cross = wp.min(cross, pair)
+    pairs.edge_slack[e] = slack
+    pairs.edge_cross[e] = cross

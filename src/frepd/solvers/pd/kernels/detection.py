@@ -79,6 +79,8 @@ def detect_vertex_triangles(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pa
     count = int(0)
     slack = surface.free_slack
     cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
+    unlisted = surface.free_slack  # the same over the pairs left out of the lists (bounds.refresh_*)
+    unlisted_cross = Real(UNBOUNDED)
     for group in range(surface.body_self.shape[0]):
         root = group_root(surface, surface.triangle_bvh, surface.vertex_body[s], group)
         if root == -2:
@@ -94,6 +96,10 @@ def detect_vertex_triangles(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pa
             slack = wp.min(slack, pair)
             if surface.vertex_body[s] != surface.triangle_body[t]:
                 cross = wp.min(cross, pair)
+            if d >= gap + surface.keep or count >= surface.capacity:
+                unlisted = wp.min(unlisted, pair)
+                if surface.vertex_body[s] != surface.triangle_body[t]:
+                    unlisted_cross = wp.min(unlisted_cross, pair)
             if d >= gap + surface.keep:
                 continue
             if count < surface.capacity:
@@ -102,6 +108,8 @@ def detect_vertex_triangles(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pa
     pairs.vertex_count[s] = count
     pairs.vertex_slack[s] = slack
     pairs.vertex_cross[s] = cross
+    pairs.vertex_unlisted[s] = unlisted
+    pairs.vertex_unlisted_cross[s] = unlisted_cross
 
 
 @wp.kernel
@@ -118,6 +126,8 @@ def detect_triangle_vertices(q: wp.array(dtype=Vec3), surface: Surface, pairs: P
     count = int(0)
     slack = surface.free_slack
     cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
+    unlisted = surface.free_slack  # the same over the pairs left out of the lists (bounds.refresh_*)
+    unlisted_cross = Real(UNBOUNDED)
     for group in range(surface.body_self.shape[0]):
         root = group_root(surface, surface.point_bvh, surface.triangle_body[t], group)
         if root == -2:
@@ -132,6 +142,10 @@ def detect_triangle_vertices(q: wp.array(dtype=Vec3), surface: Surface, pairs: P
             slack = wp.min(slack, pair)
             if surface.vertex_body[s] != surface.triangle_body[t]:
                 cross = wp.min(cross, pair)
+            if d >= gap + surface.keep or count >= surface.capacity:
+                unlisted = wp.min(unlisted, pair)
+                if surface.vertex_body[s] != surface.triangle_body[t]:
+                    unlisted_cross = wp.min(unlisted_cross, pair)
             if d >= gap + surface.keep:
                 continue
             if count < surface.capacity:
@@ -140,6 +154,8 @@ def detect_triangle_vertices(q: wp.array(dtype=Vec3), surface: Surface, pairs: P
     pairs.triangle_count[t] = count
     pairs.triangle_slack[t] = slack
     pairs.triangle_cross[t] = cross
+    pairs.triangle_unlisted[t] = unlisted
+    pairs.triangle_unlisted_cross[t] = unlisted_cross
 
 
 @wp.kernel
@@ -153,6 +169,8 @@ def detect_edges(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
     count = int(0)
     slack = surface.free_slack
     cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
+    unlisted = surface.free_slack  # the same over the pairs left out of the lists (bounds.refresh_*)
+    unlisted_cross = Real(UNBOUNDED)
     a0 = q[edge[0]]
     a1 = q[edge[1]]
     middle = (a0 + a1) * Real(0.5)
@@ -179,6 +197,10 @@ def detect_edges(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
             slack = wp.min(slack, pair)
             if surface.edge_body[e] != surface.edge_body[f]:
                 cross = wp.min(cross, pair)
+            if d >= gap + surface.keep or count >= surface.capacity:
+                unlisted = wp.min(unlisted, pair)
+                if surface.edge_body[e] != surface.edge_body[f]:
+                    unlisted_cross = wp.min(unlisted_cross, pair)
             if d >= gap + surface.keep:
                 continue
             if count < surface.capacity:
@@ -187,3 +209,5 @@ def detect_edges(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
     pairs.edge_count[e] = count
     pairs.edge_slack[e] = slack
     pairs.edge_cross[e] = cross
+    pairs.edge_unlisted[e] = unlisted
+    pairs.edge_unlisted_cross[e] = unlisted_cross

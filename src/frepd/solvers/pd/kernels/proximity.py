@@ -25,6 +25,7 @@ class Surface:
     internal order) with its BVHs and the settings detection and forces read."""
 
     vertex: wp.array(dtype=wp.int32)  # surface vertex -> particle
+    surface_index: wp.array(dtype=wp.int32)  # particle -> surface vertex (-1: none)
     vertex_body: wp.array(dtype=wp.int32)
     triangle: wp.array(dtype=wp.vec3i)  # particles
     triangle_body: wp.array(dtype=wp.int32)
@@ -63,14 +64,20 @@ class Pairs:
     vertex_count: wp.array(dtype=wp.int32)  # found (above the capacity: overflow)
     vertex_slack: wp.array(dtype=Real)  # smallest slack of its pairs (m)
     vertex_cross: wp.array(dtype=Real)  # the same over its pairs with other bodies
+    vertex_unlisted: wp.array(dtype=Real)  # the same two over the pairs the lists left out
+    vertex_unlisted_cross: wp.array(dtype=Real)
     triangle_vertices: wp.array2d(dtype=wp.int32)  # triangle -> surface vertices near it
     triangle_count: wp.array(dtype=wp.int32)
     triangle_slack: wp.array(dtype=Real)
     triangle_cross: wp.array(dtype=Real)
+    triangle_unlisted: wp.array(dtype=Real)
+    triangle_unlisted_cross: wp.array(dtype=Real)
     edge_edges: wp.array2d(dtype=wp.int32)  # edge -> edges near it
     edge_count: wp.array(dtype=wp.int32)
     edge_slack: wp.array(dtype=Real)
     edge_cross: wp.array(dtype=Real)
+    edge_unlisted: wp.array(dtype=Real)
+    edge_unlisted_cross: wp.array(dtype=Real)
     anchor: wp.array(dtype=Vec3)  # surface vertex position at the detection (m)
     bound: wp.array(dtype=Real)  # how far it may move from there, beyond its body's mean motion (m)
     cross: wp.array(dtype=Real)  # smallest slack of the pairs with other bodies it is in (m)
@@ -81,7 +88,11 @@ class Pairs:
     body_move: wp.array(dtype=Vec3)  # that motion within the body's bound (m)
     hits: wp.array(dtype=wp.int32)  # clamps of the surface vertex in this step
     bound_hit: wp.array(dtype=wp.int32)  # [0] = 1 once a bound held an update since the detection
-    detections: wp.array(dtype=wp.int32)  # [0] detections in this step
+    detections: wp.array(dtype=wp.int32)  # [0] detections, [1] refreshes in this step
+    origin: wp.array(dtype=Vec3)  # surface vertex position at the last detection (m)
+    moved: wp.array(dtype=Real)  # its distance from there at the last refresh (m)
+    moved_max: wp.array(dtype=Real)  # [0] the largest of those (m; 0 at a detection)
+    stale: wp.array(dtype=wp.int32)  # [0] = 1 once a refresh found the lists too old
 
 
 # -- distances ----------------------------------------------------------------------------

@@ -195,7 +195,8 @@ SUMMARY_CLEARANCE = wp.constant(1)  # smallest distance between two drawn surfac
 SUMMARY_BOUND_HITS = wp.constant(2)  # updates a bound held
 SUMMARY_OVERFLOWS = wp.constant(3)  # primitives with more pairs than the capacity
 SUMMARY_DETECTIONS = wp.constant(4)
-SUMMARY_SIZE = 5
+SUMMARY_REFRESHES = wp.constant(5)  # bounds refreshed from the lists without a detection
+SUMMARY_SIZE = 6
 
 
 @wp.kernel
@@ -262,3 +263,4 @@ def summarize(surface: Surface, pairs: Pairs, active: wp.array(dtype=wp.int32), 
     summary[SUMMARY_BOUND_HITS] = Real(hits)
     summary[SUMMARY_OVERFLOWS] = Real(lists)
     summary[SUMMARY_DETECTIONS] = Real(pairs.detections[0])
+    summary[SUMMARY_REFRESHES] = Real(pairs.detections[1])
