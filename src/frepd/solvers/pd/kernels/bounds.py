@@ -217,7 +217,8 @@ def refresh_edge_slacks(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs)
     cross = pairs.edge_unlisted_cross[e] - lost
     for j in range(wp.min(pairs.edge_count[e], surface.capacity)):
         f = pairs.edge_edges[e, j]
-        pair = proximity.pair_slack(proximity.edge_pair_distance(surface, q, e, f), proximity.edge_edge_gap(surface, e, f))
+        pair = proximity.pair_slack(proximity.edge_pair_distance(surface, q, e, f),
+                                    proximity.edge_edge_gap(surface, e, f))
         slack = wp.min(slack, pair)
         if surface.edge_body[e] != surface.edge_body[f]:
             cross = wp.min(cross, pair)
