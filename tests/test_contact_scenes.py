@@ -83,7 +83,6 @@ def sink_depth(x: np.ndarray, folded: np.ndarray, lower: np.ndarray, cell: float
     return float(max(depths, default=np.inf)), len(depths)
 
 
-@pytest.mark.slow
 def test_bar_fold_lays_the_carried_half_onto_the_other():
     run = Run("bar-fold")
     x = run.frames(44)  # carried over by t = 1.3 s, lying on the lower half from frame 38

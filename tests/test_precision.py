@@ -64,9 +64,10 @@ def test_a_scene_moved_by_1_km_keeps_its_trajectory():
 # max |q32 - q64| after FRAMES frames, as a fraction of the scene's bounding-box diagonal: solids
 # agree to a few ulp of their size; the draped sheet (a 2-D membrane sliding over a sphere) to less;
 # spot-drop stops each step at a 1e-2 gradient tolerance, so the precisions stop at different iterates
-# (1.5e-5 of its size after 6 frames)
+# (1.5e-5 of its size after 6 frames); in the stack, contact between the bodies clamps unconverged
+# 64-iteration steps, so the precisions stop at different iterates (2.1e-4 of its size after 6 frames)
 FRAMES = 6
-SCENE_TOLERANCE = {"sheet-drape": 5e-4, "spot-drop": 5e-5}
+SCENE_TOLERANCE = {"sheet-drape": 5e-4, "spot-drop": 5e-5, "stack": 5e-4}
 SOLID_TOLERANCE = 1e-5
 
 
