@@ -19,9 +19,8 @@ Surface, Pairs = proximity.Surface, proximity.Pairs
 
 # -(2 ln ½ + 4(-½)/½ - 1): the barrier's curvature at half the margin per unit κ
 BARRIER_AT_HALF = wp.constant(6.386294361)
-# the clearance the barrier is evaluated at is at least this fraction of the margin (a pair let into
-# its gap by a bound meets a large, finite push out)
-CLEARANCE_FLOOR = wp.constant(1.0e-3)
+# below this fraction of the margin the barrier follows the distance of the base surfaces instead
+CLEARANCE_FLOOR = wp.constant(1.0e-2)
 # static friction's spring, in units of the pair's weight scale k: a sticking pair creeps by the
 # tangential force over it per step
 STICK = wp.constant(8.0)
@@ -63,14 +62,22 @@ def pair_force(diff: Vec3, fallback: Vec3, gap: Real, relative_motion: Vec3, k: 
     force; its weight fades in with the normal force (no jump where the pair starts)."""
     d, n = separation(diff, fallback)
     margin = surface.margin
-    c = wp.max(d - gap, Real(CLEARANCE_FLOOR) * margin)
+    c = d - gap
     if c >= margin:
         return Vec3(), Real(0.0), Real(0.0), False
+    # below CLEARANCE_FLOOR margins (inside the gap: the bounds let a pair in by a fraction of its
+    # distance) the barrier's variable is the distance itself, scaled to meet the clearance there,
+    # so the push still grows without bound as the base surfaces close
+    floor = Real(CLEARANCE_FLOOR) * margin
+    slope = Real(1.0)
+    if c < floor:
+        slope = floor / (gap + floor)
+        c = wp.max(d, Real(1.0e-9) * margin) * slope
     kappa = k / Real(BARRIER_AT_HALF)
     u = c - margin
     log = wp.log(c / margin)
-    normal = kappa * (Real(2.0) * u * log + u * u / c)  # -b'(c) >= 0
-    curvature = -kappa * (Real(2.0) * log + Real(4.0) * u / c - u * u / (c * c))
+    normal = kappa * (Real(2.0) * u * log + u * u / c) * slope  # -db/dd >= 0
+    curvature = -kappa * (Real(2.0) * log + Real(4.0) * u / c - u * u / (c * c)) * slope * slope
     slip = relative_motion - n * wp.dot(relative_motion, n)
     stick = Real(STICK) * k
     friction = slip * (-stick)
