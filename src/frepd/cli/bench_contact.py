@@ -22,8 +22,8 @@ from frepd.cli.app import (
 from frepd.errors import FrepdInputError
 
 
-def _size(row: dict) -> str:
-    return f"{row['cows']} cows" if row["case"] == "pile" else f"{row['vertices']} verts"
+def _case(row: dict) -> str:
+    return f"pile of {row['cows']}" if row["case"] == "pile" else f"twist {row['vertices']}"
 
 
 def _number(value: float | int | None, scale: float = 1.0, digits: int = 1) -> str:
@@ -33,23 +33,26 @@ def _number(value: float | int | None, scale: float = 1.0, digits: int = 1) -> s
 def contact_tables(result: dict) -> tuple[Table, Table]:
     """The times and the contact numbers of ``bench contact``'s rows, each under 100 columns."""
     times = bench_table(f"Time per frame on {result['device']}, {result['precision']}, {result['method']}, "
-                        f"{result['iterations']} iterations per step (Newton: its VBD, 4): medians of "
-                        f"{result['frames']} (pile) / {result['twist_frames']} (twist) frames after a warm-up frame.",
-                        ("case", "solver", "size", "contact", "elements", "frame", "CPU", "per element", "per it",
+                        f"{result['iterations']} iterations per step (Newton: VBD, 4): medians of "
+                        f"{result['frames']} (pile) / {result['twist_frames']} (twist) frames after a warm-up frame "
+                        "(late: of their last third, CPU time on the CPU); per element: CPU µs per tet or "
+                        "triangle per frame, per it: ns per element-iteration.",
+                        ("case", "solver", "contact", "elements", "frame", "CPU", "late", "per element", "per it",
                          "first"),
-                        ("", "", "", "", "", "ms", "ms", "µs", "ns", "ms"), names=("case", "solver", "size", "contact"))
+                        ("", "", "", "", "ms", "ms", "ms", "µs", "ns", "ms"), names=("case", "solver", "contact"))
     checks = bench_table("Contact per frame (pairs: the most in a frame's last step; detections and bound hits: "
-                         "medians per frame) and, over the measured frames, the float64 checker's intersecting "
-                         "triangle pairs (most in a frame, and at the end) and smallest distance between bodies.",
-                         ("case", "solver", "size", "contact", "pairs", "detect", "bound hits", "overflows",
-                          "clearance", "distance", "between", "self", "end"),
-                         ("", "", "", "", "", "", "", "", "mm", "mm", "", "", ""),
-                         names=("case", "solver", "size", "contact"))
+                         "medians per frame; clear: the smallest clearance) and, over the measured frames, the "
+                         "float64 checker's intersecting triangle pairs (between bodies and within one, the most "
+                         "in a frame, at the end) and smallest distance between bodies.",
+                         ("case", "solver", "contact", "pairs", "detect", "hits", "overflow", "clear", "dist",
+                          "between", "self", "end"),
+                         ("", "", "", "", "", "", "", "mm", "mm", "", "", ""), names=("case", "solver", "contact"))
     for r in result["rows"]:
-        name = (escape(r["case"]), escape(r["solver"]), _size(r), "on" if r["contact"] else "off")
+        name = (_case(r), escape(r["solver"].replace(" VBD", "")), "on" if r["contact"] else "off")
         elements = r.get("tets", r.get("triangles"))
         times.add_row(*name, f"{elements} {'tets' if r['case'] == 'pile' else 'tris'}", _number(r["ms_per_frame"]),
-                      _number(r["cpu_ms_per_frame"]), _number(r["us_per_element_frame"], digits=2),
+                      _number(r["cpu_ms_per_frame"]), _number(r["late_ms_per_frame"]),
+                      _number(r["us_per_element_frame"], digits=2),
                       _number(r["ns_per_element_iteration"], digits=0), _number(r["first_frame_ms"], digits=0))
         checks.add_row(*name, _number(r["max_pairs"], digits=0), _number(r["detections_per_frame"], digits=0),
                        _number(r["bound_hits_per_frame"], digits=0), _number(r["overflows"], digits=0),
