@@ -11,7 +11,6 @@ import numpy as np
 from frepd.bench.contact import (
     TWIST_FPS,
     cloth_grid,
-    frame_contact,
     summarize,
     surface_check,
     time_frames,
@@ -72,7 +71,6 @@ class NewtonTwist:
             self.solver.step(self.state, self.spare, self.control, self.contacts, self.dt)
             self.state, self.spare = self.spare, self.state
         self.state.particle_q.numpy()  # waits for the device
-        return frame_contact([])
 
     def check(self) -> dict:
         return surface_check(self.state.particle_q.numpy().astype(np.float64), self.triangles, self.bodies)
