@@ -68,7 +68,8 @@ def bench_contact(
                                                  "(Newton's cloth twist)."),
     cows: str = typer.Option("2,4", help="Comma-separated cow counts of the piles (8 and 16 take minutes)."),
     frames: int = typer.Option(6, help="Measured frames of each pile (after one warm-up frame)."),
-    twist_frames: int = typer.Option(20, help="Measured frames of each twist (after one warm-up frame)."),
+    twist_frames: int = typer.Option(20, help="Measured frames of each twist (after one warm-up frame); the sheet "
+                                              "first touches itself after ~27 frames at --twist-rate 3.14159."),
     cloth_vertices: int = typer.Option(50, help="Vertices along each side of the twist's cloth (Newton's: 50)."),
     twist_rate: float = typer.Option(1.0471975511965976, help="Turn rate of each pinned end (rad/s; Newton's: "
                                                               "π/3)."),
