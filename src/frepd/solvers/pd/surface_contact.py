@@ -142,6 +142,7 @@ class SurfaceContact:
     def _detect(self, q: wp.array) -> None:
         k, h, launch = self.detection, self.host, self.launches.launch
         args = [q, self.surface, self.pairs]
+        launch("body boxes", self.bounds.body_boxes, len(h.bodies), inputs=args, outputs=[])
         launch("vertex-triangle pairs", k.detect_vertex_triangles, len(h.vertices), inputs=args, outputs=[])
         launch("triangle-vertex pairs", k.detect_triangle_vertices, len(h.triangles), inputs=args, outputs=[])
         launch("edge-edge pairs", k.detect_edges, len(h.edges), inputs=args, outputs=[])

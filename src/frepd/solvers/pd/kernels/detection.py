@@ -20,11 +20,17 @@ BOX_PAD_FRACTION, BOX_PAD = proximity.BOX_PAD_FRACTION, proximity.BOX_PAD
 
 # -- detection ----------------------------------------------------------------------------
 @wp.func
-def group_root(surface: Surface, bvh: wp.uint64, b: int, c: int):
+def group_root(surface: Surface, pairs: Pairs, bvh: wp.uint64, b: int, c: int, lo: wp.vec3f, hi: wp.vec3f):
     """The root of body c's primitives in a BVH grouped by body, or -2 when body b cannot touch
-    body c (or c has no contact surface): then its subtree is not searched."""
+    body c, c has no contact surface, or the query box [lo, hi] misses c's box (``pairs.body_lower``
+    / ``body_upper``, set just before the detection): then its subtree is not searched."""
     if surface.body_vertex_offsets[c + 1] == surface.body_vertex_offsets[c] or not bodies_touch(surface, b, c):
         return -2
+    lower = pairs.body_lower[c]
+    upper = pairs.body_upper[c]
+    for k in range(3):
+        if float(lower[k]) > hi[k] or float(upper[k]) < lo[k]:
+            return -2
     return wp.bvh_get_group_root(bvh, c)
 
 
@@ -82,7 +88,7 @@ def detect_vertex_triangles(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pa
     unlisted = surface.free_slack  # the same over the pairs left out of the lists (bounds.refresh_*)
     unlisted_cross = Real(UNBOUNDED)
     for group in range(surface.body_self.shape[0]):
-        root = group_root(surface, surface.triangle_bvh, surface.vertex_body[s], group)
+        root = group_root(surface, pairs, surface.triangle_bvh, surface.vertex_body[s], group, lo, hi)
         if root == -2:
             continue
         query = wp.bvh_query_aabb(surface.triangle_bvh, lo, hi, root)
@@ -129,7 +135,7 @@ def detect_triangle_vertices(q: wp.array(dtype=Vec3), surface: Surface, pairs: P
     unlisted = surface.free_slack  # the same over the pairs left out of the lists (bounds.refresh_*)
     unlisted_cross = Real(UNBOUNDED)
     for group in range(surface.body_self.shape[0]):
-        root = group_root(surface, surface.point_bvh, surface.triangle_body[t], group)
+        root = group_root(surface, pairs, surface.point_bvh, surface.triangle_body[t], group, lo, hi)
         if root == -2:
             continue
         query = wp.bvh_query_aabb(surface.point_bvh, lo, hi, root)
@@ -176,7 +182,7 @@ def detect_edges(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
     middle = (a0 + a1) * Real(0.5)
     half = Real(0.5) * wp.length(a1 - a0)
     for group in range(surface.body_self.shape[0]):
-        root = group_root(surface, surface.edge_bvh, surface.edge_body[e], group)
+        root = group_root(surface, pairs, surface.edge_bvh, surface.edge_body[e], group, lo, hi)
         if root == -2:
             continue
         query = wp.bvh_query_aabb(surface.edge_bvh, lo, hi, root)
