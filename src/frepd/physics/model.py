@@ -11,7 +11,7 @@ import warp as wp
 from frepd.errors import FrepdInputError
 from frepd.physics.colliders import ColliderKind
 from frepd.physics.constraints import CONSTRAINT_KINDS, AttachmentTrack, ConstraintGroup
-from frepd.physics.surface_contact import Body, ContactSettings, ContactSurface
+from frepd.physics.surface_contact import Body, ContactSettings
 from frepd.precision import kernel_module, types_of
 from frepd.reorder import inverse_permutation
 
@@ -81,19 +81,10 @@ class Model:
         *,
         device: str,
         precision: str,
-        rest_positions: np.ndarray,
-        masses: np.ndarray,
-        pinned: np.ndarray,
-        groups: list[ConstraintGroup],
-        attachment_tracks: list[AttachmentTrack],
-        gravity: np.ndarray,
-        damping: float,
-        colliders: dict,
-        surface_triangles: np.ndarray,
-        tets: np.ndarray,
-        vertex_order: np.ndarray,
-        contact_offsets: np.ndarray | None = None,
-        bodies: list[Body] | None = None,
+        rest_positions: np.ndarray, masses: np.ndarray, pinned: np.ndarray, groups: list[ConstraintGroup],
+        attachment_tracks: list[AttachmentTrack], gravity: np.ndarray, damping: float, colliders: dict,
+        surface_triangles: np.ndarray, tets: np.ndarray, vertex_order: np.ndarray,
+        contact_offsets: np.ndarray | None = None, bodies: list[Body] | None = None,
         contact: ContactSettings | None = None,
     ):
         """``rest_positions``, ``masses``, ``pinned``, ``surface_triangles``, ``tets``, ``contact_offsets``
@@ -232,11 +223,6 @@ class Model:
             self.collider_sizes.assign(pose["sizes"])
         self.collider_positions.assign(pose["positions"] - self.origin)
         self.collider_velocities.assign(pose["velocities"])
-
-    def contact_surface(self, edge_length: float) -> ContactSurface:
-        """The contact surface of the bodies (internal order); ``edge_length`` (m) a typical edge."""
-        offsets = self.contact_offsets[self.vertex_order]
-        return ContactSurface(self.bodies, self.surface_triangles, self.vertex_rank, offsets, self.contact, edge_length)
 
     # -- pins and weights -----------------------------------------------------------------
     @property

@@ -112,6 +112,12 @@ class ContactSurface:
         # vertex with no pair within this distance moves a fraction of what is left beyond the gap)
         self.query_distance = self.largest_gap + 2.0 * settings.margin + max(4.0 * settings.margin, 0.1 * edge_length)
 
+    @classmethod
+    def of(cls, model, edge_length: float) -> ContactSurface:
+        """The contact surface of a Model's bodies (internal order); ``edge_length`` (m) a typical edge."""
+        return cls(model.bodies, model.surface_triangles, model.vertex_rank, model.contact_offsets[model.vertex_order],
+                   model.contact, edge_length)
+
     @property
     def empty(self) -> bool:
         """Whether there is nothing to detect: no contact surface, or nothing it could touch."""

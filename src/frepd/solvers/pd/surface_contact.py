@@ -9,6 +9,7 @@ import numpy as np
 import warp as wp
 
 from frepd.physics.model import Model
+from frepd.physics.surface_contact import ContactSurface
 from frepd.solvers.pd.buffers import median_edge_length
 from frepd.solvers.pd.kernels import load
 from frepd.solvers.pd.launches import RecordedLaunches
@@ -31,7 +32,7 @@ class SurfaceContact:
         self.force = wp.zeros(n, dtype=t.Vec3, device=model.device)
         self.weight = wp.zeros(n, dtype=t.Real, device=model.device)
         self.energy = wp.zeros(n, dtype=t.Real, device=model.device)
-        host = model.contact_surface(median_edge_length(model))
+        host = ContactSurface.of(model, median_edge_length(model))
         self.host = host
         self.active = not host.empty
         if not self.active:
