@@ -6,7 +6,7 @@ the sum of their heights, the folded part above the half it is laid on."""
 import numpy as np
 import pytest
 
-from frepd.intersections import intersecting_pairs
+from frepd.intersections import intersecting_pairs, intersections_by_body
 from frepd.scene import SceneSim, load_scene
 
 
@@ -102,3 +102,30 @@ def test_sheet_fold_lays_the_lifted_half_onto_the_other():
     assert depth < 0.0 and cells >= 10  # the two layers stay apart
     assert max(run.pairs[-8:]) > 20  # the two halves touch
     assert x[folded, 0].max() < 0.0  # the lifted half lies over the other half
+
+
+@pytest.mark.slow
+def test_a_grabbed_object_pushed_into_another_stays_apart():
+    """The viewer's grab (SceneSim.grab_point, as a drag in the browser does): the stack's spot
+    grabbed at its top and pushed 5 cm down into the middle block over 10 frames; no frame has a
+    triangle pair crossing between two objects, and the spot stays on the block's top. (The stack
+    has self-contact off: the grab may fold the spot into itself.)"""
+    sim = SceneSim(load_scene("stack"), "cpu", grab_slots=3)
+    for _ in range(12):
+        sim.step_frame()
+    x = sim.positions()
+    spot = sim.object_ranges[2]
+    top = x[spot][np.argmax(x[spot][:, 1])]
+    slot = sim.grab_point(top, top, stiffness=400.0)
+    triangles = sim.model.surface_triangles
+    bodies = np.zeros(len(triangles), np.int64)
+    for b, body in enumerate(sim.model.bodies):
+        bodies[body.triangles.start:body.triangles.stop] = b
+    for k in range(1, 11):
+        sim.move_grab(slot, top - [0.0, 0.005 * k, 0.0])
+        sim.step_frame()
+        x = sim.positions()
+        assert len(intersections_by_body(x, triangles, bodies)[0]) == 0, f"frame {sim.frame}"
+    middle_top = x[sim.object_ranges[1]][:, 1].max()
+    assert x[spot][:, 1].min() > middle_top - 0.02  # pressed onto the block's top, not through it
+    assert x[spot][:, 1].max() < top[1] - 0.004  # the push did move it down (it squashes the soft spot)
