@@ -107,12 +107,12 @@ def _remove_run(out: Path) -> None:
 def frame_contact(stats: list) -> dict | None:
     """A frame's contact between surfaces from its steps' StepStats (None without it): the last
     step's ``pairs``, the smallest ``min_clearance`` (m), and the steps' ``bound_hits``,
-    ``overflows`` and ``detections`` summed."""
+    ``overflows``, ``detections`` and ``refreshes`` summed."""
     steps = [s.contact for s in stats if s.contact is not None]
     if not steps:
         return None
     return {"pairs": steps[-1]["pairs"], "min_clearance": min(c["min_clearance"] for c in steps),
-            **{key: sum(c[key] for c in steps) for key in ("bound_hits", "overflows", "detections")}}
+            **{key: sum(c[key] for c in steps) for key in ("bound_hits", "overflows", "detections", "refreshes")}}
 
 
 class RunDirectory:
