@@ -31,9 +31,8 @@ class StepStats:
     and the last) when the solver records histories. ``contact``: the step's contact between
     surfaces (None without it): ``pairs`` closer than their gap plus margin, ``min_clearance`` (m,
     the smallest distance between two drawn surfaces of a listed pair; the query distance when
-    none is listed), ``bound_hits`` (updates a
-    displacement bound held), ``overflows`` (candidate lists that ran out of room), ``detections`` and ``refreshes`` (bounds set
-    anew from the lists)."""
+    none is listed), ``bound_hits`` (updates a displacement bound held), ``overflows`` (candidate
+    lists that ran out of room), ``detections`` and ``refreshes`` (bounds set anew from the lists)."""
 
     method: str
     iterations: int
