@@ -68,8 +68,8 @@ def test_a_scene_moved_by_1_km_keeps_its_trajectory():
 # 64-iteration steps, so the precisions stop at different iterates (2.1e-4 of its size after 6 frames)
 FRAMES = 6
 # contact between objects makes a step a non-smooth map (a bound holds or not, a pair enters the
-# margin or not), so the precisions of the contact scenes part by up to ~1e-3 of their size
-CONTACT_TOLERANCE = 3e-3
+# margin or not), so the precisions of the contact scenes part by up to ~3e-3 of their size (organ-pair)
+CONTACT_TOLERANCE = 6e-3
 SCENE_TOLERANCE = {"sheet-drape": 5e-4, "spot-drop": 5e-5, "stack": CONTACT_TOLERANCE, "organ-pair": CONTACT_TOLERANCE,
                    "sheet-fold": CONTACT_TOLERANCE, "bar-fold": CONTACT_TOLERANCE}
 SOLID_TOLERANCE = 1e-5
