@@ -33,6 +33,7 @@ from frepd.io.meshes import load_solid
 from frepd.physics.builder import ModelBuilder
 from frepd.physics.materials import Material
 from frepd.physics.surface_contact import ContactSettings
+from frepd.run import frame_contact
 from frepd.solvers.pd import PDSolver
 from frepd.topology import boundary_faces
 
@@ -176,16 +177,6 @@ def surface_check(q: np.ndarray, triangles: np.ndarray, bodies: np.ndarray) -> d
     return out
 
 
-def frame_contact(stats: list) -> dict | None:
-    """One frame's contact summary from its steps' StepStats: the last step's pairs, the smallest
-    clearance, and the steps' bound hits, overflows and detections summed (None without contact)."""
-    steps = [s.contact for s in stats if s.contact is not None]
-    if not steps:
-        return None
-    return {"pairs": steps[-1]["pairs"], "min_clearance_m": min(s["min_clearance"] for s in steps),
-            **{k: sum(s[k] for s in steps) for k in ("bound_hits", "overflows", "detections")}}
-
-
 def time_frames(step_frame: Callable[[], dict | None], check: Callable[[], dict], frames: int,
                 cpu_clock: bool) -> dict:
     """Run one warm-up frame and ``frames`` measured ones of ``step_frame`` (returns the frame's
@@ -219,7 +210,7 @@ def summarize(run: dict, tets_or_triangles: int, steps: int, iterations: int) ->
         "detections_per_frame": float(np.median([c["detections"] for c in contact])) if contact else None,
         "bound_hits_per_frame": float(np.median([c["bound_hits"] for c in contact])) if contact else None,
         "overflows": sum(c["overflows"] for c in contact) if contact else None,
-        "min_clearance_m": min((c["min_clearance_m"] for c in contact), default=None),
+        "min_clearance_m": min((c["min_clearance"] for c in contact), default=None),
         "max_intersections_between": max(r["intersections_between"] for r in frames),
         "max_intersections_self": max(r["intersections_self"] for r in frames),
         "final_intersections": frames[-1]["intersections_between"] + frames[-1]["intersections_self"],
@@ -244,7 +235,7 @@ class FrepdRun:
         self.tuning_ms = _timed_ms(lambda: self.solver.parameters(self.dt))
 
     def step_frame(self) -> dict | None:
-        """Advance one frame; returns its contact summary (:func:`frame_contact`)."""
+        """Advance one frame; returns its contact summary (:func:`frepd.run.frame_contact`)."""
         stats = []
         for _ in range(self.substeps):
             self.time += self.dt

@@ -11,7 +11,7 @@ T = scalar_types(__name__)
 Real, Vec3 = T.Real, T.Vec3
 proximity = load("proximity", precision_of(__name__))
 Surface, Pairs, UNBOUNDED = proximity.Surface, proximity.Pairs, proximity.UNBOUNDED
-bodies_touch, pair_slack = proximity.bodies_touch, proximity.pair_slack
+bodies_touch, pair_slack, tally = proximity.bodies_touch, proximity.pair_slack, proximity.tally
 point_triangle_distance, edge_pair_distance = proximity.point_triangle_distance, proximity.edge_pair_distance
 vertex_triangle_counts, edge_edge_counts = proximity.vertex_triangle_counts, proximity.edge_edge_counts
 vertex_triangle_gap, edge_edge_gap = proximity.vertex_triangle_gap, proximity.edge_edge_gap
@@ -98,14 +98,10 @@ def detect_vertex_triangles(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pa
             if d >= surface.query or not vertex_triangle_counts(surface, s, t):
                 continue
             gap = vertex_triangle_gap(surface, surface.vertex[s], t)
-            pair = pair_slack(d, gap)
-            slack = wp.min(slack, pair)
-            if surface.vertex_body[s] != surface.triangle_body[t]:
-                cross = wp.min(cross, pair)
-            if d >= gap + surface.keep or count >= surface.capacity:
-                unlisted = wp.min(unlisted, pair)
-                if surface.vertex_body[s] != surface.triangle_body[t]:
-                    unlisted_cross = wp.min(unlisted_cross, pair)
+            between = surface.vertex_body[s] != surface.triangle_body[t]
+            listed = d < gap + surface.keep and count < surface.capacity
+            slack, cross, unlisted, unlisted_cross = tally(pair_slack(d, gap), between, listed, slack, cross,
+                                                           unlisted, unlisted_cross)
             if d >= gap + surface.keep:
                 continue
             if count < surface.capacity:
@@ -144,14 +140,10 @@ def detect_triangle_vertices(q: wp.array(dtype=Vec3), surface: Surface, pairs: P
             if d >= surface.query or not vertex_triangle_counts(surface, s, t):
                 continue
             gap = vertex_triangle_gap(surface, surface.vertex[s], t)
-            pair = pair_slack(d, gap)
-            slack = wp.min(slack, pair)
-            if surface.vertex_body[s] != surface.triangle_body[t]:
-                cross = wp.min(cross, pair)
-            if d >= gap + surface.keep or count >= surface.capacity:
-                unlisted = wp.min(unlisted, pair)
-                if surface.vertex_body[s] != surface.triangle_body[t]:
-                    unlisted_cross = wp.min(unlisted_cross, pair)
+            between = surface.vertex_body[s] != surface.triangle_body[t]
+            listed = d < gap + surface.keep and count < surface.capacity
+            slack, cross, unlisted, unlisted_cross = tally(pair_slack(d, gap), between, listed, slack, cross,
+                                                           unlisted, unlisted_cross)
             if d >= gap + surface.keep:
                 continue
             if count < surface.capacity:
@@ -199,14 +191,10 @@ def detect_edges(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
             if d >= surface.query or not edge_edge_counts(surface, e, f):
                 continue
             gap = edge_edge_gap(surface, e, f)
-            pair = pair_slack(d, gap)
-            slack = wp.min(slack, pair)
-            if surface.edge_body[e] != surface.edge_body[f]:
-                cross = wp.min(cross, pair)
-            if d >= gap + surface.keep or count >= surface.capacity:
-                unlisted = wp.min(unlisted, pair)
-                if surface.edge_body[e] != surface.edge_body[f]:
-                    unlisted_cross = wp.min(unlisted_cross, pair)
+            between = surface.edge_body[e] != surface.edge_body[f]
+            listed = d < gap + surface.keep and count < surface.capacity
+            slack, cross, unlisted, unlisted_cross = tally(pair_slack(d, gap), between, listed, slack, cross,
+                                                           unlisted, unlisted_cross)
             if d >= gap + surface.keep:
                 continue
             if count < surface.capacity:

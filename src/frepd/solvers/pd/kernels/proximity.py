@@ -190,6 +190,21 @@ def pair_slack(distance: Real, gap: Real):
 
 
 @wp.func
+def tally(pair: Real, other_body: bool, listed: bool, slack: Real, cross: Real, unlisted: Real,
+          unlisted_cross: Real):
+    """The smallest slacks (m) of a primitive's pairs with one pair (slack ``pair``) more: over
+    all, over those with another body, and the same two over the pairs left out of the lists."""
+    slack = wp.min(slack, pair)
+    if other_body:
+        cross = wp.min(cross, pair)
+    if not listed:
+        unlisted = wp.min(unlisted, pair)
+        if other_body:
+            unlisted_cross = wp.min(unlisted_cross, pair)
+    return slack, cross, unlisted, unlisted_cross
+
+
+@wp.func
 def triangle_offset(surface: Surface, t: int):
     """The largest contact offset (m) of triangle t's corners."""
     tri = surface.triangle[t]
