@@ -48,7 +48,7 @@ def _separate(model, q, c):
         d = model.device_groups[group.kind]
         mode = c.STRAIN if group.kind == "strain" else c.VOLUME
         wp.launch(c.project_tets, group.count, device=model.device,
-                  inputs=[q, d["tets"], d["dm_inv"], d["weights"], d["limits"], mode, offset,
+                  inputs=[q, wp.zeros_like(q), d["tets"], d["dm_inv"], d["weights"], d["limits"], mode, offset,
                           model.slot_offsets[group.kind]], outputs=[slots, energy])
         offset += group.count
     return slots.numpy(), energy.numpy()
@@ -61,7 +61,7 @@ def _fused(model, q, c):
     slots = wp.zeros(model.slot_count, dtype=model.types.Vec3)
     energy = wp.zeros(model.constraint_count, dtype=model.types.Real)
     wp.launch(c.project_strain_volume, strain.count, device=model.device,
-              inputs=[q, s["tets"], s["dm_inv"], s["weights"], s["limits"], index, v["weights"], v["limits"],
+              inputs=[q, wp.zeros_like(q), s["tets"], s["dm_inv"], s["weights"], s["limits"], index, v["weights"], v["limits"],
                       0, model.slot_offsets["strain"], strain.count, model.slot_offsets["volume"]],
               outputs=[slots, energy])
     return slots.numpy(), energy.numpy()
@@ -180,9 +180,10 @@ def _rotation_kernels(precision: str):
     return t, rotations
 
 
-@pytest.mark.parametrize("precision, tolerance", [("float32", 2e-5), ("float64", 1e-9)])
-def test_rotation_without_eigenvalues_equals_the_polar_rotation(precision, tolerance):
-    """Near rotations, large stretches, nearly flat and inverted gradients (the SVD fallback)."""
+def test_rotation_without_eigenvalues_equals_the_polar_rotation():
+    """Near rotations, large stretches, nearly flat and inverted gradients (the SVD fallback). The
+    projections compute in float64 in both precisions' builds (constraints.Wide)."""
+    precision, tolerance = "float64", 1e-9
     rng = np.random.default_rng(3)
     n = 600
     Q = np.linalg.qr(rng.standard_normal((n, 3, 3)))[0]

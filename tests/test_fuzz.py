@@ -283,7 +283,7 @@ def test_strain_projection_is_the_closest_rotation(G):
     t = types_of("float64")
     q = wp.array(np.vstack([np.zeros(3), G.T]), dtype=t.Vec3)  # x_j = G e_j
     energy = wp.zeros(1, dtype=t.Real)
-    wp.launch(k.project_tets, 1, inputs=[q, wp.array([[0, 1, 2, 3]], dtype=wp.vec4i),
+    wp.launch(k.project_tets, 1, inputs=[q, wp.zeros_like(q), wp.array([[0, 1, 2, 3]], dtype=wp.vec4i),
                                          wp.array([np.eye(3)], dtype=t.Mat33), wp.array([1.0], dtype=t.Real),
                                          wp.array([[1.0, 1.0]], dtype=t.Vec2), k.STRAIN, 0, 0,
                                          wp.zeros(4, dtype=t.Vec3), energy])

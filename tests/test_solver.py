@@ -372,7 +372,8 @@ def test_fused_strain_volume_launch_equals_two_launches():
         slots = wp.zeros(max(model.slot_count, 1), dtype=model.types.Vec3, device=model.device)
         energy = wp.zeros(model.constraint_count, dtype=model.types.Real, device=model.device)
         step = LocalStep(model, RecordedLaunches(model.device), slots, energy, fuse=fuse)
-        step.run(model.state(q).q, model.control())
+        start = model.state(q).q
+        step.run(start, wp.zeros_like(start), model.control())
         results.append((slots.numpy(), energy.numpy()))
     (fused_slots, fused_energy), (slots, energy) = results
     volume = model.group("volume")

@@ -63,8 +63,7 @@ def test_forces_are_minus_the_gradient_of_the_contact_energy():
     contact.begin(wp.array(q0, dtype=wp.vec3d))
 
     def energy_and_force(q):
-        array = wp.array(q, dtype=wp.vec3d)
-        contact.evaluate(array, array, 1 / 60)
+        contact.evaluate(wp.array(q - q0, dtype=wp.vec3d), 1 / 60)  # the iterate: the move from the start
         return contact.energy.numpy().sum(), contact.force.numpy().copy()
 
     _, force = energy_and_force(q0)

@@ -157,7 +157,7 @@ class LocalKernels:
     def __init__(self, model, q):
         import warp as wp
 
-        self.model, self.q = model, q
+        self.model, self.q, self.moves = model, q, wp.zeros_like(q)
         self.c = kernel_module("constraints", model.precision)
         self.strain, self.volume = model.group("strain"), model.group("volume")
         self.slots = wp.zeros(model.slot_count, dtype=model.types.Vec3, device=model.device)
@@ -174,7 +174,7 @@ class LocalKernels:
         for k, g in enumerate((self.strain, self.volume)):
             d = m.device_groups[g.kind]
             wp.launch(c.project_tets, g.count, device=m.device, outputs=[self.slots, self.energy],
-                      inputs=[self.q, d["tets"], d["dm_inv"], d["weights"], d["limits"], (c.STRAIN, c.VOLUME)[k],
+                      inputs=[self.q, self.moves, d["tets"], d["dm_inv"], d["weights"], d["limits"], (c.STRAIN, c.VOLUME)[k],
                               k * self.strain.count, m.slot_offsets[g.kind]])
 
     def fused(self) -> None:
@@ -184,7 +184,7 @@ class LocalKernels:
 
         m, s, v = self.model, self.model.device_groups["strain"], self.model.device_groups["volume"]
         wp.launch(self.c.project_strain_volume, self.strain.count, device=m.device, outputs=[self.slots, self.energy],
-                  inputs=[self.q, s["tets"], s["dm_inv"], s["weights"], s["limits"], self.index, v["weights"],
+                  inputs=[self.q, self.moves, s["tets"], s["dm_inv"], s["weights"], s["limits"], self.index, v["weights"],
                           v["limits"], 0, m.slot_offsets["strain"], self.strain.count, m.slot_offsets["volume"]])
 
 

@@ -10,19 +10,28 @@ contribution ``w_c p_c c_j`` minus its row of ``K q``), and ``energy[offset + c]
 difference ``p_c - A_c S_c q`` is formed where it is small (no cancellation of large terms in
 float32). No atomics: the global step gathers the slots of each vertex, so results are
 deterministic.
+
+Every kernel reads a step's start ``q_start`` and the iterate ``q`` as the move from it (the
+global step's unknown, docs/design.md, "Precision"), and computes in float64 whatever the
+stored precision: the edges ``(x_j - x_i) + (q_j - q_i)`` of float32 values are exact in
+float64, so the deformation gradient, its projection and the force carry the rounding of float64
+(a strain's 1e-16, not float32's 6e-8 of G ≈ I), and only the forces and energies are stored in
+the model's precision.
 """
 
 import numpy as np
 import warp as wp
 
-from frepd.precision import kernel_module, precision_of, scalar_types
+from frepd.precision import kernel_module, scalar_types, types_of
 
 # Nothing here is differentiated: no adjoint code (it multiplies the CUDA compile time).
 wp.set_module_options({"enable_backward": False})
 
-T = scalar_types(__name__)
+T = scalar_types(__name__)  # what the arrays store
 Real, Vec2, Vec3, Vec4, Mat22, Mat33 = T.Real, T.Vec2, T.Vec3, T.Vec4, T.Mat22, T.Mat33
-polar = kernel_module("polar", precision_of(__name__))
+A = types_of("float64")  # what the projections compute in
+Wide, WVec3, WMat22, WMat33 = A.Real, A.Vec3, A.Mat22, A.Mat33
+polar = kernel_module("polar", "float64")
 
 STRAIN = wp.constant(0)
 VOLUME = wp.constant(1)
@@ -30,19 +39,31 @@ INVARIANTS_MIN_RATIO = polar.INVARIANTS_MIN_RATIO
 NEWTON_LOW, NEWTON_HIGH = polar.VOLUME_NEWTON_LOW, polar.VOLUME_NEWTON_HIGH
 # tr U by Newton's method on its quartic: converged to rounding within 8 steps from its upper bound
 TRACE_NEWTON_STEPS = 8
-TRACE_TOLERANCE = 1.0e-7 if precision_of(__name__) == "float32" else 1.0e-15  # relative error of tr U
+TRACE_TOLERANCE = 1.0e-15  # relative error of tr U
 
 
 @wp.func
-def tet_gradient(q: wp.array(dtype=Vec3), tet: wp.vec4i, dm_inv: Mat33) -> Mat33:
-    """Deformation gradient G = Ds Dm⁻¹ of one tetrahedron."""
-    x0 = q[tet[0]]
-    ds = wp.matrix_from_cols(q[tet[1]] - x0, q[tet[2]] - x0, q[tet[3]] - x0)
+def position(q_start: wp.array(dtype=Vec3), q: wp.array(dtype=Vec3), i: int) -> WVec3:
+    """Vertex i at the iterate (m, float64): its start plus its move, exact in float64."""
+    return WVec3(q_start[i]) + WVec3(q[i])
+
+
+@wp.func
+def edge(q_start: wp.array(dtype=Vec3), q: wp.array(dtype=Vec3), i: int, j: int) -> WVec3:
+    """x_j - x_i at the iterate (m, float64): the start's edge plus the moves' difference."""
+    return (WVec3(q_start[j]) - WVec3(q_start[i])) + (WVec3(q[j]) - WVec3(q[i]))
+
+
+@wp.func
+def tet_gradient(q_start: wp.array(dtype=Vec3), q: wp.array(dtype=Vec3), tet: wp.vec4i, dm_inv: WMat33) -> WMat33:
+    """Deformation gradient G = Ds Dm⁻¹ of one tetrahedron (float64)."""
+    ds = wp.matrix_from_cols(edge(q_start, q, tet[0], tet[1]), edge(q_start, q, tet[0], tet[2]),
+                             edge(q_start, q, tet[0], tet[3]))
     return ds * dm_inv
 
 
 @wp.func
-def write_tet_slots(B: Mat33, G: Mat33, P: Mat33, w: Real, base: int, slots: wp.array(dtype=Vec3)):
+def write_tet_slots(B: WMat33, G: WMat33, P: WMat33, w: Wide, base: int, slots: wp.array(dtype=Vec3)):
     """Forces w (P - G) c_j of one tetrahedron (gradient G, projection P) to its 4 slots."""
     # c_{k+1} = row k of Dm⁻¹ and c_0 = -Σ rows: row k of w Dm⁻¹ (P - G)ᵀ is the force
     # w (P - G) c_{k+1} on vertex k+1, and vertex 0 gets minus their sum.
@@ -50,28 +71,28 @@ def write_tet_slots(B: Mat33, G: Mat33, P: Mat33, w: Real, base: int, slots: wp.
     f1 = F[0]
     f2 = F[1]
     f3 = F[2]
-    slots[base + 0] = -(f1 + f2 + f3)
-    slots[base + 1] = f1
-    slots[base + 2] = f2
-    slots[base + 3] = f3
+    slots[base + 0] = Vec3(-(f1 + f2 + f3))
+    slots[base + 1] = Vec3(f1)
+    slots[base + 2] = Vec3(f2)
+    slots[base + 3] = Vec3(f3)
 
 
 @wp.func
-def half_squared_distance(G: Mat33, P: Mat33, w: Real) -> Real:
+def half_squared_distance(G: WMat33, P: WMat33, w: Wide) -> Real:
     """Energy w/2 ‖G - P‖² (J) of a constraint with weight w at G, projected to P."""
     d = G - P
-    return Real(0.5) * w * wp.ddot(d, d)
+    return Real(Wide(0.5) * w * wp.ddot(d, d))
 
 
 @wp.func
-def well_conditioned(volume: Real, trace: Real) -> wp.bool:
+def well_conditioned(volume: Wide, trace: Wide) -> wp.bool:
     """det G > 0 and λmin/λmax of GᵀG certainly above INVARIANTS_MIN_RATIO, from det G and
     tr GᵀG = ‖G‖² (the bound λmin/λmax ≥ 4 det(GᵀG) / tr(GᵀG)³)."""
-    return volume > Real(0.0) and Real(4.0) * volume * volume > Real(INVARIANTS_MIN_RATIO) * trace * trace * trace
+    return volume > Wide(0.0) and Wide(4.0) * volume * volume > Wide(INVARIANTS_MIN_RATIO) * trace * trace * trace
 
 
 @wp.func
-def rotation_and_invariants(G: Mat33):
+def rotation_and_invariants(G: WMat33):
     """polar.polar_rotation(G) without the trigonometric eigenvalues of C = GᵀG, and the det G
     and tr C = ‖G‖² it computes on the way (the volume projection needs them too).
 
@@ -83,37 +104,37 @@ def rotation_and_invariants(G: Mat33):
     by Cayley–Hamilton, both factors symmetric and commuting (six entries each). The eigenvalue
     ratio test becomes the bound λmin/λmax ≥ 4 det C / I³; below it (and for inverted elements)
     the SVD path of polar.polar_rotation takes over."""
-    g0 = Vec3(G[0, 0], G[1, 0], G[2, 0])
-    g1 = Vec3(G[0, 1], G[1, 1], G[2, 1])
-    g2 = Vec3(G[0, 2], G[1, 2], G[2, 2])
-    cd = Vec3(wp.dot(g0, g0), wp.dot(g1, g1), wp.dot(g2, g2))  # C = (cd, co), symmetric
-    co = Vec3(wp.dot(g0, g1), wp.dot(g0, g2), wp.dot(g1, g2))
+    g0 = WVec3(G[0, 0], G[1, 0], G[2, 0])
+    g1 = WVec3(G[0, 1], G[1, 1], G[2, 1])
+    g2 = WVec3(G[0, 2], G[1, 2], G[2, 2])
+    cd = WVec3(wp.dot(g0, g0), wp.dot(g1, g1), wp.dot(g2, g2))  # C = (cd, co), symmetric
+    co = WVec3(wp.dot(g0, g1), wp.dot(g0, g2), wp.dot(g1, g2))
     trace = cd[0] + cd[1] + cd[2]
     volume = wp.dot(g0, wp.cross(g1, g2))
     if not well_conditioned(volume, trace):
         return polar.polar_rotation(G), volume, trace
-    constant = Real(2.0) * polar.symmetric_squared_norm(cd, co) - trace * trace  # I² - 4 II, no cancellation
-    x = wp.sqrt(Real(3.0) * trace)
+    constant = Wide(2.0) * polar.symmetric_squared_norm(cd, co) - trace * trace  # I² - 4 II, no cancellation
+    x = wp.sqrt(Wide(3.0) * trace)
     for _ in range(TRACE_NEWTON_STEPS):
         x2 = x * x
-        f = (x2 - Real(2.0) * trace) * x2 - Real(8.0) * volume * x + constant
-        df = Real(4.0) * ((x2 - trace) * x - Real(2.0) * volume)
+        f = (x2 - Wide(2.0) * trace) * x2 - Wide(8.0) * volume * x + constant
+        df = Wide(4.0) * ((x2 - trace) * x - Wide(2.0) * volume)
         step = f / df
         x = x - step
-        if step * step * (Real(6.0) * x * x - Real(2.0) * trace) <= Real(TRACE_TOLERANCE) * x * df:
+        if step * step * (Wide(6.0) * x * x - Wide(2.0) * trace) <= Wide(TRACE_TOLERANCE) * x * df:
             break
-    i2 = Real(0.5) * (x * x - trace)
+    i2 = Wide(0.5) * (x * x - trace)
     # adj M of M = i1 C + i3 I; U⁻¹ = adj M (C + i2 I) / det M, symmetric (the factors commute)
-    ad, ao, det = polar.symmetric_adjugate(cd * x + Vec3(volume, volume, volume), co * x)
-    nd = cd + Vec3(i2, i2, i2)
-    scale = Real(1.0) / det
+    ad, ao, det = polar.symmetric_adjugate(cd * x + WVec3(volume, volume, volume), co * x)
+    nd = cd + WVec3(i2, i2, i2)
+    scale = Wide(1.0) / det
     u00 = (ad[0] * nd[0] + ao[0] * co[0] + ao[1] * co[1]) * scale
     u11 = (ao[0] * co[0] + ad[1] * nd[1] + ao[2] * co[2]) * scale
     u22 = (ao[1] * co[1] + ao[2] * co[2] + ad[2] * nd[2]) * scale
     u01 = (ad[0] * co[0] + ao[0] * nd[1] + ao[1] * co[2]) * scale
     u02 = (ad[0] * co[1] + ao[0] * co[2] + ao[1] * nd[2]) * scale
     u12 = (ao[0] * co[1] + ad[1] * co[2] + ao[2] * nd[2]) * scale
-    R = Mat33(
+    R = WMat33(
         G[0, 0] * u00 + G[0, 1] * u01 + G[0, 2] * u02,
         G[0, 0] * u01 + G[0, 1] * u11 + G[0, 2] * u12,
         G[0, 0] * u02 + G[0, 1] * u12 + G[0, 2] * u22,
@@ -128,7 +149,7 @@ def rotation_and_invariants(G: Mat33):
 
 
 @wp.func
-def rotation_without_eigenvalues(G: Mat33) -> Mat33:
+def rotation_without_eigenvalues(G: WMat33) -> WMat33:
     """The rotation of :func:`rotation_and_invariants`."""
     R, volume, trace = rotation_and_invariants(G)
     return R
@@ -136,6 +157,7 @@ def rotation_without_eigenvalues(G: Mat33) -> Mat33:
 
 @wp.kernel
 def project_tets(
+    q_start: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
     tets: wp.array(dtype=wp.vec4i),
     dm_inv: wp.array(dtype=Mat33),
@@ -147,29 +169,29 @@ def project_tets(
     slots: wp.array(dtype=Vec3),
     energy: wp.array(dtype=Real),
 ):
-    """Local step of the tets (one thread each): G = Ds Dm⁻¹ at positions q (m), projected by ``mode``
+    """Local step of the tets (one thread each): G = Ds Dm⁻¹ at q_start + q (m), projected by ``mode``
     (STRAIN: the strain limits' clamped rotation, VOLUME: the volume-limited one), forces
     w (P - G) c_j (N) to the tet's four slots from ``slot_offset + 4c`` and energy w/2 ‖G - P‖² (J)
     to ``energy[offset + c]``."""
     c = wp.tid()
-    B = dm_inv[c]
-    G = tet_gradient(q, tets[c], B)
-    lim = limits[c]
+    B = WMat33(dm_inv[c])
+    G = tet_gradient(q_start, q, tets[c], B)
+    lo, hi = Wide(limits[c][0]), Wide(limits[c][1])
     P = G
     if mode == STRAIN:
-        if lim[0] >= Real(1.0) and lim[1] <= Real(1.0):
+        if lo >= Wide(1.0) and hi <= Wide(1.0):
             P = rotation_without_eigenvalues(G)
         else:
-            P = polar.project_strain(G, lim[0], lim[1])
+            P = polar.project_strain(G, lo, hi)
     else:
-        P = polar.project_volume(G, lim[0], lim[1])
-    w = weights[c]
+        P = polar.project_volume(G, lo, hi)
+    w = Wide(weights[c])
     write_tet_slots(B, G, P, w, slot_offset + 4 * c, slots)
     energy[offset + c] = half_squared_distance(G, P, w)
 
 
 @wp.func
-def volume_projection_from(G: Mat33, volume: Real, trace: Real, R: Mat33, vmin: Real, vmax: Real) -> Mat33:
+def volume_projection_from(G: WMat33, volume: Wide, trace: Wide, R: WMat33, vmin: Wide, vmax: Wide) -> WMat33:
     """polar.project_volume(G, vmin, vmax), re-using det G, ‖G‖² and the rotation R of G.
 
     Where the volume projection uses the rotation (far from the set, or near it and well
@@ -177,8 +199,8 @@ def volume_projection_from(G: Mat33, volume: Real, trace: Real, R: Mat33, vmin: 
     target = wp.clamp(volume, vmin, vmax)
     if volume == target:
         return G
-    if volume < Real(NEWTON_LOW) * target or volume > Real(NEWTON_HIGH) * target:
-        return R * wp.pow(target, Real(1.0 / 3.0))
+    if volume < Wide(NEWTON_LOW) * target or volume > Wide(NEWTON_HIGH) * target:
+        return R * wp.pow(target, Wide(1.0 / 3.0))
     if well_conditioned(volume, trace):
         return polar.volume_newton(G, R, target)
     return polar.project_volume(G, vmin, vmax)  # badly conditioned: the SVD path
@@ -186,6 +208,7 @@ def volume_projection_from(G: Mat33, volume: Real, trace: Real, R: Mat33, vmin: 
 
 @wp.kernel
 def project_strain_volume(
+    q_start: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
     tets: wp.array(dtype=wp.vec4i),
     dm_inv: wp.array(dtype=Mat33),
@@ -207,21 +230,21 @@ def project_strain_volume(
     exactly and the volume part to rounding (its rotation comes from rotation_and_invariants
     and its Newton steps from the stretch matrix, rather than from the eigenvalues of GᵀG)."""
     c = wp.tid()
-    B = dm_inv[c]
-    G = tet_gradient(q, tets[c], B)
+    B = WMat33(dm_inv[c])
+    G = tet_gradient(q_start, q, tets[c], B)
     v = volume_index[c]
     R, volume, trace = rotation_and_invariants(G)
-    lim = strain_limits[c]
+    lo, hi = Wide(strain_limits[c][0]), Wide(strain_limits[c][1])
     P = R
-    if lim[0] < Real(1.0) or lim[1] > Real(1.0):
-        P = polar.project_strain(G, lim[0], lim[1])
-    w = strain_weights[c]
+    if lo < Wide(1.0) or hi > Wide(1.0):
+        P = polar.project_strain(G, lo, hi)
+    w = Wide(strain_weights[c])
     write_tet_slots(B, G, P, w, strain_slot_offset + 4 * c, slots)
     energy[strain_offset + c] = half_squared_distance(G, P, w)
     if v >= 0:
         vlim = volume_limits[v]
-        Pv = volume_projection_from(G, volume, trace, R, vlim[0], vlim[1])
-        wv = volume_weights[v]
+        Pv = volume_projection_from(G, volume, trace, R, Wide(vlim[0]), Wide(vlim[1]))
+        wv = Wide(volume_weights[v])
         write_tet_slots(B, G, Pv, wv, volume_slot_offset + 4 * v, slots)
         energy[volume_offset + v] = half_squared_distance(G, Pv, wv)
 
@@ -250,6 +273,7 @@ def volume_index_of(strain_tets: np.ndarray, volume_tets: np.ndarray) -> np.ndar
 
 @wp.kernel
 def project_triangles(
+    q_start: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
     tris: wp.array(dtype=wp.vec3i),
     dm_inv: wp.array(dtype=Mat22),
@@ -261,31 +285,31 @@ def project_triangles(
     energy: wp.array(dtype=Real),
 ):
     """Local step of the shell membranes (one thread per triangle): the 3×2 deformation gradient at
-    positions q (m) projected to the strain limits, forces (N) to the triangle's three slots and
+    q_start + q (m) projected to the strain limits, forces (N) to the triangle's three slots and
     the energy (J) to ``energy[offset + c]``."""
     c = wp.tid()
     tri = tris[c]
-    e1 = q[tri[1]] - q[tri[0]]
-    e2 = q[tri[2]] - q[tri[0]]
-    B = dm_inv[c]
+    e1 = edge(q_start, q, tri[0], tri[1])
+    e2 = edge(q_start, q, tri[0], tri[2])
+    B = WMat22(dm_inv[c])
     g0 = e1 * B[0, 0] + e2 * B[1, 0]
     g1 = e1 * B[0, 1] + e2 * B[1, 1]
-    lim = limits[c]
-    t0, t1 = polar.project_membrane(g0, g1, lim[0], lim[1])
-    w = weights[c]
+    t0, t1 = polar.project_membrane(g0, g1, Wide(limits[c][0]), Wide(limits[c][1]))
+    w = Wide(weights[c])
     d0 = g0 - t0
     d1 = g1 - t1
     f1 = (d0 * B[0, 0] + d1 * B[0, 1]) * (-w)
     f2 = (d0 * B[1, 0] + d1 * B[1, 1]) * (-w)
     base = slot_offset + 3 * c
-    slots[base + 0] = -(f1 + f2)
-    slots[base + 1] = f1
-    slots[base + 2] = f2
-    energy[offset + c] = Real(0.5) * w * (wp.dot(d0, d0) + wp.dot(d1, d1))
+    slots[base + 0] = Vec3(-(f1 + f2))
+    slots[base + 1] = Vec3(f1)
+    slots[base + 2] = Vec3(f2)
+    energy[offset + c] = Real(Wide(0.5) * w * (wp.dot(d0, d0) + wp.dot(d1, d1)))
 
 
 @wp.kernel
 def project_hinges(
+    q_start: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
     hinges: wp.array(dtype=wp.vec4i),
     coefficients: wp.array(dtype=Vec4),
@@ -296,25 +320,28 @@ def project_hinges(
     slots: wp.array(dtype=Vec3),
     energy: wp.array(dtype=Real),
 ):
-    """Bending: the hinge's curvature vector keeps its current direction and its rest length."""
+    """Bending: the hinge's curvature vector keeps its current direction and its rest length. The
+    coefficients sum to zero, so the curvature is formed from the edges to vertex 0 of the hinge."""
     c = wp.tid()
     h = hinges[c]
     k = coefficients[c]
-    e = q[h[0]] * k[0] + q[h[1]] * k[1] + q[h[2]] * k[2] + q[h[3]] * k[3]
+    e = (edge(q_start, q, h[0], h[1]) * Wide(k[1]) + edge(q_start, q, h[0], h[2]) * Wide(k[2])
+         + edge(q_start, q, h[0], h[3]) * Wide(k[3]))
     length = wp.length(e)
     target = e
-    if length > Real(0.0):
-        target = e * (rest_curvature[c] / length)
-    w = weights[c]
+    if length > Wide(0.0):
+        target = e * (Wide(rest_curvature[c]) / length)
+    w = Wide(weights[c])
     d = e - target
     base = slot_offset + 4 * c
     for j in range(4):
-        slots[base + j] = d * (-k[j] * w)
-    energy[offset + c] = Real(0.5) * w * wp.dot(d, d)
+        slots[base + j] = Vec3(d * (-Wide(k[j]) * w))
+    energy[offset + c] = Real(Wide(0.5) * w * wp.dot(d, d))
 
 
 @wp.kernel
 def project_attachments(
+    q_start: wp.array(dtype=Vec3),
     q: wp.array(dtype=Vec3),
     vertices: wp.array(dtype=wp.int32),
     targets: wp.array(dtype=Vec3),
@@ -325,9 +352,10 @@ def project_attachments(
     energy: wp.array(dtype=Real),
 ):
     """Local step of the soft attachments: vertex ``vertices[c]`` pulled to ``targets[c]`` (m) with
-    weight ``weights[c]`` (N/m); force -w (q - target) (N) to its slot, energy w/2 ‖q - target‖² (J)."""
+    weight ``weights[c]`` (N/m); force -w (x - target) (N) to its slot, energy w/2 ‖x - target‖² (J)
+    (x = q_start + q)."""
     c = wp.tid()
-    target = targets[c]
-    d = q[vertices[c]] - target
-    slots[slot_offset + c] = d * (-weights[c])
-    energy[offset + c] = Real(0.5) * weights[c] * wp.dot(d, d)
+    d = position(q_start, q, vertices[c]) - WVec3(targets[c])
+    w = Wide(weights[c])
+    slots[slot_offset + c] = Vec3(d * (-w))
+    energy[offset + c] = Real(Wide(0.5) * w * wp.dot(d, d))

@@ -56,9 +56,9 @@ class ConstraintKind:
 
     ``arrays`` maps a device-array name to (host values from the group, Warp dtype or the name
     of a precision alias such as "Mat33"); ``weights`` is always uploaded. ``inputs`` lists the
-    projection kernel's inputs in order: "q" (the iterate), "attachment_targets" (from the
-    Control), a name of ``arrays`` or "weights", or the name of a constant of the constraints
-    kernel module (``STRAIN``). The kernel's outputs are always (slots, energy, offsets).
+    projection kernel's inputs in order: "q_start" (the step's start), "q" (the iterate: the move
+    from it), "attachment_targets" (from the Control), a name of ``arrays`` or "weights", or the
+    name of a constant of the constraints kernel module (``STRAIN``). The kernel's outputs are always (slots, energy, offsets).
 
     ``fused_with``: a kind whose constraints sit on the same elements and that ``fused_kernel``
     projects in the same launch (one G and one decomposition per element), when the model has
@@ -83,25 +83,27 @@ def _tet_arrays() -> dict:
 
 # The one table of constraint kinds: the model uploads and the solver launches from it.
 CONSTRAINT_KINDS: dict[str, ConstraintKind] = {
-    "strain": ConstraintKind("project_tets", _tet_arrays(), ("q", "tets", "dm_inv", "weights", "limits", "STRAIN"),
+    "strain": ConstraintKind("project_tets", _tet_arrays(),
+                             ("q_start", "q", "tets", "dm_inv", "weights", "limits", "STRAIN"),
                              fused_with="volume", fused_kernel="project_strain_volume",
-                             fused_inputs=("q", "tets", "dm_inv", "weights", "limits", "fused_index",
+                             fused_inputs=("q_start", "q", "tets", "dm_inv", "weights", "limits", "fused_index",
                                            "partner.weights", "partner.limits")),
-    "volume": ConstraintKind("project_tets", _tet_arrays(), ("q", "tets", "dm_inv", "weights", "limits", "VOLUME")),
+    "volume": ConstraintKind("project_tets", _tet_arrays(),
+                             ("q_start", "q", "tets", "dm_inv", "weights", "limits", "VOLUME")),
     "membrane": ConstraintKind(
         "project_triangles",
         {"tris": (lambda g: g.vertices.astype(np.int32), wp.vec3i),
          "dm_inv": (lambda g: g.data["dm_inv"], "Mat22"),
          "limits": (lambda g: g.data["limits"], "Vec2")},
-        ("q", "tris", "dm_inv", "weights", "limits")),
+        ("q_start", "q", "tris", "dm_inv", "weights", "limits")),
     "bending": ConstraintKind(
         "project_hinges",
         {"hinges": (lambda g: g.vertices.astype(np.int32), wp.vec4i),
          "coefficients": (lambda g: g.coefficients[:, :, 0], "Vec4"),
          "rest": (lambda g: g.data["rest"], "Real")},
-        ("q", "hinges", "coefficients", "rest", "weights")),
+        ("q_start", "q", "hinges", "coefficients", "rest", "weights")),
     "attachment": ConstraintKind(
         "project_attachments",
         {"vertices": (lambda g: g.vertices[:, 0].astype(np.int32), wp.int32)},
-        ("q", "vertices", "attachment_targets", "weights")),
+        ("q_start", "q", "vertices", "attachment_targets", "weights")),
 }

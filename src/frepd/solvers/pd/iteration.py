@@ -81,8 +81,8 @@ class IterationLaunches:
         """Local step and residual at iterate q: residual (the reduced steps' right-hand side),
         Jacobi increment, energy terms."""
         m, b, sc = self.model, self.buffers, self.surface_contact
-        self.local_step.run(q, control)
-        sc.evaluate(q, q_start, dt)
+        self.local_step.run(q_start, q, control)
+        sc.evaluate(q, dt)
         self.launches.launch("residual", self.kernels.residual.residual, m.particle_count,
                              inputs=[q, b.prediction, q_start, m.mass, m.types.Real(1.0 / (dt * dt)),
                                      m.types.Real(dt), m.pinned, control.pin_targets, b.contacts,
@@ -128,8 +128,8 @@ class IterationLaunches:
             self._objective_into(self.kernels.layout.SCHED_PREDICTION_ENERGY)
             gap = m.types.Real(RESTING_GAP * dt * dt * float(np.linalg.norm(m.gravity)))
             self.launches.launch("held shift", f.held_shift, m.component_count,
-                                 inputs=[m.component_offsets, m.component_vertices, b.prediction, state_in.q,
-                                         b.contacts, cur, m.types.Vec3(*(np.asarray(m.gravity) * dt * dt)), gap],
+                                 inputs=[m.component_offsets, m.component_vertices, b.prediction, b.contacts, cur,
+                                         m.types.Vec3(*(np.asarray(m.gravity) * dt * dt)), gap],
                                  outputs=[b.component_shift, b.component_lift])
             self.launches.launch("shifted start", f.shifted_start, m.particle_count,
                                  inputs=[b.prediction, m.pinned, b.contacts, m.vertex_component, b.component_shift,

@@ -26,8 +26,9 @@ class LocalStep:
         self.constraint_energy = constraint_energy
         self.fuse = fuse
 
-    def run(self, q: wp.array, control: Control) -> None:
-        """Project every constraint at iterate q (N×3, m), the attachments to the targets in ``control``: writes
+    def run(self, q_start: wp.array, q: wp.array, control: Control) -> None:
+        """Project every constraint at the step's start ``q_start`` plus the iterate ``q`` (its move from
+        there; N×3, m), the attachments to the targets in ``control``: writes
         the right-hand-side slots into ``slots`` and each constraint's energy (J) into ``constraint_energy``."""
         m = self.model
         offsets, offset = {}, 0
@@ -40,7 +41,7 @@ class LocalStep:
             if group.kind in partners:
                 continue  # projected by its partner's launch
             kind = CONSTRAINT_KINDS[group.kind]
-            named = {"q": q, "attachment_targets": control.attachment_targets}
+            named = {"q_start": q_start, "q": q, "attachment_targets": control.attachment_targets}
             partner = fused.get(group.kind)
             if partner is None:
                 kernel, names, extra = kind.kernel, kind.inputs, []

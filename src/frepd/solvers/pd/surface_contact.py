@@ -63,6 +63,9 @@ class SurfaceContact:
         s.body_vertex_offsets, s.body_vertices = (self._array(a, wp.int32) for a in host.body_vertices)
         s.body_self, s.body_other = self._array(host.body_self, wp.int32), self._array(host.body_other, wp.int32)
         s.rest = self._array(m.internal_rest_positions - m.origin, t.Vec3)
+        # the kernels measure at start + iterate; ``still`` is the zero move (the start itself)
+        self.start, self.still = wp.clone(s.rest), wp.zeros(m.particle_count, dtype=t.Vec3, device=m.device)
+        s.start = self.start
         s.offset, s.mass, s.diagonal = m.contact_offset, m.mass, m.diagonal
         c = host.settings
         s.thickness, s.margin, s.query = t.Real(c.thickness), t.Real(c.margin), t.Real(host.query_distance)
@@ -71,7 +74,7 @@ class SurfaceContact:
         s.stiffness, s.friction, s.capacity = t.Real(c.stiffness), t.Real(c.friction), int(c.capacity)
         self.boxes = [wp.zeros(count, dtype=wp.vec3f, device=m.device)
                       for count in (len(host.triangles),) * 2 + (len(host.edges),) * 2 + (len(host.vertices),) * 2]
-        self._launch_boxes(s, self._array(m.internal_rest_positions - m.origin, t.Vec3))
+        self._launch_boxes(s, self.still)
         # grouped by body: a query searches only the bodies its primitive may touch
         groups = (s.triangle_body, s.edge_body, s.vertex_body)
         bvhs = [wp.Bvh(self.boxes[2 * k], self.boxes[2 * k + 1], groups=groups[k]) for k in range(3)]
@@ -124,14 +127,15 @@ class SurfaceContact:
             self._steps += 1
 
     # -- the step's launches --------------------------------------------------------------
-    def begin(self, q: wp.array) -> None:
-        """At a step's start from the intersection-free positions q: zero the step's counters,
-        detect and set the bounds."""
+    def begin(self, q_start: wp.array) -> None:
+        """At a step's start from the intersection-free positions q_start (m): zero the step's
+        counters, detect and set the bounds there. The step's iterates are moves from q_start."""
         if not self.active:
             return
+        wp.copy(self.start, q_start)
         self.pairs.hits.zero_()
         self.pairs.detections.zero_()
-        self.detect(q)
+        self.detect(self.still)
 
     def detect(self, q: wp.array) -> None:
         """Detect the pairs at iterate q (boxes, BVH refits) and set the bounds around it."""
@@ -187,22 +191,23 @@ class SurfaceContact:
         wp.capture_if(self.pairs.bound_hit, lambda: self.refresh(q))
         wp.capture_if(self.pairs.stale, lambda: self.detect(q))
 
-    def evaluate(self, q: wp.array, q_start: wp.array, dt: float) -> None:
-        """The contact forces, weights and energies at iterate q of a step from q_start."""
+    def evaluate(self, q: wp.array, dt: float) -> None:
+        """The contact forces, weights and energies at iterate q (moves from the step's start)."""
         if not self.active:
             return
         self.launches.launch("contact forces", self.forces.surface_forces, len(self.host.vertices),
-                             inputs=[q, q_start, self.model.types.Real(1.0 / (dt * dt)), self.surface, self.pairs],
+                             inputs=[q, self.model.types.Real(1.0 / (dt * dt)), self.surface, self.pairs],
                              outputs=[self.force, self.weight, self.energy])
 
     def summarize(self, q: wp.array) -> None:
-        """The step's contact summary at its final positions q (``summary``, read with the stats)."""
+        """The step's contact summary at its final positions q (m; ``summary``, read with the stats)."""
         if not self.active:
             return
         f = self.forces
+        wp.copy(self.start, q)  # the next step's begin sets it again
         per_vertex = [self._vertex_active, self._vertex_clearance, self._vertex_overflows]
         wp.launch(f.vertex_summary, len(self.host.vertices), device=self.model.device,
-                  inputs=[q, self.surface, self.pairs], outputs=per_vertex)
+                  inputs=[self.still, self.surface, self.pairs], outputs=per_vertex)
         wp.launch(f.summarize, 1, device=self.model.device, inputs=[self.surface, self.pairs, *per_vertex],
                   outputs=[self.summary])
 

@@ -133,7 +133,9 @@ def resolve_contact(
     contact_offset: wp.array(dtype=Real),
     contacts: Contacts,
 ):
-    """Contact of vertex i after a global step, identical for every global step.
+    """Contact of vertex i after a global step, identical for every global step. The iterates and
+    the contact's target are moves from the step's start ``q_start``; the colliders are measured at
+    q_start + q.
 
     Vertex i keeps ``contact_offset[i]`` (m) outside every collider: depths and targets are
     measured on the collider grown by it. A free vertex inside is pushed out along the normal n
@@ -160,7 +162,7 @@ def resolve_contact(
             contacts.state[i] = -1
             return
         x = q[i]
-        dist, n = distance_to(colliders, c, x, contact_offset[i])
+        dist, n = distance_to(colliders, c, q_start[i] + x, contact_offset[i])
         x = x - n * dist
         p = q_previous[i]
         q_previous[i] = p + n * wp.dot(x - p, n)
@@ -169,13 +171,13 @@ def resolve_contact(
         q[i] = x
         return
     x = q[i]
-    c, dist, n = deepest(colliders, x, contact_offset[i])
+    c, dist, n = deepest(colliders, q_start[i] + x, contact_offset[i])
     if c < 0:
         return
     depth = -dist
     x = x + n * depth
     if contacts.state[i] == 0:
-        relative = x - q_start[i] - colliders.velocities[c] * dt
+        relative = x - colliders.velocities[c] * dt
         tangential = relative - n * wp.dot(relative, n)
         slide = wp.length(tangential)
         limit = colliders.frictions[c] * depth

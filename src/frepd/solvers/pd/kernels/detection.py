@@ -16,6 +16,7 @@ point_triangle_distance, edge_pair_distance = proximity.point_triangle_distance,
 vertex_triangle_counts, edge_edge_counts = proximity.vertex_triangle_counts, proximity.edge_edge_counts
 vertex_triangle_gap, edge_edge_gap = proximity.vertex_triangle_gap, proximity.edge_edge_gap
 BOX_PAD_FRACTION, BOX_PAD = proximity.BOX_PAD_FRACTION, proximity.BOX_PAD
+at = proximity.at
 
 
 # -- detection ----------------------------------------------------------------------------
@@ -51,24 +52,26 @@ def primitive_boxes(q: wp.array(dtype=Vec3), surface: Surface, triangle_lower: w
                     triangle_upper: wp.array(dtype=wp.vec3f), edge_lower: wp.array(dtype=wp.vec3f),
                     edge_upper: wp.array(dtype=wp.vec3f), point_lower: wp.array(dtype=wp.vec3f),
                     point_upper: wp.array(dtype=wp.vec3f)):
-    """The BVHs' boxes of every triangle, edge and surface vertex at positions q (thread i serves
+    """The BVHs' boxes of every triangle, edge and surface vertex at iterate q (thread i serves
     triangle i, edge i and vertex i where they exist)."""
     i = wp.tid()
     if i < surface.triangle.shape[0]:
         tri = surface.triangle[i]
-        a = q[tri[0]]
-        b = q[tri[1]]
-        c = q[tri[2]]
+        a = at(surface, q, tri[0])
+        b = at(surface, q, tri[1])
+        c = at(surface, q, tri[2])
         lo, hi = query_box(wp.min(a, wp.min(b, c)), wp.max(a, wp.max(b, c)), Real(0.0))
         triangle_lower[i] = lo
         triangle_upper[i] = hi
     if i < surface.edge.shape[0]:
         edge = surface.edge[i]
-        lo, hi = query_box(wp.min(q[edge[0]], q[edge[1]]), wp.max(q[edge[0]], q[edge[1]]), Real(0.0))
+        e0 = at(surface, q, edge[0])
+        e1 = at(surface, q, edge[1])
+        lo, hi = query_box(wp.min(e0, e1), wp.max(e0, e1), Real(0.0))
         edge_lower[i] = lo
         edge_upper[i] = hi
     if i < surface.vertex.shape[0]:
-        x = q[surface.vertex[i]]
+        x = at(surface, q, surface.vertex[i])
         lo, hi = query_box(x, x, Real(0.0))
         point_lower[i] = lo
         point_upper[i] = hi
@@ -79,7 +82,7 @@ def detect_vertex_triangles(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pa
     """For every surface vertex, the triangles within the query distance that it forms a pair with
     (the first ``capacity`` kept) and the smallest slack of all of them."""
     s = wp.tid()
-    x = q[surface.vertex[s]]
+    x = at(surface, q, surface.vertex[s])
     lo, hi = query_box(x, x, surface.query)
     t = int(0)
     count = int(0)
@@ -94,7 +97,8 @@ def detect_vertex_triangles(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pa
         query = wp.bvh_query_aabb(surface.triangle_bvh, lo, hi, root)
         while wp.bvh_query_next(query, t):
             tri = surface.triangle[t]
-            d = point_triangle_distance(x, q[tri[0]], q[tri[1]], q[tri[2]])
+            d = point_triangle_distance(x, at(surface, q, tri[0]), at(surface, q, tri[1]),
+                                        at(surface, q, tri[2]))
             if d >= surface.query or not vertex_triangle_counts(surface, s, t):
                 continue
             gap = vertex_triangle_gap(surface, surface.vertex[s], t)
@@ -120,9 +124,9 @@ def detect_triangle_vertices(q: wp.array(dtype=Vec3), surface: Surface, pairs: P
     again, from the triangle's side (the same test, so the same pairs)."""
     t = wp.tid()
     tri = surface.triangle[t]
-    a = q[tri[0]]
-    b = q[tri[1]]
-    c = q[tri[2]]
+    a = at(surface, q, tri[0])
+    b = at(surface, q, tri[1])
+    c = at(surface, q, tri[2])
     lo, hi = query_box(wp.min(a, wp.min(b, c)), wp.max(a, wp.max(b, c)), surface.query)
     s = int(0)
     count = int(0)
@@ -136,7 +140,7 @@ def detect_triangle_vertices(q: wp.array(dtype=Vec3), surface: Surface, pairs: P
             continue
         query = wp.bvh_query_aabb(surface.point_bvh, lo, hi, root)
         while wp.bvh_query_next(query, s):
-            d = point_triangle_distance(q[surface.vertex[s]], a, b, c)
+            d = point_triangle_distance(at(surface, q, surface.vertex[s]), a, b, c)
             if d >= surface.query or not vertex_triangle_counts(surface, s, t):
                 continue
             gap = vertex_triangle_gap(surface, surface.vertex[s], t)
@@ -162,15 +166,15 @@ def detect_edges(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
     one order)."""
     e = wp.tid()
     edge = surface.edge[e]
-    lo, hi = query_box(wp.min(q[edge[0]], q[edge[1]]), wp.max(q[edge[0]], q[edge[1]]), surface.query)
+    a0 = at(surface, q, edge[0])
+    a1 = at(surface, q, edge[1])
+    lo, hi = query_box(wp.min(a0, a1), wp.max(a0, a1), surface.query)
     f = int(0)
     count = int(0)
     slack = surface.free_slack
     cross = Real(UNBOUNDED)  # pairs with other bodies beyond the query distance: set_body_bounds
     unlisted = surface.free_slack  # the same over the pairs left out of the lists (bounds.refresh_*)
     unlisted_cross = Real(UNBOUNDED)
-    a0 = q[edge[0]]
-    a1 = q[edge[1]]
     middle = (a0 + a1) * Real(0.5)
     half = Real(0.5) * wp.length(a1 - a0)
     for group in range(surface.body_self.shape[0]):
@@ -182,8 +186,8 @@ def detect_edges(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs):
             other = surface.edge[f]
             if f == e or other[0] == edge[0] or other[0] == edge[1] or other[1] == edge[0] or other[1] == edge[1]:
                 continue  # (adjacent edges never pair: edge_edge_counts)
-            b0 = q[other[0]]
-            b1 = q[other[1]]
+            b0 = at(surface, q, other[0])
+            b1 = at(surface, q, other[1])
             # a lower bound of the distance from the midpoints rejects most candidates cheaply
             if wp.length((b0 + b1) * Real(0.5) - middle) - half - Real(0.5) * wp.length(b1 - b0) >= surface.query:
                 continue

@@ -22,7 +22,7 @@ def finish_step(
     q_out: wp.array(dtype=Vec3),
     v_out: wp.array(dtype=Vec3),
 ):
-    """q_{t+1} and v_{t+1} = (q_{t+1} - q_t)/h, damped by exp(-damping·h).
+    """q_{t+1} = q_t + δ and v_{t+1} = δ/h, damped by exp(-damping·h), from the step's move δ.
 
     q_{t+1} is the last iterate, or the best one of the step when the objective ended non-finite,
     above the best one's by more than the slack (of max(|ε_best|, energy scale)), or while the
@@ -38,10 +38,11 @@ def finish_step(
     restarting = sched[layout.SCHED_RESTART_PENDING] != Real(0.0) or sched[layout.SCHED_GAVE_UP] != Real(0.0)
     fall_back = not wp.isfinite(e) or above or restarting
     have_best = sched[layout.SCHED_BEST_ITERATION] >= Real(0.0)
-    x = q_end[i]
+    move = q_end[i]
     if fall_back and have_best:
-        x = best[i]
-    v = (x - q_start[i]) * (inv_dt * damping)
+        move = best[i]
+    x = q_start[i] + move
+    v = move * (inv_dt * damping)
     if not (wp.isfinite(x) and wp.isfinite(v)):
         x = q_start[i]
         v = Vec3()

@@ -12,12 +12,12 @@ layout = load("layout", precision_of(__name__))
 
 
 @wp.func
-def resting(q_first: Vec3, s: Vec3, q_start: Vec3, n: Vec3, fall: Vec3, resting_gap: Real):
-    """Whether a vertex held by the prediction's contact step rests on its collider: its target is
-    less than ``resting_gap`` (m) from its start along the normal, and so is its normal motion over
-    the step apart from the fall h²g (s - q_start - h²g = h v): not an arrival from above."""
-    return (wp.abs(wp.dot(q_first - q_start, n)) <= resting_gap
-            and wp.abs(wp.dot(s - q_start - fall, n)) <= resting_gap)
+def resting(q_first: Vec3, s: Vec3, n: Vec3, fall: Vec3, resting_gap: Real):
+    """Whether a vertex held by the prediction's contact step rests on its collider: its target
+    (q_first, a move from the step's start) is less than ``resting_gap`` (m) from its start along
+    the normal, and so is its normal motion over the step apart from the fall h²g (s - h²g = h v,
+    s the predicted move): not an arrival from above."""
+    return wp.abs(wp.dot(q_first, n)) <= resting_gap and wp.abs(wp.dot(s - fall, n)) <= resting_gap
 
 
 @wp.func
@@ -40,7 +40,6 @@ def held_shift(
     component_offsets: wp.array(dtype=wp.int32),
     component_vertices: wp.array(dtype=wp.int32),
     s: wp.array(dtype=Vec3),
-    q_start: wp.array(dtype=Vec3),
     contacts: layout.Contacts,
     q_first: wp.array(dtype=Vec3),
     fall: Vec3,
@@ -61,7 +60,7 @@ def held_shift(
         if contacts.state[i] > 0:
             n = contacts.normal[i]
             correction = q_first[i] - s[i]
-            if resting(q_first[i], s[i], q_start[i], n, fall, resting_gap):
+            if resting(q_first[i], s[i], n, fall, resting_gap):
                 if longer(correction, rest):
                     rest = correction
             else:

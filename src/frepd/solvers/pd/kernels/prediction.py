@@ -36,17 +36,18 @@ def predict(
     q_previous: wp.array(dtype=Vec3),
     contact_state: wp.array(dtype=wp.int32),
 ):
-    """Inertial prediction s = q + h v + h² g, also the first iterate and its predecessor (pins at
-    their targets); no vertex touches a collider yet. The contact step then resolves it, and the
+    """Inertial prediction s = q + h v + h² g, kept as its move from the step's start q (h v + h² g:
+    the step solves for the move, docs/design.md, "Precision"), also the first iterate and its
+    predecessor (pins at their targets); no vertex touches a collider yet. The contact step then resolves it, and the
     solver may replace it by ``shifted_start``. (Starting free vertices at q + h v instead suits
     an object at rest but not one sliding, whose friction then converges far more slowly in the
     Jacobi-type steps. Seeding the first iterate with the previous step's correction would make a
     step depend on the solver's history: a resumed run would no longer repeat an uninterrupted
     one bitwise.)"""
     i = wp.tid()
-    p = q[i] + v[i] * dt + gravity * (dt * dt)
+    p = v[i] * dt + gravity * (dt * dt)
     if pinned[i] != 0:
-        p = pin_targets[i]
+        p = pin_targets[i] - q[i]
     s[i] = p
     q_first[i] = p
     q_previous[i] = p

@@ -38,6 +38,7 @@ class Surface:
     body_vertex_offsets: wp.array(dtype=wp.int32)  # body -> its surface vertices (CSR)
     body_vertices: wp.array(dtype=wp.int32)
     body_self: wp.array(dtype=wp.int32)  # 1: the body's self-contact is on
+    start: wp.array(dtype=Vec3)  # every particle at the step's start (m); iterates are moves from there
     body_other: wp.array(dtype=wp.int32)  # 1: the body touches other bodies
     rest: wp.array(dtype=Vec3)  # rest positions of the particles (m)
     offset: wp.array(dtype=Real)  # contact offsets of the particles (m)
@@ -96,6 +97,12 @@ class Pairs:
 
 
 # -- distances ----------------------------------------------------------------------------
+@wp.func
+def at(surface: Surface, q: wp.array(dtype=Vec3), p: int) -> Vec3:
+    """Particle p's position (m): the step's start plus its move in iterate q."""
+    return surface.start[p] + q[p]
+
+
 @wp.func
 def triangle_closest(p: Vec3, a: Vec3, b: Vec3, c: Vec3):
     """Barycentric weights (of a, b, c) of the point of triangle abc closest to p (Ericson,
@@ -284,4 +291,4 @@ def edge_pair_distance(surface: Surface, q: wp.array(dtype=Vec3), e: int, f: int
     hi = wp.max(e, f)
     a = surface.edge[lo]
     b = surface.edge[hi]
-    return segment_distance(q[a[0]], q[a[1]], q[b[0]], q[b[1]])
+    return segment_distance(at(surface, q, a[0]), at(surface, q, a[1]), at(surface, q, b[0]), at(surface, q, b[1]))

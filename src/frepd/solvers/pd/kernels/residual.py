@@ -14,19 +14,19 @@ layout = load("layout", precision_of(__name__))
 
 
 @wp.func
-def friction_point(x: Vec3, r: Vec3, n: Vec3, k: Real, mu: Real, x_start: Vec3, collider_velocity: Vec3, dt: Real):
+def friction_point(x: Vec3, r: Vec3, n: Vec3, k: Real, mu: Real, collider_velocity: Vec3, dt: Real):
     """Where a vertex held on a collider at x (normal n) goes next: the Jacobi point of its
     tangential residual, y = x + r_t / k (k = m/h² + K_ii), projected onto the friction disc.
     With D the tangential displacement of y relative to the collider over the step and λ = -r·n
     the normal force, it sticks (D removed) when k|D| <= μλ and keeps D (1 - μλ / (k|D|))
-    otherwise (kinetic friction). Its fixed points are Coulomb's: r_t = -friction force,
+    otherwise (kinetic friction); x and y are moves from the step's start. Its fixed points are Coulomb's: r_t = -friction force,
     |r_t| <= μλ, equal when sliding. A vertex the collider no longer pushes (λ <= 0) stays at x
     (the contact step releases it)."""
     normal_force = -wp.dot(r, n)
     if normal_force <= Real(0.0):
         return x
     y = x + (r + n * normal_force) / k
-    relative = y - x_start - collider_velocity * dt
+    relative = y - collider_velocity * dt
     slip = relative - n * wp.dot(relative, n)
     length = wp.length(slip)
     hold = mu * normal_force / k
@@ -59,7 +59,9 @@ def residual(
     vertex_energy: wp.array(dtype=Real),
     residual_sq: wp.array(dtype=Real),
 ):
-    """r = b - A q for vertex i (r = -∇ε, N: the inertia term plus the gathered forces), the
+    """r = b - A q for vertex i (r = -∇ε, N: the inertia term plus the gathered forces; q, s and the
+    contact targets are moves from the step's start q_start, so q - s is a difference of small
+    moves, docs/design.md, "Precision"), the
     Jacobi increment δ̂ = D⁻¹ r (the move to the Jacobi point q + δ̂, kept as a move: formed from
     r it is exact to its own rounding, where q̂ - q of two stored positions is not), and the
     right-hand side of the direct and CG steps in correction form: A_ff δ_f = r_f, with
@@ -79,7 +81,7 @@ def residual(
     (``surface_*``: surface_forces.surface_forces; zeros without it)."""
     i = wp.tid()
     if pinned[i] != 0:
-        correction[i] = pin_targets[i] - q[i]
+        correction[i] = (pin_targets[i] - q_start[i]) - q[i]
         increment[i] = correction[i]
         vertex_energy[i] = Real(0.0)
         residual_sq[i] = Real(0.0)
@@ -96,7 +98,7 @@ def residual(
     rr = wp.dot(r, r)
     if contacts.state[i] > 0:
         n = contacts.normal[i]
-        target = friction_point(contacts.target[i], r, n, k, contacts.friction[i], q_start[i],
+        target = friction_point(contacts.target[i], r, n, k, contacts.friction[i],
                                 collider_velocities[contacts.state[i] - 1], dt)
         correction[i] = target - qi
         increment[i] = correction[i]

@@ -90,46 +90,43 @@ def pair_force(diff: Vec3, fallback: Vec3, gap: Real, relative_motion: Vec3, k: 
 
 
 @wp.func
-def vertex_triangle_force(surface: Surface, q: wp.array(dtype=Vec3), q_start: wp.array(dtype=Vec3),
-                          inv_dt2: Real, s: int, t: int):
+def vertex_triangle_force(surface: Surface, q: wp.array(dtype=Vec3), inv_dt2: Real, s: int, t: int):
     """(force on the vertex (N), barycentric weights of the triangle's point, weight k (N/m),
     energy (J), active) of the pair of surface vertex s and triangle t."""
     p = surface.vertex[s]
     tri = surface.triangle[t]
-    a = q[tri[0]]
-    b = q[tri[1]]
-    c = q[tri[2]]
-    x = q[p]
+    a = proximity.at(surface, q, tri[0])
+    b = proximity.at(surface, q, tri[1])
+    c = proximity.at(surface, q, tri[2])
+    x = proximity.at(surface, q, p)
     w = proximity.triangle_closest(x, a, b, c)
     closest = a * w[0] + b * w[1] + c * w[2]
-    moved = (q_start[tri[0]] - a) * w[0] + (q_start[tri[1]] - b) * w[1] + (q_start[tri[2]] - c) * w[2]
+    slip = q[p] - (q[tri[0]] * w[0] + q[tri[1]] * w[1] + q[tri[2]] * w[2])  # relative motion over the step
     corners = (vertex_diagonal(surface, inv_dt2, tri[0]) + vertex_diagonal(surface, inv_dt2, tri[1])
                + vertex_diagonal(surface, inv_dt2, tri[2])) / Real(3.0)
     k = pair_weight(surface, inv_dt2, vertex_diagonal(surface, inv_dt2, p), corners)
     gap = proximity.vertex_triangle_gap(surface, p, t)
-    force, weight, energy, active = pair_force(x - closest, wp.cross(b - a, c - a), gap, (x - q_start[p]) + moved,
-                                               k, surface)
+    force, weight, energy, active = pair_force(x - closest, wp.cross(b - a, c - a), gap, slip, k, surface)
     return force, w, weight, energy, active
 
 
 @wp.func
-def edge_edge_force(surface: Surface, q: wp.array(dtype=Vec3), q_start: wp.array(dtype=Vec3), inv_dt2: Real,
-                    e: int, f: int):
+def edge_edge_force(surface: Surface, q: wp.array(dtype=Vec3), inv_dt2: Real, e: int, f: int):
     """(force on edge min(e, f) (N), its parameter, the other's parameter, weight k (N/m), energy
     (J), active) of the pair of edges e and f, computed in the order (min, max)."""
     lo = wp.min(e, f)
     hi = wp.max(e, f)
     a = surface.edge[lo]
     b = surface.edge[hi]
-    a0 = q[a[0]]
-    a1 = q[a[1]]
-    b0 = q[b[0]]
-    b1 = q[b[1]]
+    a0 = proximity.at(surface, q, a[0])
+    a1 = proximity.at(surface, q, a[1])
+    b0 = proximity.at(surface, q, b[0])
+    b1 = proximity.at(surface, q, b[1])
     u, v = proximity.segments_closest(a0, a1, b0, b1)
     pa = a0 + (a1 - a0) * u
     pb = b0 + (b1 - b0) * v
-    motion_a = (a0 - q_start[a[0]]) * (Real(1.0) - u) + (a1 - q_start[a[1]]) * u
-    motion_b = (b0 - q_start[b[0]]) * (Real(1.0) - v) + (b1 - q_start[b[1]]) * v
+    motion_a = q[a[0]] * (Real(1.0) - u) + q[a[1]] * u
+    motion_b = q[b[0]] * (Real(1.0) - v) + q[b[1]] * v
     side_a = Real(0.5) * (vertex_diagonal(surface, inv_dt2, a[0]) + vertex_diagonal(surface, inv_dt2, a[1]))
     side_b = Real(0.5) * (vertex_diagonal(surface, inv_dt2, b[0]) + vertex_diagonal(surface, inv_dt2, b[1]))
     k = pair_weight(surface, inv_dt2, side_a, side_b)
@@ -150,7 +147,7 @@ def corner_weight(tri: wp.vec3i, p: int, w: Vec3):
 
 
 @wp.kernel
-def surface_forces(q: wp.array(dtype=Vec3), q_start: wp.array(dtype=Vec3), inv_dt2: Real, surface: Surface,
+def surface_forces(q: wp.array(dtype=Vec3), inv_dt2: Real, surface: Surface,
                    pairs: Pairs, force: wp.array(dtype=Vec3), weight: wp.array(dtype=Real),
                    energy: wp.array(dtype=Real)):
     """Contact force (N), Jacobi weight (N/m) and energy share (J) of every surface particle at
@@ -162,7 +159,7 @@ def surface_forces(q: wp.array(dtype=Vec3), q_start: wp.array(dtype=Vec3), inv_d
     work = Real(0.0)
     cap = surface.capacity
     for j in range(wp.min(pairs.vertex_count[s], cap)):
-        f, w, k, e, active = vertex_triangle_force(surface, q, q_start, inv_dt2, s, pairs.vertex_triangles[s, j])
+        f, w, k, e, active = vertex_triangle_force(surface, q, inv_dt2, s, pairs.vertex_triangles[s, j])
         if active:
             total = total + f
             diagonal = diagonal + Real(2.0) * k
@@ -170,7 +167,7 @@ def surface_forces(q: wp.array(dtype=Vec3), q_start: wp.array(dtype=Vec3), inv_d
     for r in range(surface.vertex_triangle_offsets[s], surface.vertex_triangle_offsets[s + 1]):
         t = surface.vertex_triangles[r]
         for j in range(wp.min(pairs.triangle_count[t], cap)):
-            f, w, k, e, active = vertex_triangle_force(surface, q, q_start, inv_dt2, pairs.triangle_vertices[t, j], t)
+            f, w, k, e, active = vertex_triangle_force(surface, q, inv_dt2, pairs.triangle_vertices[t, j], t)
             if active:
                 c = corner_weight(surface.triangle[t], p, w)
                 total = total - f * c
@@ -180,7 +177,7 @@ def surface_forces(q: wp.array(dtype=Vec3), q_start: wp.array(dtype=Vec3), inv_d
         ends = surface.edge[edge]
         for j in range(wp.min(pairs.edge_count[edge], cap)):
             other = pairs.edge_edges[edge, j]
-            f, u, v, k, e, active = edge_edge_force(surface, q, q_start, inv_dt2, edge, other)
+            f, u, v, k, e, active = edge_edge_force(surface, q, inv_dt2, edge, other)
             if active:
                 share = u
                 if edge > other:  # this edge is the pair's second side
@@ -223,7 +220,8 @@ def vertex_summary(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs, acti
     for j in range(wp.min(pairs.vertex_count[s], cap)):
         t = pairs.vertex_triangles[s, j]
         tri = surface.triangle[t]
-        d = proximity.point_triangle_distance(q[p], q[tri[0]], q[tri[1]], q[tri[2]])
+        d = proximity.point_triangle_distance(proximity.at(surface, q, p), proximity.at(surface, q, tri[0]),
+                                              proximity.at(surface, q, tri[1]), proximity.at(surface, q, tri[2]))
         gap = proximity.vertex_triangle_gap(surface, p, t)
         nearest = wp.min(nearest, d - gap + surface.thickness)
         if d < gap + surface.margin:
