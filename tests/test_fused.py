@@ -61,8 +61,8 @@ def _fused(model, q, c):
     slots = wp.zeros(model.slot_count, dtype=model.types.Vec3)
     energy = wp.zeros(model.constraint_count, dtype=model.types.Real)
     wp.launch(c.project_strain_volume, strain.count, device=model.device,
-              inputs=[q, wp.zeros_like(q), s["tets"], s["dm_inv"], s["weights"], s["limits"], index, v["weights"], v["limits"],
-                      0, model.slot_offsets["strain"], strain.count, model.slot_offsets["volume"]],
+              inputs=[q, wp.zeros_like(q), s["tets"], s["dm_inv"], s["weights"], s["limits"], index, v["weights"],
+                      v["limits"], 0, model.slot_offsets["strain"], strain.count, model.slot_offsets["volume"]],
               outputs=[slots, energy])
     return slots.numpy(), energy.numpy()
 

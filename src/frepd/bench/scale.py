@@ -137,9 +137,10 @@ def bytes_per_iteration(model, fused: bool = False, check_every: int = 1) -> int
         shared = fused and g.kind == "volume" and len(tet_groups) == 2
         per = per - (16 + 9 * s) if shared else per
         nv = g.vertices.shape[1]
-        # weights, limits (tets, triangles), slot writes, energy write, plus q read per launch
+        # weights, limits (tets, triangles), slot writes, energy write, plus the step's start and
+        # the iterate (the move from it) read per launch
         per += s + (2 * s if g.kind in ("strain", "volume", "membrane") else 0) + nv * vec3 + s
-        total += g.count * per + (0 if shared else n * vec3)
+        total += g.count * per + (0 if shared else 2 * n * vec3)
     slots = model.slot_count
     # residual: q, s, mass, pinned, contact state, incidence offsets + the slots' forces, diagonal;
     # writes Jacobi increment, vertex energy, squared residual (no CSR: the slots hold forces)
@@ -174,8 +175,8 @@ class LocalKernels:
         for k, g in enumerate((self.strain, self.volume)):
             d = m.device_groups[g.kind]
             wp.launch(c.project_tets, g.count, device=m.device, outputs=[self.slots, self.energy],
-                      inputs=[self.q, self.moves, d["tets"], d["dm_inv"], d["weights"], d["limits"], (c.STRAIN, c.VOLUME)[k],
-                              k * self.strain.count, m.slot_offsets[g.kind]])
+                      inputs=[self.q, self.moves, d["tets"], d["dm_inv"], d["weights"], d["limits"],
+                              (c.STRAIN, c.VOLUME)[k], k * self.strain.count, m.slot_offsets[g.kind]])
 
     def fused(self) -> None:
         """Launch the strain and volume projections as one project_strain_volume kernel (into ``slots`` and
@@ -184,8 +185,9 @@ class LocalKernels:
 
         m, s, v = self.model, self.model.device_groups["strain"], self.model.device_groups["volume"]
         wp.launch(self.c.project_strain_volume, self.strain.count, device=m.device, outputs=[self.slots, self.energy],
-                  inputs=[self.q, self.moves, s["tets"], s["dm_inv"], s["weights"], s["limits"], self.index, v["weights"],
-                          v["limits"], 0, m.slot_offsets["strain"], self.strain.count, m.slot_offsets["volume"]])
+                  inputs=[self.q, self.moves, s["tets"], s["dm_inv"], s["weights"], s["limits"], self.index,
+                          v["weights"], v["limits"], 0, m.slot_offsets["strain"], self.strain.count,
+                          m.slot_offsets["volume"]])
 
 
 def timed(action, device) -> tuple[float, float]:

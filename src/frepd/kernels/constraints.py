@@ -92,13 +92,34 @@ def well_conditioned(volume: Wide, trace: Wide) -> wp.bool:
 
 
 @wp.func
+def trace_upper_bound(cd: WVec3, co: WVec3) -> Wide:
+    """An upper bound of tr U = Σ sqrt(1 + e_k) (e_k the eigenvalues of E = C - I, C = (cd, co)):
+    Σ of 1 + e/2 - e²/8 + e³/16, which is >= sqrt(1 + e) for every e > -1 (the next Taylor term's
+    remainder is negative) and off by O(e⁴), where sqrt(3 tr C) is off by O(e²): Newton's method,
+    monotone from the right of the root, then needs one step near a rotation instead of two or three."""
+    ed = cd - WVec3(Wide(1.0), Wide(1.0), Wide(1.0))
+    a = ed[0] + ed[1] + ed[2]  # tr E
+    norm = polar.symmetric_squared_norm(ed, co)  # tr E² = ‖E‖²
+    ad, ao, det = polar.symmetric_adjugate(ed, co)
+    cubic = a * a * a - Wide(1.5) * a * (a * a - norm) + Wide(3.0) * det  # tr E³ = a³ - 3 a II(E) + 3 det E
+    return Wide(3.0) + Wide(0.5) * a - Wide(0.125) * norm + Wide(0.0625) * cubic
+
+
+@wp.func
+def trace_quartic(x: Wide, trace: Wide, volume: Wide, constant: Wide) -> Wide:
+    """f(x) = x⁴ - 2 I x² - 8 i3 x + (I² - 4 II), whose largest root is tr U (rotation_and_invariants)."""
+    x2 = x * x
+    return (x2 - Wide(2.0) * trace) * x2 - Wide(8.0) * volume * x + constant
+
+
+@wp.func
 def rotation_and_invariants(G: WMat33):
     """polar.polar_rotation(G) without the trigonometric eigenvalues of C = GᵀG, and the det G
     and tr C = ‖G‖² it computes on the way (the volume projection needs them too).
 
     The invariants of U = sqrt(C) follow from those of C: i3 = det G, i1 = tr U is the largest
     root of f(x) = x⁴ - 2 I x² - 8 i3 x + (I² - 4 II) (I, II the invariants of C), found by
-    Newton's method from sqrt(3 I) ≥ i1 ≥ sqrt(I), where f is convex (monotone,
+    Newton's method within sqrt(3 I) ≥ i1 ≥ sqrt(I), where f is convex (monotone,
     quadratic convergence; it stops once the next error, f''/(2 f') times the step squared, is
     below the tolerance), and i2 = (i1² - I)/2; then R = G U⁻¹ with U⁻¹ = (i1 C + i3)⁻¹ (C + i2)
     by Cayley–Hamilton, both factors symmetric and commuting (six entries each). The eigenvalue
@@ -114,10 +135,10 @@ def rotation_and_invariants(G: WMat33):
     if not well_conditioned(volume, trace):
         return polar.polar_rotation(G), volume, trace
     constant = Wide(2.0) * polar.symmetric_squared_norm(cd, co) - trace * trace  # I² - 4 II, no cancellation
-    x = wp.sqrt(Wide(3.0) * trace)
+    x = wp.min(trace_upper_bound(cd, co), wp.sqrt(Wide(3.0) * trace))
     for _ in range(TRACE_NEWTON_STEPS):
         x2 = x * x
-        f = (x2 - Wide(2.0) * trace) * x2 - Wide(8.0) * volume * x + constant
+        f = trace_quartic(x, trace, volume, constant)
         df = Wide(4.0) * ((x2 - trace) * x - Wide(2.0) * volume)
         step = f / df
         x = x - step

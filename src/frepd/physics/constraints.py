@@ -58,7 +58,8 @@ class ConstraintKind:
     of a precision alias such as "Mat33"); ``weights`` is always uploaded. ``inputs`` lists the
     projection kernel's inputs in order: "q_start" (the step's start), "q" (the iterate: the move
     from it), "attachment_targets" (from the Control), a name of ``arrays`` or "weights", or the
-    name of a constant of the constraints kernel module (``STRAIN``). The kernel's outputs are always (slots, energy, offsets).
+    name of a constant of the constraints kernel module (``STRAIN``). The kernel's outputs are
+    always (slots, energy, offsets).
 
     ``fused_with``: a kind whose constraints sit on the same elements and that ``fused_kernel``
     projects in the same launch (one G and one decomposition per element), when the model has

@@ -172,12 +172,9 @@ def refresh_vertex_slacks(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pair
     lost = pairs.moved[s] + pairs.moved_max[0]
     slack = pairs.vertex_unlisted[s] - lost
     cross = pairs.vertex_unlisted_cross[s] - lost
-    x = proximity.at(surface, q, surface.vertex[s])
     for j in range(wp.min(pairs.vertex_count[s], surface.capacity)):
         t = pairs.vertex_triangles[s, j]
-        tri = surface.triangle[t]
-        pair = proximity.pair_slack(proximity.point_triangle_distance(x, proximity.at(surface, q, tri[0]), proximity.at(surface, q, tri[1]),
-                                                                    proximity.at(surface, q, tri[2])),
+        pair = proximity.pair_slack(proximity.vertex_triangle_distance(surface, q, surface.vertex[s], t),
                                     proximity.vertex_triangle_gap(surface, surface.vertex[s], t))
         slack = wp.min(slack, pair)
         if surface.vertex_body[s] != surface.triangle_body[t]:
@@ -199,8 +196,7 @@ def refresh_triangle_slacks(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pa
     for j in range(wp.min(pairs.triangle_count[t], surface.capacity)):
         s = pairs.triangle_vertices[t, j]
         pair = proximity.pair_slack(
-            proximity.point_triangle_distance(proximity.at(surface, q, surface.vertex[s]), proximity.at(surface, q, tri[0]),
-                                              proximity.at(surface, q, tri[1]), proximity.at(surface, q, tri[2])),
+            proximity.vertex_triangle_distance(surface, q, surface.vertex[s], t),
             proximity.vertex_triangle_gap(surface, surface.vertex[s], t))
         slack = wp.min(slack, pair)
         if surface.vertex_body[s] != surface.triangle_body[t]:

@@ -284,6 +284,14 @@ def edge_edge_counts(surface: Surface, e: int, f: int):
 
 
 @wp.func
+def vertex_triangle_distance(surface: Surface, q: wp.array(dtype=Vec3), p: int, t: int):
+    """Distance (m) between particle p and triangle t of the surface at iterate q."""
+    tri = surface.triangle[t]
+    return point_triangle_distance(at(surface, q, p), at(surface, q, tri[0]), at(surface, q, tri[1]),
+                                   at(surface, q, tri[2]))
+
+
+@wp.func
 def edge_pair_distance(surface: Surface, q: wp.array(dtype=Vec3), e: int, f: int):
     """Distance (m) between edges e and f, computed in one order whichever side asks (bitwise
     the same for both)."""

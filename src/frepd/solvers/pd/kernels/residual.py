@@ -19,9 +19,9 @@ def friction_point(x: Vec3, r: Vec3, n: Vec3, k: Real, mu: Real, collider_veloci
     tangential residual, y = x + r_t / k (k = m/h² + K_ii), projected onto the friction disc.
     With D the tangential displacement of y relative to the collider over the step and λ = -r·n
     the normal force, it sticks (D removed) when k|D| <= μλ and keeps D (1 - μλ / (k|D|))
-    otherwise (kinetic friction); x and y are moves from the step's start. Its fixed points are Coulomb's: r_t = -friction force,
-    |r_t| <= μλ, equal when sliding. A vertex the collider no longer pushes (λ <= 0) stays at x
-    (the contact step releases it)."""
+    otherwise (kinetic friction); x and y are moves from the step's start. Its fixed points are
+    Coulomb's: r_t = -friction force, |r_t| <= μλ, equal when sliding. A vertex the collider no
+    longer pushes (λ <= 0) stays at x (the contact step releases it)."""
     normal_force = -wp.dot(r, n)
     if normal_force <= Real(0.0):
         return x

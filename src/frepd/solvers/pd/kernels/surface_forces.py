@@ -219,9 +219,7 @@ def vertex_summary(q: wp.array(dtype=Vec3), surface: Surface, pairs: Pairs, acti
         lists += 1
     for j in range(wp.min(pairs.vertex_count[s], cap)):
         t = pairs.vertex_triangles[s, j]
-        tri = surface.triangle[t]
-        d = proximity.point_triangle_distance(proximity.at(surface, q, p), proximity.at(surface, q, tri[0]),
-                                              proximity.at(surface, q, tri[1]), proximity.at(surface, q, tri[2]))
+        d = proximity.vertex_triangle_distance(surface, q, p, t)
         gap = proximity.vertex_triangle_gap(surface, p, t)
         nearest = wp.min(nearest, d - gap + surface.thickness)
         if d < gap + surface.margin:
