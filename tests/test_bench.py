@@ -55,8 +55,9 @@ def test_bytes_per_iteration_counts_the_layout():
     builder.add_solid(X, T, Material(stiffness=1e5))
     model = builder.finalize(precision="float32")
     n, m = model.particle_count, len(T)
-    # per tet: tets 16 + Dm⁻¹ 36 + weight 4 + limits 8 + 4 slots 48 + energy 4; q read once
-    local = m * 116 + n * 12
+    # per tet: tets 16 + Dm⁻¹ 36 + weight 4 + limits 8 + 4 slots 48 + energy 4; the step's start
+    # and the iterate (the move from it) read once
+    local = m * 116 + n * 24
     # per vertex: q, s 24 + mass 4 + pinned, contact state, incidence offset 12 + diagonal 4 +
     # Jacobi increment 12 + energy, residual 8; per slot: index 4 + force 12
     residual = n * (24 + 4 + 12 + 4 + 12 + 8) + 4 * m * 16

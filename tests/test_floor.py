@@ -32,19 +32,24 @@ def settle(model, steps: int = 6, **settings) -> list:
     return stats
 
 
+# below the float32 floor of this block (its gradient stays at 2.3e-7 of its scale, measured: the
+# rounding of the stored per-element forces, docs/design.md, "Precision"), within float64's reach
+TOLERANCE = 1e-8
+
+
 def test_float32_stops_at_its_floor_and_says_so():
-    stats = settle(resting_block("float32"), tolerance=1e-6, max_iterations=LIMIT)
+    stats = settle(resting_block("float32"), tolerance=TOLERANCE, max_iterations=LIMIT)
     last = stats[-1]
     assert not last.converged and not last.failed
     assert last.reason is not None and "rounding floor of float32" in last.reason
     # the ratio the reason names is above the tolerance: the floor is real, not a mislabel
     stayed = float(last.reason.split("stayed at ")[1].split(" ")[0])
-    assert stayed > 1e-6
+    assert stayed > TOLERANCE
 
 
 def test_float64_reaches_the_same_tolerance():
     # the same case in float64 converges: the float32 floor above is rounding, not the iteration
-    stats = settle(resting_block("float64"), tolerance=1e-6, max_iterations=LIMIT)
+    stats = settle(resting_block("float64"), tolerance=TOLERANCE, max_iterations=LIMIT)
     assert all(s.converged and s.reason is None for s in stats[1:])
 
 

@@ -3,10 +3,10 @@ healthy runs.
 
 Late: spot (E = 1e5, ν = 0.3, standard-test step) with ρ = 0.99978, a little above what a long budget
 tolerates (the automatic ρ for 1536 iterations is 0.99907), converges to its best check at
-iteration 320 (float64) or 472 (float32) and then climbs by orders of magnitude, long before its
-objective reaches the lost-progress threshold. (Where it turns is a matter of rounding: before the
-combine added one small move to q, float32 turned at 320 too.) Healthy: the automatic ρ on spot and a box, a
-paper shell at 1024 iterations per step, a block resting on the ground with friction."""
+iteration 320 (float64) and then climbs by orders of magnitude, long before its objective reaches
+the lost-progress threshold; in float32 the climb sets in later and is a matter of rounding.
+Healthy: the automatic ρ on spot and a box, a paper shell at 1024 iterations per step, a block
+resting on the ground with friction."""
 
 import numpy as np
 import pytest
@@ -21,6 +21,7 @@ pytestmark = pytest.mark.slow  # long steps: hundreds to thousands of iterations
 
 LATE_RHO = 0.99978
 LATE_ITERATIONS = 768
+PAST_ITERATIONS = 384  # past the best (320 in float64), before the objective passes the start's
 
 
 def solid(rest, tets, material, precision):
@@ -81,15 +82,16 @@ def test_guard_catches_a_late_divergence(spot_tets, spot_reference, precision, c
 
 
 def test_a_step_that_ran_past_its_best_ends_on_it(spot_tets, spot_reference):
-    """Guard off, float32: the last iterate's objective is above the best (by far more than the
-    slack) yet below the start; the step returns the best iterate, the very state a step of as
-    many iterations as the best one had returns. (In float64 this case climbs past its start.)"""
+    """Guard off, float64, 384 iterations: the last iterate's objective is above the best (by far
+    more than the slack) yet below the start; the step returns the best iterate, the very state a
+    step of as many iterations as the best one had returns. (By 512 iterations it climbs past its
+    start; float32 turns later, its rounding setting where, and stays near its best to 2048.)"""
     deformed, _ = spot_reference
-    model = spot_model(spot_tets, "float32")
-    stats, out = run(model, deformed, iterations=LATE_ITERATIONS, rho=LATE_RHO, guard=False)
+    model = spot_model(spot_tets, "float64")
+    stats, out = run(model, deformed, iterations=PAST_ITERATIONS, rho=LATE_RHO, guard=False)
     e = np.asarray(stats.energy)
     best = 8 * int(np.argmin(e))
-    assert e.min() * 1.01 < e[-1] < e[0]  # measured: 136.3 J best, 366 J last, 1887 J start
+    assert e.min() * 1.01 < e[-1] < e[0]  # measured: 136.4 J best (iteration 320), 144.6 J last, 1887 J start
     assert "above the best" in stats.reason and not stats.converged and not stats.failed
     assert stats.objective == e.min()
     _, out_best = run(model, deformed, iterations=best, rho=LATE_RHO, guard=False)

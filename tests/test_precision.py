@@ -34,9 +34,11 @@ def run_steps(model, solver, steps: int):
     return a, stats
 
 
-# iterations per step once at rest (the last 15 of 45 steps), tolerance 1e-3 of the weight. In
-# float32 the block does not meet 1e-3 at rest (docs/design.md, "Precision"): not pinned here.
-AT_REST = [("float64", method, 8) for method in ("jacobi", "chebyshev", "direct", "direct+chebyshev", "cg")]
+# iterations per step once at rest (the last 15 of 45 steps), tolerance 1e-3 of the weight: at most
+# 8 in float64 and, with the step solving for its move in a float64 local step, in float32 too
+# (docs/design.md, "Precision"; the float32 limit asked of it is 16, where it once spent all 256)
+METHODS = ("jacobi", "chebyshev", "direct", "direct+chebyshev", "cg")
+AT_REST = [(precision, method, 8) for precision in ("float32", "float64") for method in METHODS]
 
 
 @pytest.mark.parametrize("precision, method, limit", AT_REST)

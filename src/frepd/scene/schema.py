@@ -80,7 +80,7 @@ class Solver(Section):
 
     method: Literal[METHODS] = Field("chebyshev", description="Global step.")
     iterations: int | None = Field(None, gt=0, description="Local/global iterations per step (none of iterations, "
-                                   "tolerance, max_iterations: up to 256, stopping at the tolerance 1e-2).")
+                                   "tolerance, max_iterations: up to 256, stopping at the tolerance 1e-3).")
     rho: Literal["auto"] | Annotated[float, Field(ge=0, lt=1)] = Field(
         "auto", description="Chebyshev spectral radius estimate ρ in [0, 1), or auto (tuned once per run).")
     gamma: Literal["auto"] | Annotated[float, Field(gt=0, lt=2)] = Field(

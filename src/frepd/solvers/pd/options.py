@@ -14,10 +14,11 @@ from frepd.solvers.pd.steps import GLOBAL_STEPS, GlobalStep
 METHODS = tuple(GLOBAL_STEPS)
 MIN_TUNE_ITERATIONS = 200  # probe runs of the automatic ρ take at least this many iterations
 # With no iteration count, tolerance or limit given, a step iterates to this tolerance, at most
-# this many iterations (docs/benchmarks.md, "Convergence of the main job"; a stiff nearly
-# incompressible cantilever needs the limit, docs/design.md, "Convergence test").
+# this many iterations: a resting body meets it in a few iterations in either precision, and a
+# stiff nearly incompressible cantilever settles within 2 % of linear FEM where 1e-2 left it 13 %
+# too stiff (docs/design.md, "Convergence test"; it needs the limit at ν = 0.49).
 DEFAULT_ITERATIONS = 64
-DEFAULT_TOLERANCE = 1e-2
+DEFAULT_TOLERANCE = 1e-3
 DEFAULT_MAX_ITERATIONS = 256
 
 
