@@ -23,7 +23,9 @@ def median_edge_length(model: Model) -> float:
 
 class StepBuffers:
     """Device arrays of the iteration for ``model``, with room for ``history_capacity`` checks
-    in the energy and gradient histories."""
+    in the energy and gradient histories. The prediction, the iterates, the best iterate, the
+    shifted start and the contact targets are moves from the step's start (m), not positions
+    (docs/design.md, "Precision")."""
 
     def __init__(self, model: Model, history_capacity: int):
         t, dev = model.types, model.device

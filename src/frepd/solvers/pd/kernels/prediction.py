@@ -38,8 +38,8 @@ def predict(
 ):
     """Inertial prediction s = q + h v + h² g, kept as its move from the step's start q (h v + h² g:
     the step solves for the move, docs/design.md, "Precision"), also the first iterate and its
-    predecessor (pins at their targets); no vertex touches a collider yet. The contact step then resolves it, and the
-    solver may replace it by ``shifted_start``. (Starting free vertices at q + h v instead suits
+    predecessor (pins at their targets); no vertex touches a collider yet. The contact step then
+    resolves it, and the solver may replace it by ``shifted_start``. (Starting free vertices at q + h v instead suits
     an object at rest but not one sliding, whose friction then converges far more slowly in the
     Jacobi-type steps. Seeding the first iterate with the previous step's correction would make a
     step depend on the solver's history: a resumed run would no longer repeat an uninterrupted
