@@ -106,25 +106,18 @@ def trace_upper_bound(cd: WVec3, co: WVec3) -> Wide:
 
 
 @wp.func
-def trace_quartic(x: Wide, trace: Wide, volume: Wide, constant: Wide) -> Wide:
-    """f(x) = x⁴ - 2 I x² - 8 i3 x + (I² - 4 II), whose largest root is tr U (rotation_and_invariants)."""
-    x2 = x * x
-    return (x2 - Wide(2.0) * trace) * x2 - Wide(8.0) * volume * x + constant
-
-
-@wp.func
 def rotation_and_invariants(G: WMat33):
     """polar.polar_rotation(G) without the trigonometric eigenvalues of C = GᵀG, and the det G
     and tr C = ‖G‖² it computes on the way (the volume projection needs them too).
 
     The invariants of U = sqrt(C) follow from those of C: i3 = det G, i1 = tr U is the largest
     root of f(x) = x⁴ - 2 I x² - 8 i3 x + (I² - 4 II) (I, II the invariants of C), found by
-    Newton's method within sqrt(3 I) ≥ i1 ≥ sqrt(I), where f is convex (monotone,
-    quadratic convergence; it stops once the next error, f''/(2 f') times the step squared, is
-    below the tolerance), and i2 = (i1² - I)/2; then R = G U⁻¹ with U⁻¹ = (i1 C + i3)⁻¹ (C + i2)
-    by Cayley–Hamilton, both factors symmetric and commuting (six entries each). The eigenvalue
-    ratio test becomes the bound λmin/λmax ≥ 4 det C / I³; below it (and for inverted elements)
-    the SVD path of polar.polar_rotation takes over."""
+    Newton's method from the lower of two upper bounds (trace_upper_bound, sqrt(3 I)); right of
+    the root f is convex (monotone, quadratic convergence; it stops once the next error,
+    f''/(2 f') times the step squared, is below the tolerance), and i2 = (i1² - I)/2; then
+    R = G U⁻¹ with U⁻¹ = (i1 C + i3)⁻¹ (C + i2) by Cayley–Hamilton, both factors symmetric and
+    commuting (six entries each). The eigenvalue ratio test becomes the bound λmin/λmax ≥ 4 det C
+    / I³; below it (and for inverted elements) the SVD path of polar.polar_rotation takes over."""
     g0 = WVec3(G[0, 0], G[1, 0], G[2, 0])
     g1 = WVec3(G[0, 1], G[1, 1], G[2, 1])
     g2 = WVec3(G[0, 2], G[1, 2], G[2, 2])
@@ -138,7 +131,7 @@ def rotation_and_invariants(G: WMat33):
     x = wp.min(trace_upper_bound(cd, co), wp.sqrt(Wide(3.0) * trace))
     for _ in range(TRACE_NEWTON_STEPS):
         x2 = x * x
-        f = trace_quartic(x, trace, volume, constant)
+        f = (x2 - Wide(2.0) * trace) * x2 - Wide(8.0) * volume * x + constant
         df = Wide(4.0) * ((x2 - trace) * x - Wide(2.0) * volume)
         step = f / df
         x = x - step
