@@ -25,8 +25,8 @@ PRECISIONS = ("float32", "float64")
 SOURCE_ROOT = Path(__file__).parent
 SOLVER_KERNELS = "solvers.pd.kernels"  # the PD solver's kernel package, relative to frepd
 # Modules with kernels, by their kernel_module names (polar.py holds Warp functions only, compiled
-# into constraints; the solver's layout.py, proximity.py and reductions' functions compile into
-# their users).
+# into constraints; the solver's layout.py, proximity.py, collider_distance.py and reductions'
+# functions compile into their users).
 KERNEL_MODULES = (
     "constraints", "patches", "render",
     *(f"{SOLVER_KERNELS}.{name}" for name in (

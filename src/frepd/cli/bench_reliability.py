@@ -26,6 +26,9 @@ from frepd.cli.run import SET_HELP, parse_overrides
 from frepd.errors import FrepdInputError
 
 SOAK_OVERRIDES = {"output.video": False}
+# the soak judges a body at rest at the solver's default tolerance: a looser one (spot-drop's 1e-2,
+# chosen for its frame time) leaves a vibration of that tolerance, in float64 as in float32
+SOAK_TOLERANCE = 1e-3
 
 
 def _print_soak(result: dict) -> None:
@@ -50,6 +53,8 @@ def bench_soak(
     steps: int = typer.Option(10_000, help="PD steps to run."),
     settle: float = typer.Option(5.0, help="Seconds before which the object is never taken to rest; drift is measured "
                                  "from the first frame after it whose rms speed stays below 0.1 mm/s for 1 s."),
+    tolerance: float = typer.Option(SOAK_TOLERANCE, help="The solver's gradient tolerance for every step (the "
+                                    "PDSolver default); 0 keeps the scene's own solver settings."),
     device: str = typer.Option("cpu", help="cpu, cuda or auto."),
     json_path: Path | None = typer.Option(None, "--json", help=JSON_HELP),
     overrides: list[str] = typer.Option([], "--set", help=SET_HELP),
@@ -65,10 +70,15 @@ def bench_soak(
             raise FrepdInputError(f"--steps {steps}: give 1 to 10000000 steps")
         if not 0 <= settle < 1e6:
             raise FrepdInputError(f"--settle {settle}: give seconds from 0")
+        if not 0 <= tolerance < 1:
+            raise FrepdInputError(f"--tolerance {tolerance}: give a gradient tolerance below 1, or 0 for the "
+                                  "scene's own")
+        solver = {"solver.tolerance": tolerance} if tolerance > 0 else {}
         with Progress(console=console, transient=True) as bar:
             task = bar.add_task("soaking", total=None)
-            result = soak(scene, steps, {**SOAK_OVERRIDES, **parse_overrides(overrides)}, resolve_device(device),
-                          settle, progress=lambda done, total: bar.update(task, completed=done, total=total))
+            result = soak(scene, steps, {**SOAK_OVERRIDES, **solver, **parse_overrides(overrides)},
+                          resolve_device(device), settle,
+                          progress=lambda done, total: bar.update(task, completed=done, total=total))
         write_json_output(json_path, result)
         _print_soak(result)
         wrote(json_path)

@@ -8,19 +8,17 @@ applied where the Jacobi increment is formed)."""
 
 import warp as wp
 
-from frepd.physics.colliders import ColliderKind
-from frepd.precision import precision_of, scalar_types
+from frepd.precision import precision_of, scalar_types, types_of
 from frepd.solvers.pd.kernels import load
 
 T = scalar_types(__name__)
 combine = load("combine", precision_of(__name__))
 Real, Vec3, Mat33 = T.Real, T.Vec3, T.Mat33
 Contacts = load("layout", precision_of(__name__)).Contacts
-
-PLANE = wp.constant(int(ColliderKind.PLANE))
-SPHERE = wp.constant(int(ColliderKind.SPHERE))
-BOX = wp.constant(int(ColliderKind.BOX))
-CAPSULE = wp.constant(int(ColliderKind.CAPSULE))
+# distances are measured in float64 whatever the stored precision: x_t + δ is exact there, so a
+# resting vertex's distance (and the target it is held at) carries no ulp(|x|) rounding
+geometry = load("collider_distance", "float64")
+W = types_of("float64")
 
 
 @wp.struct
@@ -37,83 +35,25 @@ class Colliders:
 
 
 @wp.func
-def box_distance(p: Vec3, half: Vec3):
-    """Signed distance and outward normal of an axis-aligned box centred at the origin."""
-    d = Vec3(wp.abs(p[0]) - half[0], wp.abs(p[1]) - half[1], wp.abs(p[2]) - half[2])
-    outside = Vec3(wp.max(d[0], Real(0.0)), wp.max(d[1], Real(0.0)), wp.max(d[2], Real(0.0)))
-    out_len = wp.length(outside)
-    sgn = Vec3(wp.sign(p[0]), wp.sign(p[1]), wp.sign(p[2]))
-    if out_len > Real(0.0):
-        return out_len, wp.normalize(wp.cw_mul(outside, sgn))
-    k = int(0)
-    if d[1] > d[k]:
-        k = 1
-    if d[2] > d[k]:
-        k = 2
-    n = Vec3()
-    n[k] = sgn[k]
-    if n[k] == Real(0.0):
-        n[k] = Real(1.0)
-    return d[k], n
+def distance_to(colliders: Colliders, c: int, x_start: Vec3, move: Vec3, offset: Real):
+    """Signed distance (m, negative inside) and outward unit normal of collider c grown by
+    ``offset`` (m) at the point x_start + move, computed in float64
+    (collider_distance.collider_distance)."""
+    dist, n = geometry.collider_distance(colliders.kinds[c], W.Vec3(colliders.positions[c]),
+                                         W.Mat33(colliders.rotations[c]), W.Vec3(colliders.sizes[c]),
+                                         colliders.meshes[c], W.Vec3(x_start) + W.Vec3(move), W.Real(offset))
+    return Real(dist), Vec3(n)
 
 
 @wp.func
-def collider_distance(kind: int, position: Vec3, rotation: Mat33, size: Vec3, mesh: wp.uint64, x: Vec3,
-                      offset: Real):
-    """Signed distance (negative inside) and outward unit normal at x of one collider grown by
-    ``offset`` (m)."""
-    if kind == PLANE:
-        return wp.dot(x - position, size) - offset, size
-    if kind == SPHERE:
-        r = x - position
-        length = wp.length(r)
-        n = Vec3(Real(0.0), Real(1.0), Real(0.0))
-        if length > Real(0.0):
-            n = r / length
-        return length - size[0] - offset, n
-    local = wp.transpose(rotation) * (x - position)
-    if kind == BOX:
-        dist, n = box_distance(local, size)
-        return dist - offset, rotation * n
-    if kind == CAPSULE:
-        axis_point = Vec3(Real(0.0), wp.clamp(local[1], -size[1], size[1]), Real(0.0))
-        r = local - axis_point
-        length = wp.length(r)
-        n = Vec3(Real(1.0), Real(0.0), Real(0.0))
-        if length > Real(0.0):
-            n = r / length
-        return length - size[0] - offset, rotation * n
-    # Triangle mesh (float32 Warp mesh, built in world space, moved by its pose); size[0] is the query
-    # radius, searched beyond the offset too: a miss is then outside the grown mesh (distance > 0)
-    xf = wp.vec3f(float(local[0]), float(local[1]), float(local[2]))
-    query = wp.mesh_query_point_sign_normal(mesh, xf, float(size[0] + offset))
-    if not query.result:
-        return size[0], Vec3(Real(0.0), Real(1.0), Real(0.0))
-    closest = wp.mesh_eval_position(mesh, query.face, query.u, query.v)
-    delta = xf - closest
-    gap = wp.length(delta)
-    nf = wp.mesh_eval_face_normal(mesh, query.face)
-    if gap > 1.0e-9:
-        nf = delta / gap * query.sign
-    return Real(gap * query.sign) - offset, rotation * Vec3(Real(nf[0]), Real(nf[1]), Real(nf[2]))
-
-
-@wp.func
-def distance_to(colliders: Colliders, c: int, x: Vec3, offset: Real):
-    """:func:`collider_distance` of collider c grown by ``offset``."""
-    return collider_distance(colliders.kinds[c], colliders.positions[c], colliders.rotations[c], colliders.sizes[c],
-                             colliders.meshes[c], x, offset)
-
-
-@wp.func
-def deepest(colliders: Colliders, x: Vec3, offset: Real):
-    """Index, signed distance and normal of the collider x lies deepest in once every collider
-    is grown by ``offset`` (m) (-1 if none)."""
+def deepest(colliders: Colliders, x_start: Vec3, move: Vec3, offset: Real):
+    """Index, signed distance and normal of the collider x_start + move lies deepest in once every
+    collider is grown by ``offset`` (m) (-1 if none)."""
     best = int(-1)
     best_dist = Real(0.0)
     best_n = Vec3()
     for c in range(colliders.kinds.shape[0]):
-        dist, n = distance_to(colliders, c, x, offset)
+        dist, n = distance_to(colliders, c, x_start, move, offset)
         if dist < best_dist:
             best = c
             best_dist = dist
@@ -162,7 +102,7 @@ def resolve_contact(
             contacts.state[i] = -1
             return
         x = q[i]
-        dist, n = distance_to(colliders, c, q_start[i] + x, contact_offset[i])
+        dist, n = distance_to(colliders, c, q_start[i], x, contact_offset[i])
         x = x - n * dist
         p = q_previous[i]
         q_previous[i] = p + n * wp.dot(x - p, n)
@@ -171,7 +111,7 @@ def resolve_contact(
         q[i] = x
         return
     x = q[i]
-    c, dist, n = deepest(colliders, q_start[i] + x, contact_offset[i])
+    c, dist, n = deepest(colliders, q_start[i], x, contact_offset[i])
     if c < 0:
         return
     depth = -dist
