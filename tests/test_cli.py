@@ -228,3 +228,15 @@ def test_help_wraps_to_the_terminal_and_flags_show_no_type():
     for path, _ in all_commands(root):
         output = runner.invoke(app, [*path, "--help"], env={"COLUMNS": "120"}).output
         assert "<bool>" not in output, path
+
+
+def test_the_soak_runs_at_the_solvers_default_tolerance(tmp_path):
+    out = tmp_path / "soak.json"
+    result = runner.invoke(app, ["bench", "soak", "--steps", "1", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    assert json.loads(out.read_text())["overrides"]["solver.tolerance"] == 1e-3
+    result = runner.invoke(app, ["bench", "soak", "--steps", "1", "--tolerance", "0", "--json", str(out)])
+    assert result.exit_code == 0 and "solver.tolerance" not in json.loads(out.read_text())["overrides"]
+    for bad in ("1.5", "-1e-3", "nan"):
+        result = runner.invoke(app, ["bench", "soak", "--steps", "1", "--tolerance", bad])
+        assert result.exit_code == 2 and f"--tolerance {float(bad)}" in " ".join(result.output.split()), result.output
