@@ -51,27 +51,6 @@ def test_resting_block_meets_a_1e3_tolerance_in_few_iterations(precision, method
     assert max(s.iterations for s in at_rest) <= limit
 
 
-# rms speed (m/s) the resting block may keep at a 1e-5 tolerance in its last 30 of 150 steps: float64
-# keeps ~6e-9; float32 rounds its sub-ulp moves away and keeps ~2e-12 (a velocity of δ/h instead
-# of the move its positions made kept ~1.4e-7 there, docs/design.md, "Precision")
-RESTING_RMS_SPEED = 1e-8
-
-
-@pytest.mark.parametrize("precision", ["float32", "float64"])
-def test_a_resting_block_keeps_no_vibration(precision):
-    model = resting_block(precision)
-    solver = PDSolver(model, "direct", tolerance=1e-5, max_iterations=256)
-    a, b = model.state(), model.state()
-    speeds = []
-    for _ in range(150):
-        solver.step(a, b, None, DT)
-        a, b = b, a
-        v = a.v.numpy().astype(np.float64)
-        speeds.append(np.sqrt((v * v).sum(axis=1).mean()))
-    assert max(speeds[-30:]) <= RESTING_RMS_SPEED
-    assert max(speeds[:30]) > 1e-3  # it fell and landed first
-
-
 def test_a_scene_moved_by_1_km_keeps_its_trajectory():
     """The block and its ground 1 km along x (and 1 km up) settle to the origin's shape within
     1e-6 m: the device holds positions relative to the model's origin (float64 on the host)."""

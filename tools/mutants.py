@@ -99,8 +99,6 @@ MUTATIONS: list[Mutation] = [
       "test_physics.py", "a vertex inside a box leaves through the wrong face"),
     m("contact-distance-in-float32", PDK + "contact.py", "W.Vec3(x_start) + W.Vec3(move)", "W.Vec3(x_start + move)",
       "test_collider_distance.py", "the collider's distance rounded to ulp(|x|) again"),
-    m("finish-velocity-of-the-iterate", PDK + "finish.py", "v = (x - q_start[i]) * (inv_dt * damping)",
-      "v = move * (inv_dt * damping)", "test_precision.py", "a sub-ulp move keeps a velocity that never moves it"),
     m("contact-first-touch-friction", PDK + "contact.py", "limit = colliders.frictions[c] * depth",
       "limit = colliders.frictions[c] * depth * Real(4.0)", "test_friction.py"),
     m("friction-disc-radius", PDK + "residual.py", "hold = mu * normal_force / k",

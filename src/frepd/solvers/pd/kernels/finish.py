@@ -22,10 +22,7 @@ def finish_step(
     q_out: wp.array(dtype=Vec3),
     v_out: wp.array(dtype=Vec3),
 ):
-    """q_{t+1} = q_t + δ and v_{t+1} = (q_{t+1} - q_t)/h, damped by exp(-damping·h), from the step's
-    move δ: the move the stored positions made (exact in either precision), so that a move below
-    half a unit in the last place of q_t leaves the vertex at rest instead of with a velocity that
-    never moves it.
+    """q_{t+1} = q_t + δ and v_{t+1} = δ/h, damped by exp(-damping·h), from the step's move δ.
 
     q_{t+1} is the last iterate, or the best one of the step when the objective ended non-finite,
     above the best one's by more than the slack (of max(|ε_best|, energy scale)), or while the
@@ -45,7 +42,7 @@ def finish_step(
     if fall_back and have_best:
         move = best[i]
     x = q_start[i] + move
-    v = (x - q_start[i]) * (inv_dt * damping)
+    v = move * (inv_dt * damping)
     if not (wp.isfinite(x) and wp.isfinite(v)):
         x = q_start[i]
         v = Vec3()
