@@ -240,3 +240,23 @@ def test_volume_newton_equals_the_steps_on_svd_singular_values():
     expected = np.stack([_svd_volume_steps(g, 1.0) for g in G])
     np.testing.assert_allclose(P, expected, rtol=0, atol=1e-9)
     np.testing.assert_allclose(np.linalg.det(P), 1.0, atol=1e-10)
+
+
+@pytest.mark.parametrize("strain", [1e-3, 0.05, 0.4])
+def test_float32_models_forces_match_float64_per_tet(strain):
+    """A float32 model's local step computes in float64 and stops Newton's method on tr U at an error
+    relative to the strain (constraints.TRACE_STRAIN_TOLERANCE): every tet's forces are its float64
+    reference's to float32 storage (2e-7 of the tet's largest force), at small and large strains."""
+    model = _model([(np.zeros(3), Material(youngs_modulus=1e5, poisson_ratio=0.3))], precision="float32")
+    rng = np.random.default_rng(7)
+    X = model.rest_positions
+    rotation = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    stretch = np.eye(3) + strain * rng.uniform(-1, 1, (3, 3))
+    q_host = (X @ (rotation @ (stretch + stretch.T) / 2).T + strain * 0.05 * rng.standard_normal(X.shape))
+    q_host = q_host.astype(np.float32).astype(np.float64)
+    slots, energy = _separate(model, wp.array(q_host, dtype=model.types.Vec3), kernel_module("constraints", "float32"))
+    expected, expected_energy = reference_local_step(model, q_host, ((1.0, 1.0), (1.0, 1.0)))
+    per_tet = np.abs(expected).reshape(-1, 4, 3).max(axis=(1, 2))
+    error = np.abs(slots - expected).reshape(-1, 4, 3).max(axis=(1, 2))
+    assert per_tet.min() > 0 and np.all(error <= 2e-7 * per_tet)
+    np.testing.assert_allclose(energy, expected_energy, rtol=2e-7, atol=1e-30)

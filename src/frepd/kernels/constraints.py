@@ -22,7 +22,7 @@ the model's precision.
 import numpy as np
 import warp as wp
 
-from frepd.precision import kernel_module, scalar_types, types_of
+from frepd.precision import kernel_module, precision_of, scalar_types, types_of
 
 # Nothing here is differentiated: no adjoint code (it multiplies the CUDA compile time).
 wp.set_module_options({"enable_backward": False})
@@ -40,6 +40,12 @@ NEWTON_LOW, NEWTON_HIGH = polar.VOLUME_NEWTON_LOW, polar.VOLUME_NEWTON_HIGH
 # tr U by Newton's method on its quartic: converged to rounding within 8 steps from its upper bound
 TRACE_NEWTON_STEPS = 8
 TRACE_TOLERANCE = 1.0e-15  # relative error of tr U
+# plus this much per unit of ‖C - I‖² in float32 models: the force w (R - G) is of the strain's size, so
+# R (as accurate as tr U) need only be accurate relative to it; this keeps its error below 2e-8 of the
+# force for strains up to 1 (a float32 slot stores it to 6e-8) and saves a Newton step on large strains
+TRACE_STRAIN_TOLERANCE = 1.0e-8 if precision_of(__name__) == "float32" else 0.0
+# below this ‖C - I‖² the cubic bound of trace_upper_bound is the lower one, and sqrt(3 I) is not formed
+SQUARE_ROOT_BOUND_STRAIN = 0.25
 
 
 @wp.func
@@ -92,17 +98,18 @@ def well_conditioned(volume: Wide, trace: Wide) -> wp.bool:
 
 
 @wp.func
-def trace_upper_bound(cd: WVec3, co: WVec3) -> Wide:
+def trace_upper_bound(cd: WVec3, co: WVec3):
     """An upper bound of tr U = Σ sqrt(1 + e_k) (e_k the eigenvalues of E = C - I, C = (cd, co)):
     Σ of 1 + e/2 - e²/8 + e³/16, which is >= sqrt(1 + e) for every e > -1 (the next Taylor term's
     remainder is negative) and off by O(e⁴), where sqrt(3 tr C) is off by O(e²): Newton's method,
-    monotone from the right of the root, then needs one step near a rotation instead of two or three."""
+    monotone from the right of the root, then needs one step near a rotation instead of two or three.
+    Returns the bound and ‖E‖² = tr E²."""
     ed = cd - WVec3(Wide(1.0), Wide(1.0), Wide(1.0))
     a = ed[0] + ed[1] + ed[2]  # tr E
     norm = polar.symmetric_squared_norm(ed, co)  # tr E² = ‖E‖²
     ad, ao, det = polar.symmetric_adjugate(ed, co)
     cubic = a * a * a - Wide(1.5) * a * (a * a - norm) + Wide(3.0) * det  # tr E³ = a³ - 3 a II(E) + 3 det E
-    return Wide(3.0) + Wide(0.5) * a - Wide(0.125) * norm + Wide(0.0625) * cubic
+    return Wide(3.0) + Wide(0.5) * a - Wide(0.125) * norm + Wide(0.0625) * cubic, norm
 
 
 @wp.func
@@ -112,9 +119,10 @@ def rotation_and_invariants(G: WMat33):
 
     The invariants of U = sqrt(C) follow from those of C: i3 = det G, i1 = tr U is the largest
     root of f(x) = x⁴ - 2 I x² - 8 i3 x + (I² - 4 II) (I, II the invariants of C), found by
-    Newton's method from the lower of two upper bounds (trace_upper_bound, sqrt(3 I)); right of
-    the root f is convex (monotone, quadratic convergence; it stops once the next error,
-    f''/(2 f') times the step squared, is below the tolerance), and i2 = (i1² - I)/2; then
+    Newton's method from the lower of two upper bounds (trace_upper_bound, and sqrt(3 I) where
+    ‖C - I‖² > SQUARE_ROOT_BOUND_STRAIN); right of the root f is convex (monotone, quadratic
+    convergence; it stops once the next error, f''/(2 f') times the step squared, is below
+    TRACE_TOLERANCE plus TRACE_STRAIN_TOLERANCE ‖C - I‖²), and i2 = (i1² - I)/2; then
     R = G U⁻¹ with U⁻¹ = (i1 C + i3)⁻¹ (C + i2) by Cayley–Hamilton, both factors symmetric and
     commuting (six entries each). The eigenvalue ratio test becomes the bound λmin/λmax ≥ 4 det C
     / I³; below it (and for inverted elements) the SVD path of polar.polar_rotation takes over."""
@@ -128,14 +136,18 @@ def rotation_and_invariants(G: WMat33):
     if not well_conditioned(volume, trace):
         return polar.polar_rotation(G), volume, trace
     constant = Wide(2.0) * polar.symmetric_squared_norm(cd, co) - trace * trace  # I² - 4 II, no cancellation
-    x = wp.min(trace_upper_bound(cd, co), wp.sqrt(Wide(3.0) * trace))
+    bound, strain = trace_upper_bound(cd, co)
+    x = bound
+    if strain > Wide(SQUARE_ROOT_BOUND_STRAIN):
+        x = wp.min(bound, wp.sqrt(Wide(3.0) * trace))
+    tolerance = Wide(TRACE_TOLERANCE) + Wide(TRACE_STRAIN_TOLERANCE) * strain
     for _ in range(TRACE_NEWTON_STEPS):
         x2 = x * x
         f = (x2 - Wide(2.0) * trace) * x2 - Wide(8.0) * volume * x + constant
         df = Wide(4.0) * ((x2 - trace) * x - Wide(2.0) * volume)
         step = f / df
         x = x - step
-        if step * step * (Wide(6.0) * x * x - Wide(2.0) * trace) <= Wide(TRACE_TOLERANCE) * x * df:
+        if step * step * (Wide(6.0) * x * x - Wide(2.0) * trace) <= tolerance * x * df:
             break
     i2 = Wide(0.5) * (x * x - trace)
     # adj M of M = i1 C + i3 I; U⁻¹ = adj M (C + i2 I) / det M, symmetric (the factors commute)
