@@ -234,7 +234,12 @@ def test_the_soak_runs_at_the_solvers_default_tolerance(tmp_path):
     out = tmp_path / "soak.json"
     result = runner.invoke(app, ["bench", "soak", "--steps", "1", "--json", str(out)])
     assert result.exit_code == 0, result.output
-    assert json.loads(out.read_text())["overrides"]["solver.tolerance"] == 1e-3
+    record = json.loads(out.read_text())
+    assert record["overrides"]["solver.tolerance"] == 1e-3
+    # and docs/reliability.md says at what tolerance its soak ran
+    from frepd.bench.reliability_page import _soak_section
+
+    assert "with `solver.tolerance = 0.001`, no input after the start" in " ".join(_soak_section(record))
     result = runner.invoke(app, ["bench", "soak", "--steps", "1", "--tolerance", "0", "--json", str(out)])
     assert result.exit_code == 0 and "solver.tolerance" not in json.loads(out.read_text())["overrides"]
     for bad in ("1.5", "-1e-3", "nan"):

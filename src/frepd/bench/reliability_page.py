@@ -74,12 +74,18 @@ def _soak_checks(s: dict) -> str:
         ["mean iterations per step", _number(s["mean_iterations"]), "—"]])
 
 
+def _settings(s: dict) -> str:
+    """The scene settings a soak changed (its overrides but the outputs), as a clause."""
+    changed = {k: v for k, v in s.get("overrides", {}).items() if not k.startswith("output.")}
+    return (" with " + ", ".join(f"`{k} = {v}`" for k, v in changed.items())) if changed else ""
+
+
 def _soak_section(s: dict) -> list[str]:
     """The soak section from a :func:`frepd.bench.reliability.soak` record."""
     return ["## Soak", "",
             f"`{s['scene']}` for {s['steps']} PD steps (dt = {s['dt']:.4g} s, {s['particles']} particles, "
-            f"{s['device']}, {s['ms_per_step']:.1f} ms per step, {s['wall_s'] / 60:.1f} min), no input after the "
-            f"start. Passed: **{'yes' if s['passed'] else 'no'}**"
+            f"{s['device']}, {s['ms_per_step']:.1f} ms per step, {s['wall_s'] / 60:.1f} min){_settings(s)}, no input "
+            f"after the start. Passed: **{'yes' if s['passed'] else 'no'}**"
             + (f" (stopped by hand after {s['steps']} of {s['requested_steps']} steps: the checks below cover "
                "the steps done)" if s.get("interrupted") else "") + ".", "",
             f"*At rest* means: for {REST_WINDOW_S:g} s no vertex moves more than "
