@@ -15,8 +15,9 @@ Every kernel reads a step's start ``q_start`` and the iterate ``q`` as the move 
 global step's unknown, docs/design.md, "Precision"), and computes in float64 whatever the
 stored precision: the edges ``(x_j - x_i) + (q_j - q_i)`` of float32 values are exact in
 float64, so the deformation gradient, its projection and the force carry the rounding of float64
-(a strain's 1e-16, not float32's 6e-8 of G ≈ I), and only the forces and energies are stored in
-the model's precision.
+(a strain's 1e-16, not float32's 6e-8 of G ≈ I; in float32 models the rotation stops within 1e-8
+of the strain's size, below what a float32 force keeps), and only the forces and energies are
+stored in the model's precision.
 """
 
 import numpy as np
