@@ -44,20 +44,19 @@ def collider_at(kind: ColliderKind):
     rot = rotation(0.4).astype(np.float32).astype(np.float64)
     direction = np.array([0.3, 0.8, -0.52])
     direction /= np.linalg.norm(direction)
+    x0 = START.astype(np.float64)
     if kind == ColliderKind.PLANE:
         size = direction.astype(np.float32).astype(np.float64)
-        position = START.astype(np.float64) - size * GAP
-    else:
-        size = np.array([0.6, 0.4, 0.5]) if kind == ColliderKind.BOX else np.array([0.6, 0.4, 0.0])
-        position = START.astype(np.float64) - direction * (0.6 + GAP)
-        if kind == ColliderKind.BOX:  # the vertex faces the box's +z face
-            position = START.astype(np.float64) - rot @ np.array([0.1, -0.05, 0.5 + GAP])
-        if kind == ColliderKind.CAPSULE:  # beside the capsule's cylinder
-            position = START.astype(np.float64) - rot @ np.array([0.6 + GAP, 0.1, 0.0])
+        position = x0 - size * GAP
+    elif kind == ColliderKind.SPHERE:  # radius 0.6
+        size, position = np.array([0.6, 0.0, 0.0]), x0 - direction * (0.6 + GAP)
+    elif kind == ColliderKind.BOX:  # half extents; the vertex faces the box's +z face
+        size, position = np.array([0.6, 0.4, 0.5]), x0 - rot @ np.array([0.1, -0.05, 0.5 + GAP])
+    else:  # capsule of radius 0.6 and half length 0.4; the vertex beside its cylinder
+        size, position = np.array([0.6, 0.4, 0.0]), x0 - rot @ np.array([0.6 + GAP, 0.1, 0.0])
     position, size = (a.astype(np.float32).astype(np.float64) for a in (position, size))
     # a move that takes the vertex DEPTH inside the grown surface: along the inward normal, found
     # by finite differences of the reference distance
-    x0 = START.astype(np.float64)
     gradient = np.array([distance(kind, position, rot, size, x0 + 1e-6 * e) - distance(kind, position, rot, size,
                                                                                       x0 - 1e-6 * e)
                          for e in np.eye(3)]) / 2e-6

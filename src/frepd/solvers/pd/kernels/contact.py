@@ -35,25 +35,31 @@ class Colliders:
 
 
 @wp.func
-def distance_to(colliders: Colliders, c: int, x_start: Vec3, move: Vec3, offset: Real):
+def point(x_start: Vec3, move: Vec3) -> W.Vec3:
+    """The position x_start + move (m) in float64, where the sum of two stored values is exact."""
+    return W.Vec3(x_start) + W.Vec3(move)
+
+
+@wp.func
+def distance_to(colliders: Colliders, c: int, x: W.Vec3, offset: Real):
     """Signed distance (m, negative inside) and outward unit normal of collider c grown by
-    ``offset`` (m) at the point x_start + move, computed in float64
+    ``offset`` (m) at the float64 point x (:func:`point`), computed in float64
     (collider_distance.collider_distance)."""
     dist, n = geometry.collider_distance(colliders.kinds[c], W.Vec3(colliders.positions[c]),
                                          W.Mat33(colliders.rotations[c]), W.Vec3(colliders.sizes[c]),
-                                         colliders.meshes[c], W.Vec3(x_start) + W.Vec3(move), W.Real(offset))
+                                         colliders.meshes[c], x, W.Real(offset))
     return Real(dist), Vec3(n)
 
 
 @wp.func
-def deepest(colliders: Colliders, x_start: Vec3, move: Vec3, offset: Real):
-    """Index, signed distance and normal of the collider x_start + move lies deepest in once every
-    collider is grown by ``offset`` (m) (-1 if none)."""
+def deepest(colliders: Colliders, x: W.Vec3, offset: Real):
+    """Index, signed distance and normal of the collider the float64 point x lies deepest in once
+    every collider is grown by ``offset`` (m) (-1 if none)."""
     best = int(-1)
     best_dist = Real(0.0)
     best_n = Vec3()
     for c in range(colliders.kinds.shape[0]):
-        dist, n = distance_to(colliders, c, x_start, move, offset)
+        dist, n = distance_to(colliders, c, x, offset)
         if dist < best_dist:
             best = c
             best_dist = dist
@@ -102,7 +108,7 @@ def resolve_contact(
             contacts.state[i] = -1
             return
         x = q[i]
-        dist, n = distance_to(colliders, c, q_start[i], x, contact_offset[i])
+        dist, n = distance_to(colliders, c, point(q_start[i], x), contact_offset[i])
         x = x - n * dist
         p = q_previous[i]
         q_previous[i] = p + n * wp.dot(x - p, n)
@@ -111,7 +117,7 @@ def resolve_contact(
         q[i] = x
         return
     x = q[i]
-    c, dist, n = deepest(colliders, q_start[i], x, contact_offset[i])
+    c, dist, n = deepest(colliders, point(q_start[i], x), contact_offset[i])
     if c < 0:
         return
     depth = -dist
